@@ -1,0 +1,121 @@
+"""Rotation matrices and the named angle conventions of docs/conventions.md.
+
+All angles are radians. Every matrix is an *active* rotation ``R_a_from_b`` that maps
+coordinates in frame b to coordinates in frame a (x_a = R_a_from_b @ x_b).
+Functions accept scalars or arrays of shape (N,) and return (3, 3) or (N, 3, 3).
+"""
+
+from __future__ import annotations
+
+import numpy as np
+from scipy.spatial.transform import Rotation
+
+#: camera frame (x right, y down, z forward) from photo frame (x right, y up, z backward); self-inverse.
+CAM_FROM_PHOTO = np.diag([1.0, -1.0, -1.0])
+PHOTO_FROM_CAM = CAM_FROM_PHOTO
+#: local ENU from local NED (self-inverse).
+ENU_FROM_NED = np.array([[0.0, 1.0, 0.0], [1.0, 0.0, 0.0], [0.0, 0.0, -1.0]])
+NED_FROM_ENU = ENU_FROM_NED
+
+
+def _axis(angle, i: int, j: int) -> np.ndarray:
+    a = np.asarray(angle, dtype=float)
+    c, s = np.cos(a), np.sin(a)
+    R = np.zeros(a.shape + (3, 3))
+    k = 3 - i - j
+    R[..., k, k] = 1.0
+    R[..., i, i] = c
+    R[..., j, j] = c
+    R[..., i, j] = -s
+    R[..., j, i] = s
+    return R
+
+
+def rot_x(a) -> np.ndarray:
+    """Right-handed rotation by ``a`` rad about x."""
+    return _axis(a, 1, 2)
+
+
+def rot_y(a) -> np.ndarray:
+    """Right-handed rotation by ``a`` rad about y."""
+    return _axis(a, 2, 0)
+
+
+def rot_z(a) -> np.ndarray:
+    """Right-handed rotation by ``a`` rad about z."""
+    return _axis(a, 0, 1)
+
+
+def opk_to_matrix(omega, phi, kappa) -> np.ndarray:
+    """Photogrammetric angles (rad) to ``R = Rx(omega) @ Ry(phi) @ Rz(kappa)``.
+
+    With world-frame angles this is ``world_from_photo``; the photo frame is x right, y up,
+    z backward (the camera frame with y and z negated).
+    """
+    return rot_x(omega) @ rot_y(phi) @ rot_z(kappa)
+
+
+def matrix_to_opk(R) -> np.ndarray:
+    """Inverse of :func:`opk_to_matrix`: returns (..., 3) = omega, phi, kappa in rad, phi in [-pi/2, pi/2]."""
+    R = np.asarray(R, dtype=float)
+    phi = np.arcsin(np.clip(R[..., 0, 2], -1.0, 1.0))
+    omega = np.arctan2(-R[..., 1, 2], R[..., 2, 2])
+    kappa = np.arctan2(-R[..., 0, 1], R[..., 0, 0])
+    return np.stack([omega, phi, kappa], axis=-1)
+
+
+def rpy_to_matrix(roll, pitch, heading) -> np.ndarray:
+    """Roll, pitch, heading (rad) of an FRD body to ``ned_from_body = Rz(heading) @ Ry(pitch) @ Rx(roll)``."""
+    return rot_z(heading) @ rot_y(pitch) @ rot_x(roll)
+
+
+def matrix_to_rpy(R) -> np.ndarray:
+    """Inverse of :func:`rpy_to_matrix`: (..., 3) = roll, pitch, heading in rad, heading in (-pi, pi]."""
+    R = np.asarray(R, dtype=float)
+    pitch = -np.arcsin(np.clip(R[..., 2, 0], -1.0, 1.0))
+    roll = np.arctan2(R[..., 2, 1], R[..., 2, 2])
+    heading = np.arctan2(R[..., 1, 0], R[..., 0, 0])
+    return np.stack([roll, pitch, heading], axis=-1)
+
+
+def matrix_to_quat_xyzw(R) -> np.ndarray:
+    """Rotation matrix to unit quaternion [qx, qy, qz, qw] (COLMAP/Eigen order), qw >= 0."""
+    q = Rotation.from_matrix(np.asarray(R, dtype=float)).as_quat()
+    return np.where(q[..., 3:4] < 0, -q, q)
+
+
+def quat_xyzw_to_matrix(q) -> np.ndarray:
+    """Unit quaternion [qx, qy, qz, qw] to rotation matrix (normalised first)."""
+    return Rotation.from_quat(np.asarray(q, dtype=float)).as_matrix()
+
+
+def exp_so3(rotvec) -> np.ndarray:
+    """Rotation vector (rad, axis times angle) to matrix."""
+    return Rotation.from_rotvec(np.asarray(rotvec, dtype=float)).as_matrix()
+
+
+def log_so3(R) -> np.ndarray:
+    """Matrix to rotation vector (rad)."""
+    return Rotation.from_matrix(np.asarray(R, dtype=float)).as_rotvec()
+
+
+def skew(v) -> np.ndarray:
+    """Cross-product matrix: ``skew(a) @ b == np.cross(a, b)``."""
+    v = np.asarray(v, dtype=float)
+    S = np.zeros(v.shape[:-1] + (3, 3))
+    S[..., 0, 1], S[..., 0, 2] = -v[..., 2], v[..., 1]
+    S[..., 1, 0], S[..., 1, 2] = v[..., 2], -v[..., 0]
+    S[..., 2, 0], S[..., 2, 1] = -v[..., 1], v[..., 0]
+    return S
+
+
+def angle_between(R_a, R_b) -> np.ndarray:
+    """Angle (rad) of the rotation ``R_a^T R_b``."""
+    Rd = np.swapaxes(np.asarray(R_a), -1, -2) @ np.asarray(R_b)
+    c = (np.trace(Rd, axis1=-2, axis2=-1) - 1.0) / 2.0
+    return np.arccos(np.clip(c, -1.0, 1.0))
+
+
+def mean_rotation(Rs, weights=None) -> np.ndarray:
+    """Chordal L2 mean on SO(3) of (N, 3, 3) matrices (scipy's quaternion mean)."""
+    return Rotation.from_matrix(np.asarray(Rs)).mean(weights=weights).as_matrix()

@@ -1,0 +1,1 @@
+"""Seeded MMS simulator: calibration field, Ladybug-like rig, cart missions, POS errors, measurements."""
