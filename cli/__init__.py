@@ -1,0 +1,1 @@
+"""The mmsba command line: parses arguments and calls the library."""

@@ -1,0 +1,21 @@
+"""Entry point of the `mmsba` console script; each command lives in its own module."""
+
+from __future__ import annotations
+
+import typer
+
+from cli import demo, simulate
+
+app = typer.Typer(
+    name="mmsba",
+    help="Bundle adjustment, calibration and direct georeferencing for land mobile mapping systems.",
+    no_args_is_help=True,
+    add_completion=False,
+    pretty_exceptions_enable=False,
+)
+
+for module in (simulate, demo):
+    module.register(app)
+
+if __name__ == "__main__":
+    app()

@@ -1,0 +1,39 @@
+"""`mmsba simulate`: write a simulated project and its truth."""
+
+from __future__ import annotations
+
+from pathlib import Path
+
+import typer
+
+from cli.common import console, fail_cleanly
+
+
+def register(app: typer.Typer) -> None:
+    @app.command()
+    def simulate(
+        scenario: str = typer.Option("calibration", help="calibration | survey"),
+        seed: int = typer.Option(0, help="random seed: the same seed gives the same files"),
+        out: Path = typer.Option(..., help="output folder; gets project/ and truth/"),
+        noise_px: float = typer.Option(0.5, help="image measurement noise sigma (px)"),
+        blunders: float = typer.Option(0.0, help="fraction of measurements made blunders of 3-20 px"),
+        indoor_minutes: float = typer.Option(10.0, help="survey: GNSS outage (indoor) duration, 0 = open sky"),
+        exposure_interval: float = typer.Option(2.0, help="survey: seconds between exposures"),
+        exact_cameras: bool = typer.Option(False, help="write the true intrinsics instead of nominal ones"),
+    ) -> None:
+        """Simulate a cart mission with a Ladybug-like rig and write it as a project plus truth.
+
+        Example: mmsba simulate --scenario calibration --seed 1 --out sim1
+        """
+        from mmsba.provenance import record_run
+        from mmsba.sim.scenario import simulate as run
+
+        with fail_cleanly():
+            opts = dict(noise_px=noise_px, blunder_fraction=blunders, indoor_minutes=indoor_minutes,
+                        exposure_interval_s=exposure_interval, exact_cameras=exact_cameras)
+            with console.status(f"simulating {scenario} (seed {seed})"):
+                sim, proj, truth = run(scenario, seed, out, **opts)
+            record_run(out, "simulate", {"scenario": scenario, "seed": seed, **opts})
+            console.print(f"{scenario}: {len(sim.project.images)} images, "
+                          f"{len(sim.project.observations)} measurements, "
+                          f"{len(sim.project.control_points)} surveyed points → {proj}  (truth: {truth})")

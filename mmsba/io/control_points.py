@@ -1,0 +1,110 @@
+"""Control and check points (`control_points.csv`) and the field description (`field.toml`).
+
+control_points.csv: ``point_id,E,N,U,sigma_E,sigma_N,sigma_U,role``; metres in the mapping frame
+(local ENU at the field's origin); role is ``control`` or ``check``.
+field.toml: ``name``, ``[origin] lat, lon, h`` (degrees, ellipsoidal metres) and optionally
+``crs_epsg``, the projected CRS the surveyed coordinates came from.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+from pathlib import Path
+
+import numpy as np
+
+from mmsba.geometry.frames import MappingFrame
+from mmsba.io.atomic import write_text
+from mmsba.io.csvtable import read_csv, write_csv
+from mmsba.io.errors import InputError, load_toml
+
+ROLES = ("control", "check")
+COLUMNS = ["point_id", "E", "N", "U", "sigma_E", "sigma_N", "sigma_U", "role"]
+
+
+@dataclass
+class ControlPoints:
+    """Surveyed points: ids, coordinates (N, 3) and per-axis sigmas (N, 3) in the mapping frame (m)."""
+
+    ids: list[str]
+    xyz: np.ndarray
+    sigma: np.ndarray
+    role: list[str]
+
+    def __len__(self) -> int:
+        return len(self.ids)
+
+    def index(self) -> dict[str, int]:
+        return {p: i for i, p in enumerate(self.ids)}
+
+    def mask(self, role: str) -> np.ndarray:
+        return np.array([r == role for r in self.role], dtype=bool)
+
+    def subset(self, mask) -> ControlPoints:
+        idx = np.flatnonzero(mask)
+        return ControlPoints([self.ids[i] for i in idx], self.xyz[idx], self.sigma[idx],
+                             [self.role[i] for i in idx])
+
+
+@dataclass
+class Field:
+    """A control field: name, mapping-frame origin, and the projected CRS of the survey (or None)."""
+
+    name: str
+    frame: MappingFrame
+    crs_epsg: int | None = None
+    description: str = ""
+
+
+def read_control_points(path: str | Path) -> ControlPoints:
+    t = read_csv(path, COLUMNS)
+    return ControlPoints(
+        ids=t.ids("point_id"),
+        xyz=t.numbers(["E", "N", "U"]),
+        sigma=t.numbers(["sigma_E", "sigma_N", "sigma_U"], positive=True),
+        role=t.text("role", ROLES),
+    )
+
+
+def write_control_points(path: str | Path, cp: ControlPoints) -> None:
+    write_csv(path, {
+        "point_id": cp.ids,
+        "E": cp.xyz[:, 0], "N": cp.xyz[:, 1], "U": cp.xyz[:, 2],
+        "sigma_E": cp.sigma[:, 0], "sigma_N": cp.sigma[:, 1], "sigma_U": cp.sigma[:, 2],
+        "role": cp.role,
+    })
+
+
+def read_field(path: str | Path) -> Field:
+    path = Path(path)
+    data = load_toml(path)
+    origin = data.get("origin")
+    if not isinstance(origin, dict):
+        raise InputError(path, "missing [origin] table with lat, lon, h", column="origin")
+    vals = {}
+    for key in ("lat", "lon", "h"):
+        v = origin.get(key)
+        if not isinstance(v, (int, float)) or isinstance(v, bool):
+            raise InputError(path, f"origin.{key} must be a number, got {v!r}", column=f"origin.{key}")
+        vals[key] = float(v)
+    if not -90 <= vals["lat"] <= 90:
+        raise InputError(path, f"origin.lat {vals['lat']} outside [-90, 90]", column="origin.lat")
+    epsg = data.get("crs_epsg")
+    if epsg is not None and (not isinstance(epsg, int) or isinstance(epsg, bool)):
+        raise InputError(path, f"crs_epsg must be an integer EPSG code, got {epsg!r}", column="crs_epsg")
+    name = data.get("name", path.parent.name)
+    return Field(str(name), MappingFrame(vals["lat"], vals["lon"], vals["h"]), epsg,
+                 str(data.get("description", "")))
+
+
+def write_field(path: str | Path, field: Field) -> None:
+    import tomli_w
+
+    data: dict = {"name": field.name}
+    if field.description:
+        data["description"] = field.description
+    if field.crs_epsg is not None:
+        data["crs_epsg"] = field.crs_epsg
+    data["origin"] = {"lat": field.frame.lat0_deg, "lon": field.frame.lon0_deg, "h": field.frame.h0_m}
+    write_text(path, "# mmsba control field: mapping frame = local ENU at origin (deg, deg, m)\n"
+               + tomli_w.dumps(data))

@@ -1,0 +1,144 @@
+"""Reading and writing the project's CSV tables: a header line, then one record a line.
+
+Extra columns are allowed and kept; blank lines are ignored. Every error names the file, the line
+and the column.
+"""
+
+from __future__ import annotations
+
+import csv
+import math
+from collections.abc import Sequence
+from dataclasses import dataclass, field
+from pathlib import Path
+
+import numpy as np
+
+from mmsba.io.atomic import atomic_open
+from mmsba.io.errors import InputError
+
+
+@dataclass
+class CsvTable:
+    """Columns of a CSV file as lists of strings, with the file line number of every record."""
+
+    path: Path
+    header: list[str]
+    rows: dict[str, list[str]]
+    lines: list[int]
+    extra: list[str] = field(default_factory=list)
+
+    def __len__(self) -> int:
+        return len(self.lines)
+
+    def has(self, column: str) -> bool:
+        return column in self.rows
+
+    def text(self, column: str, allowed: Sequence[str] | None = None) -> list[str]:
+        """A column of non-empty strings (optionally from a fixed vocabulary)."""
+        values = self.rows[column]
+        for v, line in zip(values, self.lines, strict=True):
+            if v == "":
+                raise InputError(self.path, "empty value", line, column)
+            if allowed is not None and v not in allowed:
+                raise InputError(self.path, f"'{v}' is not one of {', '.join(allowed)}", line, column)
+        return values
+
+    def ids(self, column: str) -> list[str]:
+        """A column of unique, non-empty identifiers."""
+        values = self.text(column)
+        seen: dict[str, int] = {}
+        for v, line in zip(values, self.lines, strict=True):
+            if v in seen:
+                raise InputError(self.path, f"duplicate id '{v}' (first on line {seen[v]})", line, column)
+            seen[v] = line
+        return values
+
+    def number(self, column: str, positive: bool = False, default: float | None = None) -> np.ndarray:
+        """A column of finite numbers; empty cells take ``default`` when one is given."""
+        values = self.rows.get(column)
+        if values is None:
+            if default is None:
+                raise InputError(self.path, "missing column", None, column)
+            return np.full(len(self), default)
+        out = np.empty(len(values))
+        for i, (v, line) in enumerate(zip(values, self.lines, strict=True)):
+            if v == "" and default is not None:
+                out[i] = default
+                continue
+            try:
+                x = float(v)
+            except ValueError:
+                raise InputError(self.path, f"'{v}' is not a number", line, column) from None
+            if not math.isfinite(x):
+                raise InputError(self.path, f"'{v}' is not a finite number", line, column)
+            if positive and x <= 0:
+                raise InputError(self.path, f"{v} must be positive", line, column)
+            out[i] = x
+        return out
+
+    def numbers(self, columns: Sequence[str], positive: bool = False) -> np.ndarray:
+        return np.stack([self.number(c, positive) for c in columns], axis=-1) if len(self) else (
+            np.empty((0, len(columns))))
+
+    def line_of(self, index: int) -> int:
+        return self.lines[index]
+
+
+def read_csv(path: str | Path, required: Sequence[str], optional: Sequence[str] = ()) -> CsvTable:
+    """Read a CSV table whose header holds at least ``required``.
+
+    Raises :class:`InputError` for a missing file, missing columns or a record with the wrong number
+    of fields.
+    """
+    path = Path(path)
+    if not path.is_file():
+        raise InputError(path, "file not found")
+    with open(path, encoding="utf-8-sig", newline="") as f:
+        reader = csv.reader(f)
+        header = None
+        rows: list[list[str]] = []
+        lines: list[int] = []
+        for record in reader:
+            if not record or all(c.strip() == "" for c in record):
+                continue
+            if header is None:
+                header = [c.strip() for c in record]
+                header_line = reader.line_num
+                continue
+            if len(record) != len(header):
+                raise InputError(path, f"{len(record)} fields, the header has {len(header)}", reader.line_num)
+            rows.append([c.strip() for c in record])
+            lines.append(reader.line_num)
+    if header is None:
+        raise InputError(path, "empty file: no header line")
+    dup = {c for c in header if header.count(c) > 1}
+    if dup:
+        raise InputError(path, f"duplicate column(s) {', '.join(sorted(dup))} in the header", header_line)
+    missing = [c for c in required if c not in header]
+    if missing:
+        raise InputError(path, f"missing column(s) {', '.join(missing)} in the header", header_line)
+    cols = {c: [r[i] for r in rows] for i, c in enumerate(header)}
+    known = set(required) | set(optional)
+    return CsvTable(path, header, cols, lines, [c for c in header if c not in known])
+
+
+def _fmt(v) -> str:
+    if isinstance(v, str):
+        return v
+    if isinstance(v, (float, np.floating)):
+        return "" if not np.isfinite(v) else repr(float(v))
+    return str(v)
+
+
+def write_csv(path: str | Path, columns: dict[str, Sequence]) -> None:
+    """Write columns (equal length, written in dict order) atomically; floats at full precision."""
+    names = list(columns)
+    n = {len(v) for v in columns.values()}
+    if len(n) > 1:
+        raise ValueError(f"columns of unequal length for {path}: {n}")
+    with atomic_open(path) as f:
+        w = csv.writer(f, lineterminator="\n")
+        w.writerow(names)
+        for row in zip(*(columns[c] for c in names), strict=True):
+            w.writerow([_fmt(v) for v in row])

@@ -1,0 +1,156 @@
+"""A project folder: `project.toml` naming the project's files, and loading them with cross-checks.
+
+project.toml::
+
+    [project]
+    name = "calibration"
+    observation_sigma_px = 0.5     # sigma of measurements whose sigma_px is empty or absent
+
+    [files]                        # paths relative to the folder; trajectory and eop optional
+    field = "field.toml"
+    control_points = "control_points.csv"
+    cameras = "cameras.json"
+    images = "images.csv"
+    observations = "observations.csv"
+    trajectory = "trajectory.csv"
+    eop = "eop.csv"
+
+Loading checks references: every image's camera must be in cameras.json, every measurement's image
+in images.csv, every eop row's image in images.csv. Measured points that are not in
+control_points.csv are tie points (counted, not an error).
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass, field
+from pathlib import Path
+
+import numpy as np
+
+from mmsba.io.atomic import write_text
+from mmsba.io.cameras import CameraModel, read_cameras, write_cameras
+from mmsba.io.control_points import (
+    ControlPoints,
+    Field,
+    read_control_points,
+    read_field,
+    write_control_points,
+    write_field,
+)
+from mmsba.io.eop import EOPTable, read_eop, write_eop
+from mmsba.io.errors import InputError, load_toml
+from mmsba.io.images import (
+    Images,
+    Observations,
+    read_images,
+    read_observations,
+    write_images,
+    write_observations,
+)
+from mmsba.io.trajectory import TrajectoryTable, read_trajectory, write_trajectory
+
+REQUIRED = ("field", "control_points", "cameras", "images", "observations")
+OPTIONAL = ("trajectory", "eop")
+DEFAULT_FILES = {"field": "field.toml", "control_points": "control_points.csv", "cameras": "cameras.json",
+                 "images": "images.csv", "observations": "observations.csv",
+                 "trajectory": "trajectory.csv", "eop": "eop.csv"}
+
+
+@dataclass
+class Project:
+    """Everything a project folder holds, in memory (mapping-frame metres, radians, GPS seconds)."""
+
+    name: str
+    field: Field
+    control_points: ControlPoints
+    cameras: dict[str, CameraModel]
+    images: Images
+    observations: Observations
+    trajectory: TrajectoryTable | None = None
+    eop: EOPTable | None = None
+    observation_sigma_px: float = 0.5
+    folder: Path | None = None
+    meta: dict = field(default_factory=dict)
+
+    def sigma_px(self) -> np.ndarray:
+        """Per-measurement sigma (px), the project default where the file gave none."""
+        s = self.observations.sigma_px
+        return np.where(np.isfinite(s), s, self.observation_sigma_px)
+
+    def tie_point_ids(self) -> list[str]:
+        known = set(self.control_points.ids)
+        return sorted({p for p in self.observations.point_ids if p not in known})
+
+
+def _check_refs(path: Path, values: list[str], known, lines, column: str, what: str) -> None:
+    known = set(known)
+    for i, v in enumerate(values):
+        if v not in known:
+            line = lines[i] if lines is not None else None
+            raise InputError(path, f"unknown {what} '{v}'", line, column)
+
+
+def load_project(folder: str | Path) -> Project:
+    """Load and cross-check a project folder."""
+    folder = Path(folder)
+    toml_path = folder / "project.toml"
+    if not toml_path.is_file():
+        raise InputError(toml_path, "file not found (a project folder needs a project.toml)")
+    meta = load_toml(toml_path)
+    files = meta.get("files", {})
+    if not isinstance(files, dict):
+        raise InputError(toml_path, "[files] must be a table", column="files")
+    unknown = set(files) - set(REQUIRED) - set(OPTIONAL)
+    if unknown:
+        raise InputError(toml_path, f"unknown file key(s) {', '.join(sorted(unknown))}", column="files")
+    paths = {k: folder / files.get(k, DEFAULT_FILES[k]) for k in REQUIRED}
+    for k in OPTIONAL:
+        if k in files:
+            paths[k] = folder / files[k]
+    info = meta.get("project", {})
+    sigma_px = info.get("observation_sigma_px", 0.5)
+    if not isinstance(sigma_px, (int, float)) or sigma_px <= 0:
+        raise InputError(toml_path, f"observation_sigma_px must be a positive number, got {sigma_px!r}",
+                         column="project.observation_sigma_px")
+    cameras = read_cameras(paths["cameras"])
+    images = read_images(paths["images"])
+    _check_refs(paths["images"], images.camera_ids, cameras, images.lines, "camera_id", "camera")
+    obs = read_observations(paths["observations"])
+    _check_refs(paths["observations"], obs.image_ids, images.ids, obs.lines, "image_id", "image")
+    eop = read_eop(paths["eop"]) if "eop" in paths else None
+    if eop is not None:
+        _check_refs(paths["eop"], eop.image_ids, images.ids, eop.lines, "image_id", "image")
+    return Project(
+        name=str(info.get("name", folder.name)),
+        field=read_field(paths["field"]),
+        control_points=read_control_points(paths["control_points"]),
+        cameras=cameras, images=images, observations=obs,
+        trajectory=read_trajectory(paths["trajectory"]) if "trajectory" in paths else None,
+        eop=eop, observation_sigma_px=float(sigma_px), folder=folder, meta=meta,
+    )
+
+
+def save_project(folder: str | Path, project: Project, extra: dict | None = None) -> Path:
+    """Write every part of ``project`` into ``folder`` with a project.toml naming them."""
+    import tomli_w
+
+    folder = Path(folder)
+    folder.mkdir(parents=True, exist_ok=True)
+    files = {k: DEFAULT_FILES[k] for k in REQUIRED}
+    write_field(folder / files["field"], project.field)
+    write_control_points(folder / files["control_points"], project.control_points)
+    write_cameras(folder / files["cameras"], project.cameras)
+    write_images(folder / files["images"], project.images)
+    write_observations(folder / files["observations"], project.observations)
+    if project.trajectory is not None:
+        files["trajectory"] = DEFAULT_FILES["trajectory"]
+        write_trajectory(folder / files["trajectory"], project.trajectory)
+    if project.eop is not None:
+        files["eop"] = DEFAULT_FILES["eop"]
+        write_eop(folder / files["eop"], project.eop)
+    meta = {"project": {"name": project.name, "observation_sigma_px": project.observation_sigma_px},
+            "files": files}
+    if extra:
+        meta |= extra
+    write_text(folder / "project.toml", tomli_w.dumps(meta))
+    return folder

@@ -1,0 +1,40 @@
+"""What made an output folder: command, options, seed, versions, time (``run.json``)."""
+
+from __future__ import annotations
+
+import datetime as _dt
+import platform
+import sys
+from importlib import metadata
+from pathlib import Path
+from typing import Any
+
+from mmsba.io.atomic import write_json
+
+PACKAGES = ("mmsba", "numpy", "scipy", "pycolmap", "pyceres", "opencv-contrib-python-headless", "pymap3d",
+            "pyproj", "open3d-cpu", "open3d")
+
+
+def versions() -> dict[str, str]:
+    out = {"python": platform.python_version()}
+    for p in PACKAGES:
+        try:
+            out[p] = metadata.version(p)
+        except metadata.PackageNotFoundError:
+            continue
+    return out
+
+
+def record_run(folder: str | Path, command: str, options: dict[str, Any], **extra: Any) -> Path:
+    """Write ``folder/run.json`` describing how the folder was made."""
+    path = Path(folder) / "run.json"
+    write_json(path, {
+        "command": command,
+        "argv": sys.argv,
+        "options": options,
+        "versions": versions(),
+        "platform": platform.platform(),
+        "utc": _dt.datetime.now(_dt.UTC).isoformat(timespec="seconds"),
+        **extra,
+    })
+    return path

@@ -1,0 +1,101 @@
+"""The shipped calibration field: a courtyard of 40 m x 30 m with targets on its four facades and
+on the ground, surveyed to 2 cm (docs: calibration_fields/courtyard/README.md).
+
+``make_calibration_field(seed)`` is the seeded generator; ``calibration_field()`` reads the shipped
+copy in ``calibration_fields/courtyard`` (or regenerates it when the package is installed without
+the folder; a test checks that both agree).
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+from pathlib import Path
+
+import numpy as np
+
+from mmsba.geometry.frames import MappingFrame
+from mmsba.io.control_points import ControlPoints, Field, read_control_points, read_field
+from mmsba.io.csvtable import read_csv, write_csv
+from mmsba.sim.world import Scene, Wall, targets_on_wall
+
+FIELD_SEED = 20140501
+FIELD_NAME = "courtyard"
+#: NCKU campus, Tainan; projected coordinates of the survey in TWD97 / TM2 zone 121.
+ORIGIN = MappingFrame(22.99681, 120.21821, 40.0)
+CRS_EPSG = 3826
+SURVEY_SIGMA_M = 0.02
+HALF_E, HALF_N, WALL_HEIGHT = 20.0, 15.0, 12.0
+
+
+@dataclass
+class FieldTruth:
+    """A simulated control field: the scene (true coordinates), the listed (surveyed) points, and
+    the field description."""
+
+    scene: Scene
+    listed: ControlPoints
+    field: Field
+
+
+def courtyard_walls() -> list[Wall]:
+    c = [(-HALF_E, -HALF_N), (HALF_E, -HALF_N), (HALF_E, HALF_N), (-HALF_E, HALF_N)]
+    return [Wall(np.array(c[i], float), np.array(c[(i + 1) % 4], float), WALL_HEIGHT, True) for i in range(4)]
+
+
+def make_calibration_field(seed: int = FIELD_SEED, sigma_m: float = SURVEY_SIGMA_M) -> FieldTruth:
+    """Generate the field: 164 targets on the facades (0.4–9 m high) and the ground, about 20 % of them check points."""
+    rng = np.random.default_rng(seed)
+    walls = courtyard_walls()
+    scene = Scene(walls)
+    n = 0
+    for k, w in enumerate(walls):
+        length = np.linalg.norm(w.b - w.a)
+        count = int(round(length))  # one target per metre of facade
+        xyz = targets_on_wall(rng, w, count, (0.4, 9.0))
+        role = np.where(rng.uniform(size=count) < 0.2, "check", "control")
+        ids = [f"P{n + i + 1:03d}" for i in range(count)]
+        scene.add(ids, xyz, np.tile(w.normal, (count, 1)), list(role), k)
+        n += count
+    # ground targets on a jittered grid inside the courtyard
+    ge, gn = np.meshgrid(np.linspace(-16, 16, 6), np.linspace(-11, 11, 4))
+    xy = np.column_stack([ge.ravel(), gn.ravel()]) + rng.uniform(-1.5, 1.5, (ge.size, 2))
+    count = len(xy)
+    role = np.where(rng.uniform(size=count) < 0.2, "check", "control")
+    scene.add([f"G{i + 1:03d}" for i in range(count)], np.column_stack([xy, np.zeros(count)]),
+              np.tile([0.0, 0.0, 1.0], (count, 1)), list(role), -1)
+    listed = ControlPoints(list(scene.ids), scene.xyz + rng.normal(0, sigma_m, scene.xyz.shape),
+                           np.full(scene.xyz.shape, sigma_m), list(scene.role))
+    fld = Field(FIELD_NAME, ORIGIN, CRS_EPSG,
+                "Simulated courtyard calibration field, 40 m x 30 m, facades 12 m high, 2 cm survey")
+    return FieldTruth(scene, listed, fld)
+
+
+def shipped_field_folder() -> Path:
+    return Path(__file__).resolve().parents[2] / "calibration_fields" / FIELD_NAME
+
+
+def write_field_folder(folder: Path, truth: FieldTruth) -> None:
+    """Write field.toml, control_points.csv (listed) and truth_points.csv (true E, N, U and normal)."""
+    from mmsba.io.control_points import write_control_points, write_field
+
+    folder.mkdir(parents=True, exist_ok=True)
+    write_field(folder / "field.toml", truth.field)
+    write_control_points(folder / "control_points.csv", truth.listed)
+    s = truth.scene
+    write_csv(folder / "truth_points.csv", {
+        "point_id": s.ids, "E": s.xyz[:, 0], "N": s.xyz[:, 1], "U": s.xyz[:, 2],
+        "normal_E": s.normal[:, 0], "normal_N": s.normal[:, 1], "normal_U": s.normal[:, 2],
+        "wall": s.wall_index, "role": s.role})
+
+
+def calibration_field() -> FieldTruth:
+    """The shipped field (read from calibration_fields/courtyard), or the generator's if absent."""
+    folder = shipped_field_folder()
+    if not (folder / "truth_points.csv").is_file():
+        return make_calibration_field()
+    t = read_csv(folder / "truth_points.csv", ["point_id", "E", "N", "U", "normal_E", "normal_N", "normal_U",
+                                               "wall", "role"])
+    scene = Scene(courtyard_walls())
+    scene.add(t.ids("point_id"), t.numbers(["E", "N", "U"]), t.numbers(["normal_E", "normal_N", "normal_U"]),
+              t.text("role", ("control", "check")), t.number("wall").astype(int))
+    return FieldTruth(scene, read_control_points(folder / "control_points.csv"), read_field(folder / "field.toml"))

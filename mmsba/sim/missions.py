@@ -1,0 +1,124 @@
+"""Cart missions: the truth trajectory, exposure times and GNSS outage windows.
+
+- ``calibration_mission``: the cart visits stations inside the courtyard field and, at each, turns
+  to several headings, exposing all cameras once the cart stands still (static exposures).
+- ``survey_mission``: a route from outdoors (a street between facades) into a building, a loop of
+  corridors driven for about ``indoor_minutes`` (the GNSS outage), and back out, with exposures at a
+  set interval; control and check points on the walls along the route.
+Times are GPS seconds from ``t0``.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass, field
+
+import numpy as np
+
+from mmsba.sim.trajectory import MissionBuilder, SplineTrajectory
+from mmsba.sim.world import Scene, Wall, targets_on_wall
+
+T0 = 1_420_000_000.0  # GPS seconds (late 2024)
+
+
+@dataclass
+class Mission:
+    """A simulated mission: truth trajectory, exposure times (s) and GNSS outage windows [(t0, t1)]."""
+
+    name: str
+    trajectory: SplineTrajectory
+    exposure_times: np.ndarray
+    outages: list[tuple[float, float]] = field(default_factory=list)
+    stops: list[tuple[float, float]] = field(default_factory=list)
+    scene: Scene | None = None
+
+
+def calibration_mission(seed: int = 0, stations=None, headings_deg=(0.0, 90.0, 180.0, 270.0),
+                        settle_s: float = 2.0, t0: float = T0) -> Mission:
+    """Static exposures at ``stations`` (plan E, N in m) for each heading (deg, NED)."""
+    if stations is None:
+        stations = [(-12, -7), (0, -8), (12, -7), (13, 0), (12, 7), (0, 8), (-12, 7), (-13, 0)]
+    stations = np.asarray(stations, float)
+    b = MissionBuilder(tuple(stations[0]), np.radians(headings_deg[0]), t0=t0, seed=seed)
+    b.stop(30.0)  # initial static period (alignment)
+    times = []
+    for k, st in enumerate(stations):
+        if k > 0:
+            b.drive([st], speed=0.8)
+        for h in headings_deg:
+            b.turn_to(np.radians(h))
+            b.stop(settle_s)
+            times.append(b.now)
+            b.stop(settle_s)
+    b.stop(30.0)
+    return Mission("calibration", b.build(), np.asarray(times), [], b.stops)
+
+
+def _corridor_walls(points, half_width: float, height: float) -> list[Wall]:
+    """Walls on both sides of a polyline corridor (targets facing the corridor)."""
+    walls = []
+    pts = np.asarray(points, float)
+    for a, b in zip(pts[:-1], pts[1:], strict=True):
+        d = (b - a) / np.linalg.norm(b - a)
+        left = np.array([-d[1], d[0]])
+        walls.append(Wall(a + left * half_width - d * half_width, b + left * half_width + d * half_width,
+                          height, inward_left=False))
+        walls.append(Wall(a - left * half_width - d * half_width, b - left * half_width + d * half_width,
+                          height, inward_left=True))
+    return walls
+
+
+def survey_mission(seed: int = 0, indoor_minutes: float = 10.0, speed: float = 1.0,
+                   exposure_interval_s: float = 2.0, street_length: float = 100.0,
+                   half_width: float = 7.0, t0: float = T0) -> Mission:
+    """Outdoors along a street, into a building (GNSS outage) around a corridor loop, and back.
+
+    ``indoor_minutes = 0`` gives an open-sky survey (the cart turns at the street's end).
+    Object distances are about ``half_width`` m. Control points stand in groups of four every
+    ~25 m along the walls (enough for single-image resection), check points between them.
+    """
+    rng = np.random.default_rng(seed + 7919)
+    b = MissionBuilder((-street_length, 0.0), np.radians(90.0), t0=t0, seed=seed)
+    b.stop(60.0)  # static initial alignment under open sky
+    street = [(-street_length, 0.0), (0.0, 0.0)]
+    b.drive([street[1]], speed)
+    outages = []
+    loop = [(0.0, 0.0), (60.0, 0.0), (60.0, 40.0), (0.0, 40.0), (0.0, 0.0)]
+    if indoor_minutes > 0:
+        t_in = b.now
+        duration = indoor_minutes * 60.0
+        while True:  # whole corridor loops while another one still fits, then wait at the door
+            start = b.now
+            for corner in loop[1:]:
+                b.drive([corner], speed)
+                b.stop(5.0)
+            if b.now + (b.now - start) > t_in + duration:
+                break
+        if b.now < t_in + duration:
+            b.stop(t_in + duration - b.now)
+        outages.append((t_in, b.now))
+    b.turn_to(np.radians(-90.0))
+    b.drive([street[0]], speed)
+    b.stop(60.0)
+    traj = b.build()
+    # exposures at a fixed interval while the cart is out of the initial/final static periods
+    times = np.arange(t0 + 60.0, traj.t_end - 60.0, exposure_interval_s)
+    walls = _corridor_walls(street, half_width, 10.0)
+    if indoor_minutes > 0:
+        walls += _corridor_walls(loop, half_width, 4.0)
+    scene = Scene(walls)
+    n_cp = n_ck = 0
+    for k, w in enumerate(walls):
+        length = np.linalg.norm(w.b - w.a)
+        groups = max(1, int(length // 25))
+        for g in range(groups):
+            centre = (g + 0.5) / groups
+            seg = Wall(w.a + (w.b - w.a) * (centre - 2.5 / length), w.a + (w.b - w.a) * (centre + 2.5 / length),
+                       w.height, w.inward_left)
+            xyz = targets_on_wall(rng, seg, 4, (0.5, 3.5), margin=0.2)
+            scene.add([f"C{n_cp + i + 1:03d}" for i in range(4)], xyz, np.tile(w.normal, (4, 1)), "control", k)
+            n_cp += 4
+        ck = targets_on_wall(rng, w, max(1, int(length // 12)), (0.5, 3.0), margin=1.0)
+        scene.add([f"K{n_ck + i + 1:03d}" for i in range(len(ck))], ck, np.tile(w.normal, (len(ck), 1)),
+                  "check", k)
+        n_ck += len(ck)
+    return Mission("survey", traj, times, outages, b.stops, scene)
