@@ -69,7 +69,7 @@ def _corridor_walls(points, half_width: float, height: float) -> list[Wall]:
 
 def survey_mission(seed: int = 0, indoor_minutes: float = 10.0, speed: float = 1.0,
                    exposure_interval_s: float = 2.0, street_length: float = 100.0,
-                   half_width: float = 7.0, t0: float = T0) -> Mission:
+                   half_width: float = 6.0, t0: float = T0) -> Mission:
     """Outdoors along a street, into a building (GNSS outage) around a corridor loop, and back.
 
     ``indoor_minutes = 0`` gives an open-sky survey (the cart turns at the street's end).

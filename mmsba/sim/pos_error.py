@@ -61,7 +61,9 @@ def pos_trajectory(truth: SplineTrajectory, frame: MappingFrame, rate_hz: float 
     """
     model = model or PosErrorModel()
     rng = np.random.default_rng(seed)
-    t = times if times is not None else np.arange(truth.t_start, truth.t_end + 1e-9, 1.0 / rate_hz)
+    t = np.asarray(times, float) if times is not None else np.arange(truth.t_start, truth.t_end + 1e-9, 1 / rate_hz)
+    if np.any(np.diff(t) <= 0):
+        raise ValueError("POS sample times must increase strictly")
     err = np.hstack([gauss_markov(rng, t, model.open_sigma_pos, model.tau_pos),
                      gauss_markov(rng, t, model.open_sigma_att, model.tau_att)])
     var = np.tile(np.square(np.concatenate([model.open_sigma_pos, model.open_sigma_att])), (len(t), 1))

@@ -107,7 +107,10 @@ def run_simulation(opts: SimOptions) -> Simulation:
             image_cams.append(cid)
             image_times.append(t)
             poses.append(world_from_body * rig.body_from_cam[cid])
-    mopts = MeasureOptions(noise_px=opts.noise_px, blunder_fraction=opts.blunder_fraction, **opts.measure)
+    # survey: an operator measures points of interest in the near images (object distance ~7 m)
+    defaults = {"max_range_m": 15.0} if opts.scenario == "survey" else {}
+    mopts = MeasureOptions(noise_px=opts.noise_px, blunder_fraction=opts.blunder_fraction,
+                           **(defaults | opts.measure))
     meas = measure(scene, [rig.cameras[c] for c in image_cams], [p.inverse() for p in poses], mopts, rng)
     obs = Observations([image_ids[i] for i in meas.image], [scene.ids[j] for j in meas.point], meas.xy,
                        np.full(len(meas.image), np.nan))
