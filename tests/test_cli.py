@@ -1,0 +1,40 @@
+"""The command line: help with examples, exit codes, outputs and their provenance."""
+
+import json
+
+from typer.testing import CliRunner
+
+from cli.main import app
+
+runner = CliRunner()
+
+
+def test_every_command_has_help_with_an_example():
+    result = runner.invoke(app, ["--help"])
+    assert result.exit_code == 0
+    names = [c.name or c.callback.__name__.replace("_", "-") for c in app.registered_commands]
+    assert {"simulate", "demo"} <= set(names)
+    for name in names:
+        r = runner.invoke(app, [name, "--help"])
+        assert r.exit_code == 0 and "Example: mmsba" in r.output, name
+
+
+def test_simulate_writes_project_truth_and_provenance(tmp_path):
+    r = runner.invoke(app, ["simulate", "--scenario", "calibration", "--seed", "4", "--out", str(tmp_path)])
+    assert r.exit_code == 0, r.output
+    assert (tmp_path / "project" / "project.toml").is_file() and (tmp_path / "truth" / "eop.csv").is_file()
+    run = json.loads((tmp_path / "run.json").read_text())
+    assert run["options"]["seed"] == 4 and run["command"] == "simulate" and "pycolmap" in run["versions"]
+
+
+def test_bad_scenario_fails(tmp_path):
+    r = runner.invoke(app, ["simulate", "--scenario", "moon", "--out", str(tmp_path)])
+    assert r.exit_code != 0
+
+
+def test_demo_runs(tmp_path):
+    r = runner.invoke(app, ["demo", "--out", str(tmp_path / "demo")])
+    assert r.exit_code == 0, r.output
+    s = json.loads((tmp_path / "demo" / "summary.json").read_text())
+    assert abs(s["calibration"]["reprojection_rms_px"] - 0.5) < 0.02
+    assert (tmp_path / "demo" / "summary.md").read_text().startswith("# mmsba demo")
