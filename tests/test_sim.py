@@ -48,7 +48,8 @@ def test_measurements_are_visible_and_inside(calib):
     sim, proj, truth = calib
     p = load_project(proj)
     cams = read_cameras(truth / "cameras.json")
-    assert ((p.observations.xy > -15) & (p.observations.xy < np.array([cams["cam1"].width, cams["cam1"].height]) + 15)).all()
+    size = np.array([cams["cam1"].width, cams["cam1"].height])
+    assert ((p.observations.xy > -15) & (p.observations.xy < size + 15)).all()
     per_image = np.unique(p.observations.image_ids, return_counts=True)[1]
     assert np.median(per_image) >= 15  # a calibration image sees many targets
     # every camera, the up-looking one included, has measurements
