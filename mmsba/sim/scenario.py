@@ -19,8 +19,9 @@ from pathlib import Path
 
 import numpy as np
 
-from mmsba.geometry.rigid import Rigid3, calibration_from_body_from_cam
+from mmsba.geometry.rigid import Rigid3
 from mmsba.io.atomic import write_json
+from mmsba.io.calibration import CameraCalibration, SystemCalibration, write_calibration
 from mmsba.io.cameras import write_cameras
 from mmsba.io.control_points import ControlPoints, Field, write_control_points
 from mmsba.io.csvtable import write_csv
@@ -65,17 +66,6 @@ class Simulation:
     blunder: np.ndarray
     pos_errors: np.ndarray
     true_trajectory: object
-
-
-def body_from_cam_json(rig: dict[str, Rigid3]) -> dict:
-    """calibration.json content: per camera lever arm (m, body FRD), boresight body_from_photo
-    omega, phi, kappa (deg) and body_from_cam quaternion [qx, qy, qz, qw]."""
-    out = {}
-    for cid, pose in rig.items():
-        lever, opk = calibration_from_body_from_cam(pose)
-        out[cid] = {"lever_arm_m": lever.tolist(), "boresight_opk_deg": np.degrees(opk).tolist(),
-                    "body_from_cam_quat_xyzw": pose.quat_xyzw.tolist()}
-    return {"frame": "body FRD; boresight = body_from_photo = Rx(omega) Ry(phi) Rz(kappa)", "cameras": out}
 
 
 def run_simulation(opts: SimOptions) -> Simulation:
@@ -134,7 +124,8 @@ def write_simulation(sim: Simulation, out: str | Path) -> tuple[Path, Path]:
     write_eop(truth / "eop.csv", EOPTable.from_poses(sim.project.images.ids, sim.true_world_from_cam))
     write_control_points(truth / "control_points.csv", sim.truth_points)
     write_trajectory(truth / "trajectory.csv", sim.true_trajectory)
-    write_json(truth / "calibration.json", body_from_cam_json(sim.rig.body_from_cam))
+    write_calibration(truth / "calibration.json", SystemCalibration(
+        {c: CameraCalibration(p) for c, p in sim.rig.body_from_cam.items()}, "truth"))
     obs = sim.project.observations
     bl = np.flatnonzero(np.any(sim.blunder != 0, axis=1))
     write_csv(truth / "blunders.csv", {"image_id": [obs.image_ids[i] for i in bl],
