@@ -32,23 +32,31 @@ class Mission:
     scene: Scene | None = None
 
 
-def calibration_mission(seed: int = 0, stations=None, headings_deg=(0.0, 90.0, 180.0, 270.0),
+def calibration_mission(seed: int = 0, stations=None, headings_deg=(0.0, 90.0, 180.0, 270.0), rounds: int = 2,
                         settle_s: float = 2.0, t0: float = T0) -> Mission:
-    """Static exposures at ``stations`` (plan E, N in m) for each heading (deg, NED)."""
+    """Static exposures at ``stations`` (plan E, N in m) for each heading (deg, NED).
+
+    The stations are visited ``rounds`` times (back and forth), each round with the headings turned
+    by a further 90 / rounds degrees, so that every camera sees every facade and the POS errors,
+    correlated over tens of seconds, average out over a longer mission.
+    """
     if stations is None:
         stations = [(-12, -7), (0, -8), (12, -7), (13, 0), (12, 7), (0, 8), (-12, 7), (-13, 0)]
     stations = np.asarray(stations, float)
     b = MissionBuilder(tuple(stations[0]), np.radians(headings_deg[0]), t0=t0, seed=seed)
     b.stop(30.0)  # initial static period (alignment)
     times = []
-    for k, st in enumerate(stations):
-        if k > 0:
-            b.drive([st], speed=0.8)
-        for h in headings_deg:
-            b.turn_to(np.radians(h))
-            b.stop(settle_s)
-            times.append(b.now)
-            b.stop(settle_s)
+    for rnd in range(rounds):
+        order = stations if rnd % 2 == 0 else stations[::-1]
+        offset = rnd * 90.0 / rounds
+        for st in order:
+            if np.linalg.norm(st - b.position) > 0.01:
+                b.drive([st], speed=0.8)
+            for h in headings_deg:
+                b.turn_to(np.radians(h + offset))
+                b.stop(settle_s)
+                times.append(b.now)
+                b.stop(settle_s)
     b.stop(30.0)
     return Mission("calibration", b.build(), np.asarray(times), [], b.stops)
 

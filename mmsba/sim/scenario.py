@@ -51,6 +51,7 @@ class SimOptions:
     exposure_interval_s: float = 2.0
     exact_cameras: bool = False
     measure: dict = field(default_factory=dict)
+    rig: dict = field(default_factory=dict)  # keyword arguments of ladybug_rig (lever_arm, boresight_rotvec, ...)
 
 
 @dataclass
@@ -73,7 +74,7 @@ def run_simulation(opts: SimOptions) -> Simulation:
     if opts.scenario not in SCENARIOS:
         raise ValueError(f"unknown scenario '{opts.scenario}', choose from {', '.join(SCENARIOS)}")
     rng = np.random.default_rng(opts.seed)
-    rig = ladybug_rig(seed=opts.seed)
+    rig = ladybug_rig(seed=opts.seed, **opts.rig)
     if opts.scenario == "calibration":
         mission = calibration_mission(seed=opts.seed)
         fld = calibration_field()

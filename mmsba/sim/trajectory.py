@@ -184,6 +184,11 @@ class MissionBuilder:
         return self
 
     @property
+    def position(self) -> np.ndarray:
+        """Current plan position (E, N), m."""
+        return self._xy.copy()
+
+    @property
     def now(self) -> float:
         return self._now
 

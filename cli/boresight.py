@@ -1,0 +1,41 @@
+"""`mmsba boresight`: lever-arm and boresight calibration of every camera."""
+
+from __future__ import annotations
+
+from pathlib import Path
+
+import typer
+
+from cli.common import console, fail_cleanly
+
+
+def register(app: typer.Typer) -> None:
+    @app.command()
+    def boresight(
+        project: Path = typer.Argument(..., help="project folder (project.toml) with images, trajectory"),
+        out: Path = typer.Option(..., help="output folder"),
+        method: str = typer.Option("two-step", help="two-step (the paper's Eq. 2/3)"),
+        eop: Path = typer.Option(None, help="eop.csv with sigmas (default: the project's eop file)"),
+        distance: float = typer.Option(20.0, help="object distance (m) for the predicted DG error"),
+        tau_pos: float = typer.Option(30.0, help="correlation time (s) of the trajectory's position errors"),
+        tau_att: float = typer.Option(60.0, help="correlation time (s) of the trajectory's attitude errors"),
+        max_gap: float = typer.Option(1.0, help="largest trajectory gap (s) an exposure may fall in"),
+    ) -> None:
+        """Calibrate lever arm and boresight of every camera from bundle-adjusted EOPs and the
+        INS/GNSS trajectory; writes calibration.json, report.md (the paper's Table 2), summary.json
+        and per_image.csv.
+
+        Example: mmsba boresight field-ba-out/project --method two-step --out calib
+        """
+        from mmsba.calibration.run import run_boresight
+
+        with fail_cleanly():
+            if method not in ("two-step",):
+                raise ValueError(f"unknown method '{method}' (available: two-step)")
+            summary = run_boresight(project, out, eop_path=eop, distance_m=distance, tau_pos_s=tau_pos,
+                                    tau_att_s=tau_att, max_gap_s=max_gap)
+            for cid, c in summary["cameras"].items():
+                lv = ", ".join(f"{v:.3f}" for v in c["lever_arm_m"])
+                console.print(f"{cid}: lever arm [{lv}] m, {c['images']} images, "
+                              f"{len(c['outliers'])} outlier(s)")
+            console.print(f"results in {out}/ (calibration.json, report.md, summary.json, per_image.csv)")

@@ -1,0 +1,1 @@
+"""Lever-arm and boresight calibration of each camera relative to the IMU body frame."""

@@ -1,0 +1,96 @@
+"""Calibration reports: the paper's Table 2 (per-image STD of lever arm and boresight per camera),
+the means with their standard errors, per-image values, outliers, and the DG error the calibration
+predicts at a given object distance. Markdown for people, JSON and CSV for scripts."""
+
+from __future__ import annotations
+
+from pathlib import Path
+
+import numpy as np
+
+from mmsba.calibration.two_step import CameraResult, predicted_dg_error
+from mmsba.geometry.rigid import calibration_from_body_from_cam
+from mmsba.io.atomic import write_json, write_text
+from mmsba.io.calibration import CameraCalibration
+from mmsba.io.csvtable import write_csv
+
+
+def _f(v: float, digits: int) -> str:
+    return f"{v:.{digits}f}"
+
+
+def table2_markdown(results: dict[str, CameraResult]) -> str:
+    """The paper's Table 2: STD of the per-image lever arm (m) and boresight (deg) of every camera."""
+    lines = ["| STD | Lever-Arm X (m) | Y (m) | Z (m) | Boresight Omega (deg) | Phi (deg) | Kappa (deg) | images |",
+             "|---|---|---|---|---|---|---|---|"]
+    for cid, r in results.items():
+        s_l, s_a = r.spread_lever_m, np.degrees(r.spread_opk_rad)
+        lines.append(f"| {cid} | " + " | ".join(_f(v, 3) for v in s_l) + " | "
+                     + " | ".join(_f(v, 3) for v in s_a) + f" | {r.n_images} |")
+    return "\n".join(lines) + "\n"
+
+
+def means_markdown(cals: dict[str, CameraCalibration], distance_m: float) -> str:
+    lines = [f"| camera | lever arm X, Y, Z (m) ± sigma | boresight omega, phi, kappa (deg) ± sigma | "
+             f"predicted DG error at {distance_m:g} m (m) |", "|---|---|---|---|"]
+    for cid, c in cals.items():
+        lever, opk = calibration_from_body_from_cam(c.body_from_cam)
+        s = c.sigma
+        lev = ", ".join(f"{v:.4f} ± {e:.4f}" for v, e in zip(lever, s[:3], strict=True))
+        ang = ", ".join(f"{v:.4f} ± {e:.4f}" for v, e in zip(np.degrees(opk), np.degrees(s[3:]), strict=True))
+        lines.append(f"| {cid} | {lev} | {ang} | {predicted_dg_error(c, distance_m):.4f} |")
+    return "\n".join(lines) + "\n"
+
+
+def spread_dg_error(r: CameraResult, distance_m: float) -> float:
+    """The paper's figure ("about 6 cm error for 20 m objects"): the DG error that the per-image
+    spread of one image's calibration causes at ``distance_m``."""
+    cov = np.diag(np.concatenate([r.spread_lever_m, r.spread_opk_rad]) ** 2)
+    return predicted_dg_error(CameraCalibration(r.calibration.body_from_cam, cov), distance_m)
+
+
+def write_report(out: str | Path, results: dict[str, CameraResult], distance_m: float = 20.0,
+                 title: str = "Lever-arm and boresight calibration (two-step)") -> dict:
+    """Write report.md, summary.json and per_image.csv into ``out``; returns the summary."""
+    out = Path(out)
+    cals = {c: r.calibration for c, r in results.items()}
+    rows: dict[str, list] = {k: [] for k in ("image_id", "camera_id", "time", "lever_x", "lever_y", "lever_z",
+                                             "omega_deg", "phi_deg", "kappa_deg", "used")}
+    for cid, r in results.items():
+        for it, used in zip(r.per_image, r.used, strict=True):
+            lever, opk = calibration_from_body_from_cam(it.body_from_cam)
+            for k, v in zip(("image_id", "camera_id", "time"), (it.image_id, cid, it.time), strict=True):
+                rows[k].append(v)
+            for k, v in zip(("lever_x", "lever_y", "lever_z"), lever, strict=True):
+                rows[k].append(v)
+            for k, v in zip(("omega_deg", "phi_deg", "kappa_deg"), np.degrees(opk), strict=True):
+                rows[k].append(v)
+            rows["used"].append("yes" if used else "outlier")
+    write_csv(out / "per_image.csv", rows)
+    outl = [(cid, img, stat) for cid, r in results.items() for img, stat in r.outliers]
+    md = [f"# {title}", "", "## Table 2: calibration accuracy of every camera (per-image STD)", "",
+          table2_markdown(results), "## Calibration (mean over images, GLS) with standard errors", "",
+          means_markdown(cals, distance_m),
+          "Per-image spread → DG error at the same distance (the paper's way of quoting it): "
+          + ", ".join(f"{c} {spread_dg_error(r, distance_m):.3f} m" for c, r in results.items()), "",
+          "## Outlier images (chi-square test, 6 dof; left out of the mean)", ""]
+    md += [f"- {cid} {img}: T = {stat:.1f}" for cid, img, stat in outl] or ["none"]
+    vfs = ", ".join(f"{c} {r.variance_factor:.2f}" for c, r in results.items())
+    md += ["", f"A-posteriori variance factors: {vfs}",
+           "", "Boresight angles are of body_from_photo = Rx(omega) Ry(phi) Rz(kappa); a camera looking along the "
+           "body x axis sits at phi = ±90°, where omega and kappa are not separable and their sigmas grow.", ""]
+    write_text(out / "report.md", "\n".join(md))
+    summary = {
+        "cameras": {c: {"lever_arm_m": r.calibration.lever_arm, "lever_arm_sigma_m": r.calibration.sigma[:3],
+                        "boresight_opk_deg": np.degrees(r.calibration.boresight_opk),
+                        "boresight_sigma_deg": np.degrees(r.calibration.sigma[3:]),
+                        "table2_std_lever_m": r.spread_lever_m, "table2_std_opk_deg": np.degrees(r.spread_opk_rad),
+                        "images": r.n_images, "outliers": [{"image_id": i, "T": s} for i, s in r.outliers],
+                        "variance_factor": r.variance_factor,
+                        "predicted_dg_error_m": predicted_dg_error(r.calibration, distance_m),
+                        "spread_dg_error_m": spread_dg_error(r, distance_m)}
+                    for c, r in results.items()},
+        "distance_m": distance_m,
+    }
+    write_json(out / "summary.json", summary)
+    return summary

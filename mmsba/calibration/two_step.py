@@ -1,0 +1,211 @@
+"""The paper's two-step calibration, Eq. (2)/(3): from bundle-adjusted EOPs and the INS/GNSS pose
+interpolated at each exposure, per image
+
+    r_bc^b = R_M^b (r_oc^M - r_ob^M),    R_c^b = R_M^b R_c^M,
+
+i.e. body_from_cam = world_from_body(t)^-1 * world_from_cam, with the EOP and trajectory covariances
+propagated to first order; then per camera a generalised-least-squares mean on SO(3) x R^3.
+
+Error model of the mean: EOP errors independent between images; trajectory errors correlated in
+time, exp(-|dt| / tau) with ``tau_pos_s`` / ``tau_att_s`` (typical of post-processed INS/GNSS). The
+mean's covariance is scaled up (never down) by the a-posteriori variance factor when the images
+scatter more than their covariances say. Outliers (chi-square test of an image's 6-vector against
+the mean, 99.9 %) are reported and left out, one at a time.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass, field
+
+import numpy as np
+from scipy.stats import chi2
+
+from mmsba.geometry.rigid import Rigid3, calibration_from_body_from_cam
+from mmsba.geometry.rotations import CAM_FROM_PHOTO, exp_so3, log_so3, mean_rotation, opk_to_matrix
+from mmsba.io.calibration import CameraCalibration, SystemCalibration
+from mmsba.io.eop import EOPTable
+from mmsba.io.images import Images
+from mmsba.trajectory import Trajectory
+
+
+@dataclass
+class TwoStepOptions:
+    tau_pos_s: float = 30.0
+    tau_att_s: float = 60.0
+    outlier_probability: float = 0.999
+    max_gap_s: float = 1.0
+
+
+@dataclass
+class ImageCalibration:
+    """Per-image body_from_cam with its 6x6 covariance over (lever x, y, z [m], rotation vector [rad])
+    split into the EOP part and the trajectory part (they are propagated separately)."""
+
+    image_id: str
+    camera_id: str
+    time: float
+    body_from_cam: Rigid3
+    jac_traj: np.ndarray  # d(lever, rotvec) / d(E, N, U, roll, pitch, heading)
+    cov_eop: np.ndarray
+    traj_sigma: np.ndarray  # (6,)
+
+
+@dataclass
+class CameraResult:
+    camera_id: str
+    calibration: CameraCalibration
+    n_images: int
+    spread_lever_m: np.ndarray  # per-image STD of the lever arm (Table 2)
+    spread_opk_rad: np.ndarray  # per-image STD of omega, phi, kappa (Table 2)
+    variance_factor: float
+    outliers: list[tuple[str, float]] = field(default_factory=list)  # (image id, test statistic)
+    per_image: list[ImageCalibration] = field(default_factory=list)
+    used: np.ndarray | None = None
+
+
+def _body_from_cam(x: np.ndarray, traj: Trajectory) -> tuple[np.ndarray, np.ndarray]:
+    """Eq. (2)/(3) for (N, 12) rows of (X, Y, Z, omega, phi, kappa, E, N, U, roll, pitch, heading):
+    returns lever arms (N, 3) and R_body_from_cam (N, 3, 3)."""
+    R_wc = opk_to_matrix(x[:, 3], x[:, 4], x[:, 5]) @ CAM_FROM_PHOTO
+    R_bw = np.swapaxes(traj.world_from_body_at(x[:, 6:9], x[:, 9:12]), -1, -2)
+    return np.einsum("nij,nj->ni", R_bw, x[:, :3] - x[:, 6:9]), R_bw @ R_wc
+
+
+def per_image(eop: EOPTable, eop_cov: np.ndarray, images: Images, traj: Trajectory) -> list[ImageCalibration]:
+    """Eq. (2)/(3) for every image that has an EOP; ``eop_cov`` (N, 6, 6) over X, Y, Z, omega, phi, kappa.
+    Jacobians by central differences over all images at once."""
+    img_idx = images.index()
+    rows = [img_idx[i] for i in eop.image_ids]
+    times = images.time[rows]
+    pose = traj.interpolate(times, eop.image_ids)
+    if pose.sigma is None:
+        raise ValueError("the trajectory has no sigma columns: the two-step calibration needs them")
+    x0 = np.hstack([eop.center, eop.opk, pose.position, pose.rpy])
+    lever0, R0 = _body_from_cam(x0, traj)
+    R0T = np.swapaxes(R0, -1, -2)
+    steps = np.array([1e-4] * 3 + [1e-6] * 3 + [1e-4] * 3 + [1e-6] * 3)
+    J = np.empty((len(x0), 6, 12))
+    for j in range(12):
+        d = np.zeros(12)
+        d[j] = steps[j]
+        (lp, Rp), (lm, Rm) = _body_from_cam(x0 + d, traj), _body_from_cam(x0 - d, traj)
+        J[:, :3, j] = (lp - lm) / (2 * steps[j])
+        J[:, 3:, j] = (log_so3(R0T @ Rp) - log_so3(R0T @ Rm)) / (2 * steps[j])
+    cov_eop = J[:, :, :6] @ eop_cov @ np.swapaxes(J[:, :, :6], -1, -2)
+    return [ImageCalibration(img, images.camera_ids[rows[k]], float(times[k]), Rigid3(R0[k], lever0[k]),
+                             J[k, :, 6:], cov_eop[k], pose.sigma[k]) for k, img in enumerate(eop.image_ids)]
+
+
+def _vec(p: Rigid3, R_ref: np.ndarray) -> np.ndarray:
+    return np.concatenate([p.t, log_so3(R_ref.T @ p.R)])
+
+
+def _joint_cov(items: list[ImageCalibration], R_ref: np.ndarray, opts: TwoStepOptions) -> np.ndarray:
+    """Covariance (6n, 6n) of the stacked per-image (lever, rotvec about R_ref) vectors."""
+    n = len(items)
+    t = np.array([it.time for it in items])
+    dt = np.abs(t[:, None] - t[None, :])
+    rho = np.empty((n, n, 6))
+    rho[..., :3] = np.exp(-dt / opts.tau_pos_s)[..., None]
+    rho[..., 3:] = np.exp(-dt / opts.tau_att_s)[..., None]
+    # each image's Jacobians are about its own rotation; the per-image rotations differ from R_ref by
+    # hundredths of a degree, so using them about R_ref is exact to first order
+    JS = np.stack([it.jac_traj * it.traj_sigma for it in items])  # (n, 6, 6): J diag(sigma)
+    C = np.einsum("iak,ijk,jbk->iajb", JS, rho, JS).reshape(6 * n, 6 * n)
+    for i, a in enumerate(items):
+        C[6 * i:6 * i + 6, 6 * i:6 * i + 6] += a.cov_eop
+    return C
+
+
+def calibrate_camera(items: list[ImageCalibration], opts: TwoStepOptions) -> CameraResult:
+    """GLS mean of one camera's per-image body_from_cam, with outlier rejection."""
+    used = np.ones(len(items), bool)
+    outliers: list[tuple[str, float]] = []
+    while True:
+        sel = [it for it, u in zip(items, used, strict=True) if u]
+        n = len(sel)
+        if n < 2:
+            raise ValueError(f"camera {items[0].camera_id}: fewer than 2 usable images")
+        R_ref = mean_rotation(np.stack([it.body_from_cam.R for it in sel]))
+        x = np.concatenate([_vec(it.body_from_cam, R_ref) for it in sel])
+        C = _joint_cov(sel, R_ref, opts)
+        A = np.tile(np.eye(6), (n, 1))
+        Ci = np.linalg.inv(C)
+        N = A.T @ Ci @ A
+        cov_mean = np.linalg.inv(N)
+        mean = cov_mean @ A.T @ Ci @ x
+        r = x - A @ mean
+        dof = 6 * (n - 1)
+        vf = float(r @ Ci @ r / dof)
+        # per-image test: residual against its own covariance minus the mean's (scaled if vf > 1)
+        scale = max(vf, 1.0)
+        stats = np.empty(n)
+        for i in range(n):
+            Qi = (C[6 * i:6 * i + 6, 6 * i:6 * i + 6] - cov_mean) * scale
+            ri = r[6 * i:6 * i + 6]
+            stats[i] = ri @ np.linalg.solve(Qi, ri)
+        worst = int(np.argmax(stats))
+        if stats[worst] > chi2.ppf(opts.outlier_probability, 6) and n > 3:
+            idx = np.flatnonzero(used)[worst]
+            outliers.append((items[idx].image_id, float(stats[worst])))
+            used[idx] = False
+            continue
+        break
+    R_mean = R_ref @ exp_so3(mean[3:])
+    bfc = Rigid3(R_mean, mean[:3])
+    cov_vec = cov_mean * max(vf, 1.0)
+    # (lever, rotvec) → (lever, body_from_photo omega, phi, kappa)
+    J = np.eye(6)
+    opk0 = calibration_from_body_from_cam(bfc)[1]
+    for j in range(3):
+        d = np.zeros(3)
+        d[j] = 1e-6
+        J[3:, 3 + j] = (calibration_from_body_from_cam(Rigid3(R_mean @ exp_so3(d), bfc.t))[1]
+                        - calibration_from_body_from_cam(Rigid3(R_mean @ exp_so3(-d), bfc.t))[1]) / 2e-6
+    cov = J @ cov_vec @ J.T
+    levers = np.array([it.body_from_cam.t for it in sel])
+    opks = np.array([calibration_from_body_from_cam(it.body_from_cam)[1] for it in sel])
+    d_opk = (opks - opk0 + np.pi) % (2 * np.pi) - np.pi
+    return CameraResult(items[0].camera_id, CameraCalibration(bfc, cov), n, levers.std(axis=0, ddof=1),
+                        np.sqrt(np.mean(d_opk**2, axis=0) * n / (n - 1)), vf, outliers, items, used)
+
+
+def two_step(eop: EOPTable, images: Images, traj: Trajectory, eop_cov: np.ndarray | None = None,
+             opts: TwoStepOptions | None = None) -> tuple[SystemCalibration, dict[str, CameraResult]]:
+    """Two-step lever-arm/boresight calibration of every camera with images in ``eop``.
+
+    ``eop_cov`` (N, 6, 6) over X, Y, Z (m), omega, phi, kappa (rad); default: diagonal from
+    ``eop.sigma`` (an error if neither is given).
+    """
+    opts = opts or TwoStepOptions()
+    if eop_cov is None:
+        if eop.sigma is None:
+            raise ValueError("the EOPs have no sigmas: the two-step calibration needs their precision")
+        eop_cov = np.stack([np.diag(s**2) for s in eop.sigma])
+    items = per_image(eop, eop_cov, images, traj)
+    results = {}
+    for cam in sorted({it.camera_id for it in items}):
+        results[cam] = calibrate_camera([it for it in items if it.camera_id == cam], opts)
+    cal = SystemCalibration({c: r.calibration for c, r in results.items()}, "two-step",
+                            {"options": opts.__dict__})
+    return cal, results
+
+
+def predicted_dg_error(cal: CameraCalibration, distance_m: float) -> float:
+    """3D RMS error (m) a calibration causes at a point ``distance_m`` along the camera's optical
+    axis: lever-arm variance plus the boresight variance about the camera's x and y axes times D²."""
+    cov = cal.covariance
+    R = cal.body_from_cam.R
+    # opk covariance → rotation vector in the camera frame (numerical Jacobian of the inverse map)
+    lever, opk0 = calibration_from_body_from_cam(cal.body_from_cam)
+    from mmsba.geometry.rigid import body_from_cam_from_calibration
+
+    J = np.empty((3, 3))
+    for j in range(3):
+        d = np.zeros(3)
+        d[j] = 1e-6
+        Rp = body_from_cam_from_calibration(lever, *(opk0 + d)).R
+        Rm = body_from_cam_from_calibration(lever, *(opk0 - d)).R
+        J[:, j] = (log_so3(R.T @ Rp) - log_so3(R.T @ Rm)) / 2e-6
+    C_rot = J @ cov[3:, 3:] @ J.T
+    return float(np.sqrt(np.trace(cov[:3, :3]) + distance_m**2 * (C_rot[0, 0] + C_rot[1, 1])))
