@@ -123,12 +123,18 @@ def read_csv(path: str | Path, required: Sequence[str], optional: Sequence[str] 
     return CsvTable(path, header, cols, lines, [c for c in header if c not in known])
 
 
-def _fmt(v) -> str:
-    if isinstance(v, str):
-        return v
-    if isinstance(v, (float, np.floating)):
-        return "" if not np.isfinite(v) else repr(float(v))
-    return str(v)
+def _column_text(values: Sequence) -> list[str]:
+    """Cells of one column: floats at full (round-trip) precision, non-finite floats empty."""
+    arr = np.asarray(values)
+    if arr.dtype.kind == "f":
+        out = [repr(v) for v in arr.tolist()]
+        bad = ~np.isfinite(arr)
+        for i in np.flatnonzero(bad):
+            out[i] = ""
+        return out
+    if arr.dtype.kind in "iub":
+        return [str(v) for v in arr.tolist()]
+    return [v if isinstance(v, str) else str(v) for v in values]
 
 
 def write_csv(path: str | Path, columns: dict[str, Sequence]) -> None:
@@ -137,8 +143,8 @@ def write_csv(path: str | Path, columns: dict[str, Sequence]) -> None:
     n = {len(v) for v in columns.values()}
     if len(n) > 1:
         raise ValueError(f"columns of unequal length for {path}: {n}")
+    cells = [_column_text(columns[c]) for c in names]
     with atomic_open(path) as f:
         w = csv.writer(f, lineterminator="\n")
         w.writerow(names)
-        for row in zip(*(columns[c] for c in names), strict=True):
-            w.writerow([_fmt(v) for v in row])
+        w.writerows(zip(*cells, strict=True))
