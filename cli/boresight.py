@@ -14,7 +14,8 @@ def register(app: typer.Typer) -> None:
     def boresight(
         project: Path = typer.Argument(..., help="project folder (project.toml) with images, trajectory"),
         out: Path = typer.Option(..., help="output folder"),
-        method: str = typer.Option("two-step", help="two-step (the paper's Eq. 2/3)"),
+        method: str = typer.Option("two-step", help="two-step (the paper's Eq. 2/3) | one-step (rig adjustment)"),
+        pose: str = typer.Option("prior", help="one-step: INS/GNSS poses as weighted priors (prior) or fixed"),
         eop: Path = typer.Option(None, help="eop.csv with sigmas (default: the project's eop file)"),
         distance: float = typer.Option(20.0, help="object distance (m) for the predicted DG error"),
         tau_pos: float = typer.Option(30.0, help="correlation time (s) of the trajectory's position errors"),
@@ -23,17 +24,17 @@ def register(app: typer.Typer) -> None:
     ) -> None:
         """Calibrate lever arm and boresight of every camera from bundle-adjusted EOPs and the
         INS/GNSS trajectory; writes calibration.json, report.md (the paper's Table 2), summary.json
-        and per_image.csv.
+        and per_image.csv. One-step refines the two-step result by a rig bundle adjustment and sets
+        both side by side.
 
         Example: mmsba boresight field-ba-out/project --method two-step --out calib
         """
         from mmsba.calibration.run import run_boresight
 
         with fail_cleanly():
-            if method not in ("two-step",):
-                raise ValueError(f"unknown method '{method}' (available: two-step)")
-            summary = run_boresight(project, out, eop_path=eop, distance_m=distance, tau_pos_s=tau_pos,
-                                    tau_att_s=tau_att, max_gap_s=max_gap)
+            with console.status(f"{method} calibration"):
+                summary = run_boresight(project, out, eop_path=eop, distance_m=distance, method=method, pose=pose,
+                                        tau_pos_s=tau_pos, tau_att_s=tau_att, max_gap_s=max_gap)
             for cid, c in summary["cameras"].items():
                 lv = ", ".join(f"{v:.3f}" for v in c["lever_arm_m"])
                 console.print(f"{cid}: lever arm [{lv}] m, {c['images']} images, "

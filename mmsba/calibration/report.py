@@ -49,9 +49,35 @@ def spread_dg_error(r: CameraResult, distance_m: float) -> float:
     return predicted_dg_error(CameraCalibration(r.calibration.body_from_cam, cov), distance_m)
 
 
+def side_by_side_markdown(two: dict[str, CameraCalibration], one: dict[str, CameraCalibration]) -> str:
+    """Two-step and one-step per camera: lever arm and boresight with sigmas, and their difference."""
+    lines = ["| camera | method | lever arm X, Y, Z (m) ± sigma | boresight omega, phi, kappa (deg) ± sigma | "
+             "difference: lever (m), rotation (deg) |", "|---|---|---|---|---|"]
+    from mmsba.geometry.rotations import angle_between
+
+    for cid in two:
+        for name, c in (("two-step", two[cid]), ("one-step", one.get(cid))):
+            if c is None:
+                continue
+            lever, opk = calibration_from_body_from_cam(c.body_from_cam)
+            s = c.sigma
+            lev = ", ".join(f"{v:.4f} ± {e:.4f}" for v, e in zip(lever, s[:3], strict=True))
+            ang = ", ".join(f"{v:.4f} ± {e:.4f}" for v, e in zip(np.degrees(opk), np.degrees(s[3:]), strict=True))
+            diff = ""
+            if name == "one-step":
+                dl = np.linalg.norm(c.lever_arm - two[cid].lever_arm)
+                da = np.degrees(angle_between(c.body_from_cam.R, two[cid].body_from_cam.R))
+                diff = f"{dl:.4f}, {da:.4f}"
+            lines.append(f"| {cid} | {name} | {lev} | {ang} | {diff} |")
+    return "\n".join(lines) + "\n"
+
+
 def write_report(out: str | Path, results: dict[str, CameraResult], distance_m: float = 20.0,
-                 title: str = "Lever-arm and boresight calibration (two-step)") -> dict:
-    """Write report.md, summary.json and per_image.csv into ``out``; returns the summary."""
+                 title: str | None = None, one_step=None) -> dict:
+    """Write report.md, summary.json and per_image.csv into ``out``; returns the summary.
+
+    ``one_step`` (a OneStepResult) adds the rig adjustment beside the two-step result."""
+    title = title or ("Lever-arm and boresight calibration (" + ("one-step" if one_step else "two-step") + ")")
     out = Path(out)
     cals = {c: r.calibration for c, r in results.items()}
     rows: dict[str, list] = {k: [] for k in ("image_id", "camera_id", "time", "lever_x", "lever_y", "lever_z",
@@ -79,6 +105,12 @@ def write_report(out: str | Path, results: dict[str, CameraResult], distance_m: 
     md += ["", f"A-posteriori variance factors: {vfs}",
            "", "Boresight angles are of body_from_photo = Rx(omega) Ry(phi) Rz(kappa); a camera looking along the "
            "body x axis sits at phi = ±90°, where omega and kappa are not separable and their sigmas grow.", ""]
+    if one_step is not None:
+        md += ["## One-step rig adjustment beside the two-step result", "",
+               side_by_side_markdown(cals, one_step.calibration.cameras),
+               f"Rig adjustment: sigma0 = {one_step.sigma0:.3f}, {one_step.iterations} iterations, "
+               f"{one_step.seconds:.1f} s; counts: {one_step.counts}", "",
+               means_markdown(one_step.calibration.cameras, distance_m)]
     write_text(out / "report.md", "\n".join(md))
     summary = {
         "cameras": {c: {"lever_arm_m": r.calibration.lever_arm, "lever_arm_sigma_m": r.calibration.sigma[:3],
@@ -92,5 +124,14 @@ def write_report(out: str | Path, results: dict[str, CameraResult], distance_m: 
                     for c, r in results.items()},
         "distance_m": distance_m,
     }
+    if one_step is not None:
+        summary["one_step"] = {
+            "sigma0": one_step.sigma0, "iterations": one_step.iterations, "seconds": one_step.seconds,
+            "counts": one_step.counts,
+            "cameras": {c: {"lever_arm_m": k.lever_arm, "lever_arm_sigma_m": k.sigma[:3],
+                            "boresight_opk_deg": np.degrees(k.boresight_opk),
+                            "boresight_sigma_deg": np.degrees(k.sigma[3:]),
+                            "predicted_dg_error_m": predicted_dg_error(k, distance_m)}
+                        for c, k in one_step.calibration.cameras.items()}}
     write_json(out / "summary.json", summary)
     return summary

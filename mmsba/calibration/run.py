@@ -4,6 +4,7 @@ from __future__ import annotations
 
 from pathlib import Path
 
+from mmsba.calibration.one_step import OneStepOptions, one_step
 from mmsba.calibration.report import write_report
 from mmsba.calibration.two_step import TwoStepOptions, two_step
 from mmsba.io.calibration import write_calibration
@@ -15,8 +16,14 @@ from mmsba.trajectory import Trajectory
 
 
 def run_boresight(project_dir: str | Path, out: str | Path, eop_path: str | Path | None = None,
-                  distance_m: float = 20.0, **options) -> dict:
-    """Two-step calibration of a project folder; returns the summary written to out/summary.json."""
+                  distance_m: float = 20.0, method: str = "two-step", pose: str = "prior", **options) -> dict:
+    """Calibrate a project folder; returns the summary written to out/summary.json.
+
+    ``method="two-step"``: the paper's Eq. (2)/(3) from the EOPs. ``method="one-step"``: the rig bundle
+    adjustment, started from the two-step result, with both set side by side in the report.
+    """
+    if method not in ("two-step", "one-step"):
+        raise ValueError(f"unknown method '{method}' (two-step | one-step)")
     project = load_project(project_dir)
     if project.trajectory is None:
         raise InputError(Path(project_dir) / "project.toml", "the project names no trajectory file",
@@ -33,8 +40,17 @@ def run_boresight(project_dir: str | Path, out: str | Path, eop_path: str | Path
     traj = Trajectory(project.trajectory, project.field.frame, max_gap_s=opts.max_gap_s)
     cal, results = two_step(eop, project.images, traj, opts=opts)
     out = Path(out)
-    write_calibration(out / "calibration.json", cal)
-    summary = write_report(out, results, distance_m)
-    record_run(out, "boresight", {"project": str(project_dir), "eop": str(eop_path), "method": "two-step",
-                                  "distance_m": distance_m, **options})
+    if method == "two-step":
+        write_calibration(out / "calibration.json", cal)
+        summary = write_report(out, results, distance_m)
+    else:
+        one = one_step(project.cameras, project.images, project.observations, project.sigma_px(),
+                       project.control_points, traj, {c: k.body_from_cam for c, k in cal.cameras.items()},
+                       OneStepOptions(pose=pose, tau_pos_s=opts.tau_pos_s, tau_att_s=opts.tau_att_s,
+                                      max_gap_s=opts.max_gap_s))
+        write_calibration(out / "calibration.json", one.calibration)
+        write_calibration(out / "calibration_two_step.json", cal)
+        summary = write_report(out, results, distance_m, one_step=one)
+    record_run(out, "boresight", {"project": str(project_dir), "eop": str(eop_path), "method": method,
+                                  "pose": pose, "distance_m": distance_m, **options})
     return summary
