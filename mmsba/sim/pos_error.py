@@ -34,14 +34,20 @@ class PosErrorModel:
 
 
 def gauss_markov(rng: np.random.Generator, t: np.ndarray, sigma, tau: float) -> np.ndarray:
-    """Stationary first-order Gauss–Markov samples (len(t), len(sigma)) at times t (s)."""
+    """Stationary first-order Gauss–Markov samples (len(t), len(sigma)) at increasing times t (s):
+    x_k = phi_k x_{k-1} + sigma sqrt(1 - phi_k²) w_k with phi_k = exp(-(t_k - t_{k-1}) / tau)."""
     sigma = np.asarray(sigma, float)
+    phi = np.exp(-np.diff(t) / tau)
     x = np.empty((len(t), len(sigma)))
     x[0] = rng.normal(0, sigma)
-    phi = np.exp(-np.diff(t) / tau)
-    noise = rng.normal(size=(len(t) - 1, len(sigma)))
+    w = rng.normal(size=(len(t) - 1, len(sigma))) * sigma * np.sqrt(1 - phi**2)[:, None]
+    if len(t) > 1 and np.allclose(phi, phi[0]):
+        from scipy.signal import lfilter
+
+        x[1:] = lfilter([1.0], [1.0, -phi[0]], w, axis=0, zi=(phi[0] * x[0])[None, :])[0]
+        return x
     for k in range(1, len(t)):
-        x[k] = phi[k - 1] * x[k - 1] + sigma * np.sqrt(1 - phi[k - 1] ** 2) * noise[k - 1]
+        x[k] = phi[k - 1] * x[k - 1] + w[k - 1]
     return x
 
 
