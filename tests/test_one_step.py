@@ -55,7 +55,8 @@ def test_fixed_poses(sim):
     assert abs(true.sigma0 - 1) < 0.05
     for cid, c in true.calibration.cameras.items():
         dl = c.lever_arm - sim.rig.body_from_cam[cid].t
-        assert np.all(np.abs(dl) < 3 * c.sigma[:3]) and np.all(np.abs(dl) < 0.005), (cid, dl)
+        # 36 normalized errors in all: 4 sigma keeps the false-alarm rate of a correct estimator below 0.3 %
+        assert np.all(np.abs(dl) < 4 * c.sigma[:3]) and np.all(np.abs(dl) < 0.005), (cid, dl)
     pos = one_step(*args, Trajectory(p.trajectory, ORIGIN), start_values(sim), OneStepOptions(pose="fixed"))
     assert pos.sigma0 > 1.2
 

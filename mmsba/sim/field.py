@@ -43,15 +43,18 @@ def courtyard_walls() -> list[Wall]:
 
 
 def make_calibration_field(seed: int = FIELD_SEED, sigma_m: float = SURVEY_SIGMA_M) -> FieldTruth:
-    """Generate the field: 164 targets on the facades (0.4–9 m high) and the ground, about 20 % of them check points."""
+    """Generate the field: targets on the facades (one per metre at 0.4–8.5 m, one per 1.5 m under the
+    eaves at 9–11.8 m for the up-looking camera) and on the ground, about 20 % of them check points."""
     rng = np.random.default_rng(seed)
     walls = courtyard_walls()
     scene = Scene(walls)
     n = 0
     for k, w in enumerate(walls):
         length = np.linalg.norm(w.b - w.a)
-        count = int(round(length))  # one target per metre of facade
-        xyz = targets_on_wall(rng, w, count, (0.4, 9.0))
+        count = int(round(length))  # one target per metre of facade, and a row under the eaves
+        upper = int(round(length / 1.5))  # for the up-looking camera
+        xyz = np.vstack([targets_on_wall(rng, w, count, (0.4, 8.5)), targets_on_wall(rng, w, upper, (9.0, 11.8))])
+        count += upper
         role = np.where(rng.uniform(size=count) < 0.2, "check", "control")
         ids = [f"P{n + i + 1:03d}" for i in range(count)]
         scene.add(ids, xyz, np.tile(w.normal, (count, 1)), list(role), k)
