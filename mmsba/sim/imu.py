@@ -1,0 +1,196 @@
+"""Raw IMU simulation: exact inverse mechanization of a truth trajectory, and IMU error models.
+
+The truth is a :class:`~mmsba.sim.trajectory.SplineTrajectory` of the FRD body in the mapping frame
+(local ENU at the origin of a :class:`~mmsba.geometry.frames.MappingFrame`). Inverse mechanization is
+done in ECEF, where it is exact: with r, v, a the ECEF position, velocity and acceleration of the body
+origin and C = R_ecef_from_body,
+
+    ω_ib^b = ω_eb^b + Cᵀ ω_ie^e                (gyro: inertial angular rate, rad/s)
+    f^b    = Cᵀ (a + 2 ω_ie^e × v − g(r))       (accelerometer: specific force, m/s²)
+
+with g the WGS84 normal gravity of :mod:`mmsba.nav.earth` (the filter uses the same function). The IMU
+outputs *increments* Δθ = ∫ω_ib dt (rad) and Δv = ∫f dt (m/s) over each interval, integrated with
+Gauss–Legendre quadrature (not rate × dt), so a perfect IMU mechanized with coning and sculling
+corrections reproduces the truth.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass, replace
+
+import numpy as np
+
+from mmsba.geometry.frames import MappingFrame
+from mmsba.nav.earth import OMEGA_IE_ECEF, gravity_ecef_array
+from mmsba.sim.trajectory import SplineTrajectory
+
+DEG = np.pi / 180.0
+HOUR = 3600.0
+G0 = 9.80665  # m/s² per g (for µg figures)
+
+
+@dataclass(frozen=True)
+class ImuData:
+    """Raw IMU increments in the FRD body frame.
+
+    ``t`` (N,) GPS s is the *end* of each sampling interval; ``dtheta`` (N, 3) rad and ``dvel`` (N, 3)
+    m/s are the integrals of inertial angular rate and specific force over (t[k-1], t[k]]; the first
+    interval has the nominal length ``t[1] - t[0]``.
+    """
+
+    t: np.ndarray
+    dtheta: np.ndarray
+    dvel: np.ndarray
+
+    @property
+    def dt(self) -> np.ndarray:
+        """Interval lengths (N,), s."""
+        d = np.diff(self.t)
+        return np.concatenate([d[:1], d])
+
+    def __len__(self) -> int:
+        return len(self.t)
+
+
+@dataclass(frozen=True)
+class ImuGrade:
+    """IMU error figures (1-sigma), stored in SI; see :data:`IMU_GRADES` for the documented presets.
+
+    gyro_bias: constant (turn-on) bias, rad/s; gyro_bias_gm: Gauss–Markov bias instability, rad/s, with
+    correlation time ``gyro_bias_tau`` s; arw: angle random walk, rad/√s; gyro_sf: scale factor, unitless.
+    accel_bias, accel_bias_gm (m/s²), accel_bias_tau (s), vrw (m/s/√s), accel_sf (unitless) likewise.
+    """
+
+    name: str
+    gyro_bias: float
+    gyro_bias_gm: float
+    gyro_bias_tau: float
+    arw: float
+    gyro_sf: float
+    accel_bias: float
+    accel_bias_gm: float
+    accel_bias_tau: float
+    vrw: float
+    accel_sf: float
+
+    def scaled(self, factor: float) -> ImuGrade:
+        """The same grade with every error figure multiplied by ``factor`` (0 gives a perfect IMU)."""
+        f = float(factor)
+        return replace(self, gyro_bias=self.gyro_bias * f, gyro_bias_gm=self.gyro_bias_gm * f,
+                       arw=self.arw * f, gyro_sf=self.gyro_sf * f, accel_bias=self.accel_bias * f,
+                       accel_bias_gm=self.accel_bias_gm * f, vrw=self.vrw * f, accel_sf=self.accel_sf * f)
+
+
+def _grade(name, bg_dph, bgm_dph, tau_g, arw_dpsh, sfg_ppm, ba_ug, bam_ug, tau_a, vrw_ug_rthz, sfa_ppm):
+    return ImuGrade(name, bg_dph * DEG / HOUR, bgm_dph * DEG / HOUR, tau_g, arw_dpsh * DEG / 60.0,
+                    sfg_ppm * 1e-6, ba_ug * 1e-6 * G0, bam_ug * 1e-6 * G0, tau_a, vrw_ug_rthz * 1e-6 * G0,
+                    sfa_ppm * 1e-6)
+
+
+#: IMU grade presets. Figures in the units a datasheet uses:
+#:
+#: ========== ========== ========= ========== ======= ======= ======== ======== ============ =======
+#: grade      gyro bias  GM bias   ARW        gyro SF acc bias GM bias  VRW      acc SF       tau
+#:            deg/h      deg/h     deg/√h     ppm     µg       µg       µg/√Hz   ppm          s
+#: ========== ========== ========= ========== ======= ======= ======== ======== ============ =======
+#: navigation 0.003      0.002     0.0018     5       30       10       8        50           3600
+#: tactical   1.0        0.3       0.1        100     1000     100      50       300          1800
+#: mems       100        10        0.3        1000    10000    1000     100      1000         600
+#: ========== ========== ========= ========== ======= ======= ======== ======== ============ =======
+#:
+#: "navigation" is the class of the paper's iMAR iNAV-RQH (ring-laser gyros, servo accelerometers;
+#: datasheet: gyro bias < 0.002 deg/h, ARW < 0.0018 deg/√h); "mems" has the paper's 100 deg/h gyro bias.
+IMU_GRADES: dict[str, ImuGrade] = {
+    "navigation": _grade("navigation", 0.003, 0.002, 3600.0, 0.0018, 5.0, 30.0, 10.0, 3600.0, 8.0, 50.0),
+    "tactical": _grade("tactical", 1.0, 0.3, 1800.0, 0.1, 100.0, 1000.0, 100.0, 1800.0, 50.0, 300.0),
+    "mems": _grade("mems", 100.0, 10.0, 600.0, 0.3, 1000.0, 10000.0, 1000.0, 600.0, 100.0, 1000.0),
+}
+
+_GL_NODES, _GL_WEIGHTS = np.polynomial.legendre.leggauss(4)
+
+
+def imu_kinematics(traj: SplineTrajectory, frame: MappingFrame, t) -> tuple[np.ndarray, np.ndarray]:
+    """True inertial angular rate ω_ib^b (rad/s) and specific force f^b (m/s²), (..., 3) each, of the FRD
+    body at times ``t`` (s), by exact inverse mechanization in ECEF."""
+    t = np.asarray(t, dtype=float)
+    R_ew = frame.ecef_from_world
+    r = frame.ecef_from_enu(traj.position(t))
+    v = traj.velocity(t) @ R_ew.T
+    a = traj.acceleration(t) @ R_ew.T
+    C = R_ew @ traj.world_from_body(t)  # R_ecef_from_body
+    Ct = np.swapaxes(C, -1, -2)
+    w_ib = traj.angular_rate_body(t) + np.einsum("...ij,j->...i", Ct, OMEGA_IE_ECEF)
+    f_e = a + 2.0 * np.cross(OMEGA_IE_ECEF, v) - gravity_ecef_array(r)
+    f_b = np.einsum("...ij,...j->...i", Ct, f_e)
+    return w_ib, f_b
+
+
+def simulate_ideal_imu(traj: SplineTrajectory, frame: MappingFrame, rate_hz: float = 200.0,
+                       t_start: float | None = None, t_end: float | None = None,
+                       chunk: int = 20000) -> ImuData:
+    """Error-free IMU increments of the truth at ``rate_hz``, exact to quadrature precision.
+
+    Sample k covers (t[k] - 1/rate, t[k]]; the first sample ends one interval after ``t_start``.
+    """
+    dt = 1.0 / rate_hz
+    t0 = traj.t_start if t_start is None else t_start
+    t1 = traj.t_end if t_end is None else t_end
+    n = int(np.floor((t1 - t0) / dt + 1e-9))
+    t = t0 + dt * np.arange(1, n + 1)
+    dth = np.empty((n, 3))
+    dv = np.empty((n, 3))
+    for s in range(0, n, chunk):
+        te = t[s:s + chunk]
+        mid = te - 0.5 * dt
+        tq = mid[:, None] + 0.5 * dt * _GL_NODES[None, :]
+        w, f = imu_kinematics(traj, frame, tq)
+        dth[s:s + chunk] = 0.5 * dt * np.einsum("q,nqi->ni", _GL_WEIGHTS, w)
+        dv[s:s + chunk] = 0.5 * dt * np.einsum("q,nqi->ni", _GL_WEIGHTS, f)
+    return ImuData(t, dth, dv)
+
+
+@dataclass(frozen=True)
+class ImuErrors:
+    """The error realisation added by :func:`add_imu_errors`: bias time series (N, 3) in rad/s and m/s²
+    (constant plus Gauss–Markov) and the scale factors (3,) unitless."""
+
+    gyro_bias: np.ndarray
+    accel_bias: np.ndarray
+    gyro_sf: np.ndarray
+    accel_sf: np.ndarray
+
+
+def _gauss_markov(rng, n, dt, sigma, tau) -> np.ndarray:
+    if sigma == 0.0:
+        return np.zeros((n, 3))
+    phi = np.exp(-dt / tau)
+    w = rng.standard_normal((n, 3)) * sigma * np.sqrt(1.0 - phi**2)
+    x = np.empty((n, 3))
+    x[0] = rng.standard_normal(3) * sigma
+    # first-order recursion x[k] = phi x[k-1] + w[k], vectorised through scipy's IIR filter
+    from scipy.signal import lfilter
+
+    x[1:] = lfilter([1.0], [1.0, -phi], w[1:], axis=0, zi=phi * x[0][None, :])[0]
+    return x
+
+
+def add_imu_errors(imu: ImuData, grade: ImuGrade, seed: int = 0) -> tuple[ImuData, ImuErrors]:
+    """Corrupt ideal increments with ``grade``'s errors:
+
+    Δθ_meas = (1 + s_g) Δθ + b_g dt + ARW·√dt·n,  Δv_meas = (1 + s_a) Δv + b_a dt + VRW·√dt·n,
+
+    with b = constant (1-sigma ``*_bias``) + first-order Gauss–Markov (``*_bias_gm``, ``*_tau``).
+    """
+    rng = np.random.default_rng(seed)
+    n = len(imu)
+    dt = imu.dt[:, None]
+    mean_dt = float(np.mean(imu.dt))
+    sg = rng.standard_normal(3) * grade.gyro_sf
+    sa = rng.standard_normal(3) * grade.accel_sf
+    bg = rng.standard_normal(3) * grade.gyro_bias + _gauss_markov(rng, n, mean_dt, grade.gyro_bias_gm,
+                                                                  grade.gyro_bias_tau)
+    ba = rng.standard_normal(3) * grade.accel_bias + _gauss_markov(rng, n, mean_dt, grade.accel_bias_gm,
+                                                                   grade.accel_bias_tau)
+    dth = (1.0 + sg) * imu.dtheta + bg * dt + grade.arw * np.sqrt(dt) * rng.standard_normal((n, 3))
+    dv = (1.0 + sa) * imu.dvel + ba * dt + grade.vrw * np.sqrt(dt) * rng.standard_normal((n, 3))
+    return ImuData(imu.t.copy(), dth, dv), ImuErrors(bg, ba, sg, sa)
