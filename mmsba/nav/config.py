@@ -1,0 +1,128 @@
+"""The navigation configuration: one documented object with defaults, loadable from TOML.
+
+TOML keys are the field names below (units in the names: ``_deg``, ``_m``, ``_s``, ``_mps``); the IMU
+noise is a preset of :data:`mmsba.sim.imu.IMU_GRADES` (``imu_grade``) with optional overrides in a
+``[imu]`` table in datasheet units (deg/h, deg/√h, ppm, µg, µg/√Hz, s)::
+
+    imu_grade = "mems"
+    epoch_rate_hz = 10.0
+    lever_arm_antenna_m = [0.0, -0.05, 0.0]
+    body_from_imu_rpy_deg = [[180.0, 0.0, 180.0], [0.0, -6.79, 5.35]]
+    [imu]
+    arw_deg_rth = 0.23
+"""
+
+from __future__ import annotations
+
+import tomllib
+from dataclasses import dataclass, field, fields
+from pathlib import Path
+
+import numpy as np
+
+from mmsba.geometry.rotations import rpy_to_matrix
+from mmsba.sim.imu import DEG, G0, HOUR, IMU_GRADES, ImuGrade
+
+_IMU_KEYS = {  # datasheet key -> (ImuGrade field, factor to SI)
+    "gyro_bias_deg_h": ("gyro_bias", DEG / HOUR), "gyro_bias_gm_deg_h": ("gyro_bias_gm", DEG / HOUR),
+    "gyro_bias_tau_s": ("gyro_bias_tau", 1.0), "arw_deg_rth": ("arw", DEG / 60.0),
+    "gyro_sf_ppm": ("gyro_sf", 1e-6), "accel_bias_ug": ("accel_bias", 1e-6 * G0),
+    "accel_bias_gm_ug": ("accel_bias_gm", 1e-6 * G0), "accel_bias_tau_s": ("accel_bias_tau", 1.0),
+    "vrw_ug_rthz": ("vrw", 1e-6 * G0), "accel_sf_ppm": ("accel_sf", 1e-6),
+}
+
+
+@dataclass
+class NavConfig:
+    """Options of the INS/GNSS filter and smoother (defaults suit a navigation-grade cart survey)."""
+
+    #: IMU error model used by the filter: a preset name and overrides (see module docstring).
+    imu_grade: str = "navigation"
+    imu: dict = field(default_factory=dict)
+    #: covariance propagation, measurement and output epochs per second (mechanization runs at IMU rate).
+    epoch_rate_hz: float = 10.0
+    #: estimate gyro and accelerometer scale factors (21 states instead of 15).
+    estimate_scale_factors: bool = True
+    #: GNSS antenna phase centre in the FRD body frame, m.
+    lever_arm_antenna_m: tuple = (0.0, 0.0, 0.0)
+    #: rotation of raw IMU axes into the FRD body, applied left to right: body_from_imu =
+    #: R(last) @ ... @ R(first), each R = Rz(heading) Ry(pitch) Rx(roll) in degrees.
+    body_from_imu_rpy_deg: list = field(default_factory=list)
+    #: added to IMU time tags, s (the real drive's upstream processing uses -0.125).
+    imu_time_offset_s: float = 0.0
+    #: GNSS: receiver sigmas are multiplied by this and floored at the minimum, m.
+    gnss_sigma_scale: float = 1.0
+    gnss_sigma_min_m: float = 0.005
+    #: RTKLIB quality flags accepted (1 fix, 2 float, 5 single).
+    gnss_accept_q: tuple = (1, 2)
+    #: GNSS withheld in these [t0, t1] GPS-second windows (outage experiments).
+    gnss_outages: list = field(default_factory=list)
+    #: innovation gate on GNSS (normalised, chi-square with 3 dof); 0 disables.
+    gnss_gate_chi2: float = 0.0
+    #: zero-velocity (ZUPT) and zero-angular-rate (ZARU) updates at detected stops.
+    zupt: bool = True
+    zupt_sigma_mps: float = 0.005
+    zaru_sigma_min_dps: float = 0.0
+    #: stop detector over a window: per-axis std of gyro rate and of specific force, and |mean rate|.
+    static_window_s: float = 1.0
+    static_gyro_std_dps: float = 0.05
+    static_accel_std_mps2: float = 0.05
+    static_gyro_mean_dps: float = 0.2
+    static_max_speed_mps: float = 0.5
+    #: non-holonomic constraint: body lateral (y) and vertical (z) velocity zero, sigmas m/s.
+    nhc: bool = True
+    nhc_sigma_mps: tuple = (0.02, 0.02)
+    #: initial alignment: "static" (levelling + gyrocompassing) or "motion" (levelling + heading from
+    #: the GNSS track when moving); the static part uses the first ``align_static_s`` seconds.
+    alignment: str = "static"
+    align_static_s: float = 60.0
+    align_motion_speed_mps: float = 2.0
+    #: initial sigmas added in quadrature to the alignment's own.
+    init_sigma_pos_m: float = 0.05
+    init_sigma_vel_mps: float = 0.02
+    init_sigma_heading_deg: float = 0.0
+
+    @property
+    def grade(self) -> ImuGrade:
+        """The filter's IMU error model in SI units."""
+        if self.imu_grade not in IMU_GRADES:
+            raise ValueError(f"unknown imu_grade {self.imu_grade!r}; choose from {sorted(IMU_GRADES)}")
+        g = IMU_GRADES[self.imu_grade]
+        kw = {}
+        for k, val in self.imu.items():
+            if k not in _IMU_KEYS:
+                raise ValueError(f"unknown [imu] key {k!r}; known: {sorted(_IMU_KEYS)}")
+            name, fac = _IMU_KEYS[k]
+            kw[name] = float(val) * fac
+        from dataclasses import replace
+
+        return replace(g, **kw)
+
+    @property
+    def body_from_imu(self) -> np.ndarray:
+        """R_body_from_imu (3, 3)."""
+        R = np.eye(3)
+        for rpy in self.body_from_imu_rpy_deg:
+            r = np.radians(np.asarray(rpy, float))
+            R = rpy_to_matrix(r[0], r[1], r[2]) @ R
+        return R
+
+    @staticmethod
+    def from_toml(path: str | Path) -> NavConfig:
+        """Load a TOML file; unknown keys raise ValueError."""
+        with open(path, "rb") as f:
+            data = tomllib.load(f)
+        return NavConfig.from_dict(data)
+
+    @staticmethod
+    def from_dict(data: dict) -> NavConfig:
+        names = {f.name for f in fields(NavConfig)}
+        unknown = set(data) - names
+        if unknown:
+            raise ValueError(f"unknown config keys: {sorted(unknown)}")
+        cfg = NavConfig(**data)
+        _ = cfg.grade  # validate
+        return cfg
+
+    def to_dict(self) -> dict:
+        return {f.name: getattr(self, f.name) for f in fields(self)}

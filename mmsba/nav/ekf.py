@@ -1,0 +1,361 @@
+"""Loosely coupled INS/GNSS error-state EKF (closed loop) in ECEF, storing what the RTS smoother needs.
+
+Error state δx = estimate − truth (15 or 21 states, ECEF axes):
+
+    δr (0:3, m), δv (3:6, m/s), ψ (6:9, rad; C_est = (I + [ψ×]) C_true), δb_g (9:12, rad/s),
+    δb_a (12:15, m/s²), [δs_g (15:18), δs_a (18:21), unitless scale factors].
+
+Dynamics (Ω = [ω_ie×], f^e = C f^b, G the gravity gradient):
+
+    δṙ = δv,  δv̇ = G δr − 2Ω δv − [f^e×] ψ − C δb_a − C diag(f^b) δs_a + w_a,
+    ψ̇ = −Ω ψ − C δb_g − C diag(ω^b) δs_g + w_g,  δḃ = −δb / τ + w_b,  δṡ = 0.
+
+The strapdown mechanization (:mod:`mmsba.nav.mechanization`) runs at the IMU rate; the covariance is
+propagated between *epochs* (a regular grid at ``epoch_rate_hz`` plus the IMU samples nearest to each
+measurement). At every epoch the filtered nominal state, its covariance, the predicted covariance, the
+smoother gain and the applied correction are stored (:class:`EpochStore`), so the smoother never
+re-runs the mechanization. Measurements: GNSS antenna position (lever arm), generic pose updates,
+ZUPT + ZARU at stops, non-holonomic constraint while moving.
+"""
+
+from __future__ import annotations
+
+import os
+import tempfile
+from collections.abc import Callable
+from dataclasses import dataclass
+
+import numpy as np
+import pymap3d
+
+from mmsba.geometry.frames import ecef_from_enu_rotation
+from mmsba.geometry.rotations import ENU_FROM_NED, exp_so3, log_so3, skew
+from mmsba.nav.alignment import Alignment
+from mmsba.nav.config import NavConfig
+from mmsba.nav.earth import OMEGA_IE, OMEGA_IE_ECEF, gravity_gradient_ecef
+from mmsba.nav.measurements import GnssFixes, PoseUpdate
+from mmsba.nav.mechanization import NavState
+from mmsba.sim.imu import ImuData
+
+IP, IV, IA, IBG, IBA, ISG, ISA = (slice(0, 3), slice(3, 6), slice(6, 9), slice(9, 12), slice(12, 15),
+                                  slice(15, 18), slice(18, 21))
+_OMEGA = skew(OMEGA_IE_ECEF)
+
+
+class EpochStore:
+    """Per-epoch storage for the smoother: times (N,), nominal states (N, 27), filtered covariances
+    P⁺ (N, n, n), predicted covariances P⁻ (N, n, n), smoother gains A (N, n, n) with
+    A_k = P⁺_k Φ_kᵀ (P⁻_{k+1})⁻¹, and corrections dx (N, n) applied at each epoch.
+
+    Arrays larger than ``ram_limit_bytes`` in total live in a temporary memory-mapped file, so memory
+    stays bounded for hours of data (the OS pages them out)."""
+
+    def __init__(self, n_epochs: int, n_states: int, ram_limit_bytes: float = 1.0e9):
+        self.n = n_states
+        nbytes = 8 * n_epochs * (3 * n_states * n_states + n_states + 28)
+        self._tmpdir = None
+        if nbytes > ram_limit_bytes:
+            self._tmpdir = tempfile.TemporaryDirectory(prefix="mmsba-nav-")
+
+        def alloc(name, shape):
+            if self._tmpdir is None:
+                return np.zeros(shape)
+            path = os.path.join(self._tmpdir.name, name + ".npy")
+            return np.lib.format.open_memmap(path, mode="w+", dtype=np.float64, shape=shape)
+
+        self.t = np.zeros(n_epochs)
+        self.x = alloc("x", (n_epochs, 27))
+        self.P = alloc("P", (n_epochs, n_states, n_states))
+        self.Pm = alloc("Pm", (n_epochs, n_states, n_states))
+        self.A = alloc("A", (n_epochs, n_states, n_states))
+        self.dx = alloc("dx", (n_epochs, n_states))
+        self.on_disk = self._tmpdir is not None
+
+    def close(self) -> None:
+        for a in ("x", "P", "Pm", "A", "dx"):
+            setattr(self, a, None)
+        if self._tmpdir is not None:
+            self._tmpdir.cleanup()
+
+
+@dataclass
+class FilterStats:
+    """Counts of applied updates and GNSS innovation statistics (NIS, chi-square 3 dof)."""
+
+    n_epochs: int = 0
+    n_gnss: int = 0
+    n_gnss_rejected: int = 0
+    n_zupt: int = 0
+    n_nhc: int = 0
+    n_pose: int = 0
+    gnss_nis_mean: float = float("nan")
+
+
+def _static_flags(imu: ImuData, idx: np.ndarray, cfg: NavConfig) -> np.ndarray:
+    """Stop detector at epoch sample indices ``idx``: per-axis std of rates and specific forces over
+    ``static_window_s`` below thresholds, and |mean rate| small."""
+    dt = imu.dt[:, None]
+    w = imu.dtheta / dt
+    f = imu.dvel / dt
+    win = max(2, int(round(cfg.static_window_s / float(np.median(imu.dt)))))
+    cs = [np.vstack([np.zeros((1, 3)), np.cumsum(a, 0)]) for a in (w, w * w, f, f * f)]
+    hi = idx + 1
+    lo = np.maximum(hi - win, 0)
+    cnt = (hi - lo)[:, None]
+
+    def stats(c, c2):
+        m = (c[hi] - c[lo]) / cnt
+        v = (c2[hi] - c2[lo]) / cnt - m * m
+        return m, np.sqrt(np.maximum(v, 0))
+
+    wm, ws = stats(cs[0], cs[1])
+    _, fs = stats(cs[2], cs[3])
+    return ((ws.max(1) < np.radians(cfg.static_gyro_std_dps)) & (fs.max(1) < cfg.static_accel_std_mps2)
+            & (np.linalg.norm(wm, axis=1) < np.radians(cfg.static_gyro_mean_dps)))
+
+
+class ForwardFilter:
+    """Closed-loop error-state EKF over a whole IMU record.
+
+    Parameters: ``imu`` (body-frame increments), ``cfg``, the initial nominal ``state`` at ``imu.t[0]``
+    and its attitude ``alignment`` sigmas, ``gnss`` antenna fixes, ``pose_updates``, and
+    ``static_windows`` [(t0, t1), ...] GPS s where ZUPT/ZARU apply (in addition to the detector, if
+    ``detect_stops``).
+    """
+
+    def __init__(self, imu: ImuData, cfg: NavConfig, state: NavState, alignment: Alignment,
+                 gnss: GnssFixes | None = None, pose_updates: list[PoseUpdate] | None = None,
+                 static_windows=(), detect_stops: bool = True):
+        self.imu, self.cfg, self.s = imu, cfg, state
+        self.grade = cfg.grade
+        self.n = 21 if cfg.estimate_scale_factors else 15
+        self.gnss = gnss if gnss is not None else GnssFixes(np.zeros(0), np.zeros((0, 3)),
+                                                           np.zeros((0, 3, 3)), np.zeros(0, int))
+        if cfg.gnss_outages:
+            self.gnss = self.gnss.without_windows(cfg.gnss_outages)
+        self.gnss = self.gnss.select(np.isin(self.gnss.q, cfg.gnss_accept_q)
+                                     & (self.gnss.t > imu.t[0]) & (self.gnss.t <= imu.t[-1]))
+        self.poses = sorted(pose_updates or [], key=lambda p: p.time)
+        self.poses = [p for p in self.poses if imu.t[0] < p.time <= imu.t[-1]]
+        self.lever = np.asarray(cfg.lever_arm_antenna_m, float)
+        self.stats = FilterStats()
+        # epochs: regular grid + nearest samples of measurements
+        step = max(1, int(round(1.0 / (cfg.epoch_rate_hz * float(np.median(imu.dt))))))
+        regular = np.arange(0, len(imu), step)
+        self.g_idx = self._nearest(self.gnss.t)
+        self.p_idx = self._nearest(np.array([p.time for p in self.poses]))
+        self.idx = np.unique(np.concatenate([regular, [len(imu) - 1], self.g_idx, self.p_idx])).astype(int)
+        self.is_regular = np.isin(self.idx, regular)
+        static = np.zeros(len(self.idx), bool)
+        if detect_stops and cfg.zupt:
+            static = _static_flags(imu, self.idx, cfg)
+        te = imu.t[self.idx]
+        for t0, t1 in static_windows:
+            static |= (te >= t0) & (te <= t1)
+        self.static = static & cfg.zupt
+        self._P0(alignment)
+
+    def _nearest(self, times) -> np.ndarray:
+        t = self.imu.t
+        if len(times) == 0:
+            return np.zeros(0, int)
+        k = np.clip(np.searchsorted(t, times), 1, len(t) - 1)
+        k -= (times - t[k - 1]) < (t[k] - times)
+        return k.astype(int)
+
+    def _P0(self, al: Alignment) -> None:
+        c, g = self.cfg, self.grade
+        n = self.n
+        P = np.zeros((n, n))
+        P[IP, IP] = np.eye(3) * c.init_sigma_pos_m**2
+        P[IV, IV] = np.eye(3) * c.init_sigma_vel_mps**2
+        sig = np.array(al.sigma_rpy, float).copy()
+        sig[2] = np.hypot(sig[2], np.radians(c.init_sigma_heading_deg))
+        # roll/pitch/heading sigmas -> rotation-vector covariance in NED (small angles), then ECEF
+        r, p, h = al.rpy
+        from mmsba.geometry.rotations import rot_y, rot_z
+
+        E = np.column_stack([rot_z(h) @ rot_y(p) @ [1.0, 0, 0], rot_z(h) @ [0, 1.0, 0], [0, 0, 1.0]])
+        Pn = E @ np.diag(sig**2) @ E.T
+        lat, lon, _ = pymap3d.ecef2geodetic(*self.s.r)
+        R_en = ecef_from_enu_rotation(lat, lon) @ ENU_FROM_NED
+        P[IA, IA] = R_en @ Pn @ R_en.T
+        P[IBG, IBG] = np.eye(3) * (g.gyro_bias**2 + g.gyro_bias_gm**2)
+        P[IBA, IBA] = np.eye(3) * (g.accel_bias**2 + g.accel_bias_gm**2)
+        if n == 21:
+            P[ISG, ISG] = np.eye(3) * max(g.gyro_sf, 1e-7) ** 2
+            P[ISA, ISA] = np.eye(3) * max(g.accel_sf, 1e-7) ** 2
+        self.P = P
+        qc = np.zeros(n)
+        qc[IV] = g.vrw**2
+        qc[IA] = g.arw**2
+        qc[IBG] = 2 * g.gyro_bias_gm**2 / g.gyro_bias_tau
+        qc[IBA] = 2 * g.accel_bias_gm**2 / g.accel_bias_tau
+        qc = np.maximum(qc, 1e-30)
+        if n == 21:
+            qc[15:21] = 1e-16  # nearly constant scale factors (keeps P⁻ invertible)
+        self.qc = qc
+
+    # --- measurement update ---------------------------------------------------------------------
+    def _update(self, y, H, R, dx_total) -> float:
+        P = self.P
+        PHt = P @ H.T
+        S = H @ PHt + R
+        Sinv_y = np.linalg.solve(S, y)
+        nis = float(y @ Sinv_y)
+        K = np.linalg.solve(S, PHt.T).T
+        dx = K @ y
+        IKH = np.eye(self.n) - K @ H
+        self.P = IKH @ P @ IKH.T + K @ R @ K.T
+        self._correct(dx)
+        dx_total += dx
+        return nis
+
+    def _correct(self, dx) -> None:
+        s = self.s
+        s.r -= dx[IP]
+        s.v -= dx[IV]
+        s.C = exp_so3(-dx[IA]) @ s.C
+        s.bg -= dx[IBG]
+        s.ba -= dx[IBA]
+        if self.n == 21:
+            s.sg -= dx[ISG]
+            s.sa -= dx[ISA]
+
+    def _H(self, m: int) -> np.ndarray:
+        return np.zeros((m, self.n))
+
+    # --- main loop --------------------------------------------------------------------------------
+    def run(self, store: EpochStore | None = None,
+            progress: Callable[[float], None] | None = None) -> EpochStore:
+        imu, cfg, s, n = self.imu, self.cfg, self.s, self.n
+        idx = self.idx
+        N = len(idx)
+        store = store or EpochStore(N, n)
+        tau_g, tau_a = self.grade.gyro_bias_tau, self.grade.accel_bias_tau
+        g_by_epoch = np.searchsorted(idx, self.g_idx)
+        p_by_epoch = np.searchsorted(idx, self.p_idx)
+        g_ptr = p_ptr = 0
+        nis_sum, nis_cnt = 0.0, 0
+        store.t[0] = imu.t[idx[0]]
+        store.x[0] = s.pack()
+        store.P[0] = self.P
+        store.Pm[0] = self.P
+        I_n = np.eye(n)
+        F = np.zeros((n, n))
+        F[IP, IV] = np.eye(3)
+        F[IV, IV] = -2 * _OMEGA
+        F[IA, IA] = -_OMEGA
+        F[IBG, IBG] = -np.eye(3) / tau_g
+        F[IBA, IBA] = -np.eye(3) / tau_a
+        every = max(1, N // 200)
+        sig_nhc = np.asarray(cfg.nhc_sigma_mps, float)
+        for e in range(1, N):
+            k0, k1 = idx[e - 1] + 1, idx[e] + 1
+            C_prev = s.C.copy()
+            s.propagate(imu.dtheta[k0:k1], imu.dvel[k0:k1], imu.dt[k0:k1])
+            T = float(imu.t[idx[e]] - imu.t[idx[e - 1]])
+            sums = s.sums
+            C_mid = C_prev if k1 - k0 < 2 else 0.5 * (C_prev + s.C)
+            f_e = sums[0:3] / T
+            F[IV, IP] = gravity_gradient_ecef(s.r)
+            F[IV, IA] = -skew(f_e)
+            F[IV, IBA] = -C_mid
+            F[IA, IBG] = -C_mid
+            if n == 21:
+                F[IV, ISA] = -C_mid * (sums[3:6] / T)[None, :]
+                F[IA, ISG] = -C_mid * (sums[6:9] / T)[None, :]
+            FT = F * T
+            Phi = I_n + FT + 0.5 * FT @ FT
+            Qd = Phi * self.qc[None, :] @ Phi.T
+            Qd = 0.5 * (Qd + np.diag(self.qc)) * T
+            P_prev = self.P
+            Pm = Phi @ P_prev @ Phi.T + Qd
+            Pm = 0.5 * (Pm + Pm.T)
+            store.A[e - 1] = np.linalg.solve(Pm, Phi @ P_prev).T
+            store.Pm[e] = Pm
+            self.P = Pm
+            dx_total = np.zeros(n)
+            t_e = imu.t[idx[e]]
+            # GNSS antenna positions
+            while g_ptr < len(g_by_epoch) and g_by_epoch[g_ptr] == e:
+                tau = self.gnss.t[g_ptr] - t_e
+                Cl = s.C @ self.lever
+                y = s.r + s.v * tau + Cl - self.gnss.r_ecef[g_ptr]
+                H = self._H(3)
+                H[:, IP] = np.eye(3)
+                H[:, IA] = -skew(Cl)
+                R = self.gnss.cov_ecef[g_ptr] * cfg.gnss_sigma_scale**2 + np.eye(3) * cfg.gnss_sigma_min_m**2
+                if cfg.gnss_gate_chi2 > 0:
+                    S = H @ self.P @ H.T + R
+                    if float(y @ np.linalg.solve(S, y)) > cfg.gnss_gate_chi2:
+                        self.stats.n_gnss_rejected += 1
+                        g_ptr += 1
+                        continue
+                nis_sum += self._update(y, H, R, dx_total)
+                nis_cnt += 1
+                self.stats.n_gnss += 1
+                g_ptr += 1
+            # generic pose updates
+            while p_ptr < len(p_by_epoch) and p_by_epoch[p_ptr] == e:
+                pu = self.poses[p_ptr]
+                tau = pu.time - t_e
+                ys, Hs = [], []
+                if pu.r_ecef is not None:
+                    H = self._H(3)
+                    H[:, IP] = np.eye(3)
+                    ys.append(s.r + s.v * tau - pu.r_ecef)
+                    Hs.append(H)
+                if pu.C_ecef_from_body is not None:
+                    H = self._H(3)
+                    H[:, IA] = np.eye(3)
+                    ys.append(log_so3(s.C @ pu.C_ecef_from_body.T))
+                    Hs.append(H)
+                self._update(np.concatenate(ys), np.vstack(Hs), pu.cov, dx_total)
+                self.stats.n_pose += 1
+                p_ptr += 1
+            if self.is_regular[e]:
+                if self.static[e]:
+                    H = self._H(3)
+                    H[:, IV] = np.eye(3)
+                    self._update(s.v.copy(), H, np.eye(3) * cfg.zupt_sigma_mps**2, dx_total)
+                    # ZARU: body rate relative to the earth is zero
+                    w_b = sums[6:9] / T
+                    y = w_b - s.C.T @ OMEGA_IE_ECEF
+                    H = self._H(3)
+                    H[:, IA] = -s.C.T @ _OMEGA
+                    H[:, IBG] = -np.eye(3)
+                    if n == 21:
+                        H[:, ISG] = -np.diag(w_b)
+                    sig2 = self.grade.arw**2 / T + np.radians(cfg.zaru_sigma_min_dps) ** 2
+                    self._update(y, H, np.eye(3) * sig2, dx_total)
+                    self.stats.n_zupt += 1
+                elif cfg.nhc:
+                    vb = s.C.T @ s.v
+                    H = self._H(2)
+                    H[:, IV] = s.C.T[1:3]
+                    H[:, IA] = (s.C.T @ skew(s.v))[1:3]
+                    self._update(vb[1:3], H, np.diag(sig_nhc**2), dx_total)
+                    self.stats.n_nhc += 1
+            store.t[e] = t_e
+            store.x[e] = s.pack()
+            store.P[e] = self.P
+            store.dx[e] = dx_total
+            if progress is not None and e % every == 0:
+                progress(e / N)
+        store.A[N - 1] = 0.0
+        self.stats.n_epochs = N
+        self.stats.gnss_nis_mean = nis_sum / nis_cnt if nis_cnt else float("nan")
+        if progress is not None:
+            progress(1.0)
+        return store
+
+
+def initial_state(r_ecef, ned_from_body) -> NavState:
+    """A nominal state at rest at ECEF position ``r_ecef`` (m) with attitude ``ned_from_body``."""
+    lat, lon, _ = pymap3d.ecef2geodetic(*np.asarray(r_ecef, float))
+    C = ecef_from_enu_rotation(lat, lon) @ ENU_FROM_NED @ np.asarray(ned_from_body, float)
+    return NavState(r_ecef, np.zeros(3), C)
+
+
+__all__ = ["EpochStore", "FilterStats", "ForwardFilter", "initial_state", "OMEGA_IE"]

@@ -1,0 +1,83 @@
+"""Measurement containers of the navigation filter: GNSS antenna positions and generic pose updates.
+
+All are held in ECEF (m) with covariances in ECEF axes; constructors take geodetic or mapping-frame
+values and convert once.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import numpy as np
+import pymap3d
+
+from mmsba.geometry.frames import MappingFrame, ecef_from_enu_rotation
+
+
+@dataclass
+class GnssFixes:
+    """GNSS antenna positions: ``t`` (N,) GPS s, ``r_ecef`` (N, 3) m, ``cov_ecef`` (N, 3, 3) m², and the
+    receiver quality flag ``q`` (N,) (RTKLIB: 1 fix, 2 float, 5 single)."""
+
+    t: np.ndarray
+    r_ecef: np.ndarray
+    cov_ecef: np.ndarray
+    q: np.ndarray
+
+    @staticmethod
+    def from_geodetic(t, lat_deg, lon_deg, h, sigma_enu, q=None) -> GnssFixes:
+        """From geodetic antenna positions (deg, deg, m) and per-axis local E, N, U sigmas (N, 3) m."""
+        t = np.asarray(t, float)
+        x, y, z = pymap3d.geodetic2ecef(np.asarray(lat_deg, float), np.asarray(lon_deg, float),
+                                        np.asarray(h, float))
+        R = ecef_from_enu_rotation(lat_deg, lon_deg)
+        s2 = np.asarray(sigma_enu, float) ** 2
+        cov = np.einsum("nij,nj,nkj->nik", R, s2, R)
+        q = np.ones(len(t), int) if q is None else np.asarray(q, int)
+        return GnssFixes(t, np.stack([x, y, z], -1), cov, q)
+
+    def __len__(self) -> int:
+        return len(self.t)
+
+    def select(self, mask) -> GnssFixes:
+        return GnssFixes(self.t[mask], self.r_ecef[mask], self.cov_ecef[mask], self.q[mask])
+
+    def without_windows(self, windows) -> GnssFixes:
+        """Drop fixes inside any [t0, t1] window (GNSS outages)."""
+        keep = np.ones(len(self), bool)
+        for t0, t1 in windows:
+            keep &= ~((self.t >= t0) & (self.t <= t1))
+        return self.select(keep)
+
+
+@dataclass
+class PoseUpdate:
+    """A pose measurement of the body at ``time`` (GPS s): ECEF position of the body origin (3,) m
+    and/or attitude R_ecef_from_body, with covariance ``cov`` (3, 3) or (6, 6) [position first] in
+    ECEF axes; the attitude covariance is of the rotation vector ε in R_true = exp([ε×]) R_meas (rad²).
+    This is what control-point feedback (resection through the boresight and lever arm) feeds in."""
+
+    time: float
+    r_ecef: np.ndarray | None
+    C_ecef_from_body: np.ndarray | None
+    cov: np.ndarray
+
+    @staticmethod
+    def from_world(frame: MappingFrame, time: float, position_world=None, world_from_body=None,
+                   cov_position_world=None, cov_attitude_world=None) -> PoseUpdate:
+        """From a mapping-frame position (ENU, m) and/or R_world_from_body with covariances in
+        mapping-frame axes (m², rad² of the world-side rotation vector)."""
+        R = frame.ecef_from_world
+        r = None if position_world is None else frame.ecef_from_enu(np.asarray(position_world, float))
+        C = None if world_from_body is None else R @ np.asarray(world_from_body, float)
+        blocks = []
+        if r is not None:
+            blocks.append(R @ np.asarray(cov_position_world, float) @ R.T)
+        if C is not None:
+            blocks.append(R @ np.asarray(cov_attitude_world, float) @ R.T)
+        if not blocks:
+            raise ValueError("a pose update needs a position and/or an attitude")
+        cov = np.zeros((3 * len(blocks), 3 * len(blocks)))
+        for i, b in enumerate(blocks):
+            cov[3 * i:3 * i + 3, 3 * i:3 * i + 3] = b
+        return PoseUpdate(float(time), r, C, cov)

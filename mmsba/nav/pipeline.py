@@ -1,0 +1,60 @@
+"""Raw IMU + GNSS in, forward and smoothed trajectory out: alignment, forward EKF and RTS smoother."""
+
+from __future__ import annotations
+
+from collections.abc import Callable
+from dataclasses import dataclass
+
+import numpy as np
+import pymap3d
+
+from mmsba.nav.alignment import heading_from_track, static_alignment
+from mmsba.nav.config import NavConfig
+from mmsba.nav.ekf import FilterStats, ForwardFilter, initial_state
+from mmsba.nav.measurements import GnssFixes, PoseUpdate
+from mmsba.nav.smoother import NavSolution, forward_solution, rts_smooth
+from mmsba.sim.imu import ImuData
+
+
+@dataclass
+class NavResult:
+    forward: NavSolution
+    smoothed: NavSolution | None
+    stats: FilterStats
+    alignment_rpy: np.ndarray
+
+
+def run_navigation(imu: ImuData, gnss: GnssFixes, cfg: NavConfig,
+                   pose_updates: list[PoseUpdate] | None = None, static_windows=(),
+                   detect_stops: bool = True, smooth: bool = True,
+                   progress: Callable[[str, float], None] | None = None) -> NavResult:
+    """Align at the start (the vehicle must be at rest for ``cfg.align_static_s``), run the forward
+    filter over the whole IMU record, then the RTS smoother. Body-frame IMU increments expected
+    (apply :attr:`NavConfig.body_from_imu` before). ``progress(stage, fraction)`` is optional."""
+    g = gnss.select(np.isin(gnss.q, cfg.gnss_accept_q))
+    if len(g) == 0:
+        raise ValueError("no usable GNSS fixes")
+    t_al = imu.t[0] + cfg.align_static_s
+    first = int(np.searchsorted(g.t, imu.t[0]))
+    first = min(first, len(g) - 1)
+    r_ant = g.r_ecef[first]
+    lat, lon, h = pymap3d.ecef2geodetic(*r_ant)
+    al = static_alignment(imu, t_al, np.radians(lat), h, cfg.grade, gyrocompass=cfg.alignment == "static")
+    if cfg.alignment == "motion":
+        enu = np.stack(pymap3d.ecef2enu(g.r_ecef[:, 0], g.r_ecef[:, 1], g.r_ecef[:, 2], lat, lon, h), -1)
+        heading, _ = heading_from_track(g.t, enu, imu, imu.t[0], al.rpy, cfg.align_motion_speed_mps)
+        al.rpy[2] = heading
+        al.sigma_rpy[2] = np.radians(max(cfg.init_sigma_heading_deg, 1.0))
+    elif cfg.alignment != "static":
+        raise ValueError(f"alignment must be 'static' or 'motion', not {cfg.alignment!r}")
+    s0 = initial_state(r_ant, al.ned_from_body)
+    s0.r = s0.r - s0.C @ np.asarray(cfg.lever_arm_antenna_m, float)
+    kf = ForwardFilter(imu, cfg, s0, al, g, pose_updates, static_windows, detect_stops)
+    store = kf.run(progress=None if progress is None else (lambda f: progress("filter", f)))
+    try:
+        fwd = forward_solution(store)
+        sm = rts_smooth(store, None if progress is None else (lambda f: progress("smoother", f))) if smooth \
+            else None
+    finally:
+        store.close()
+    return NavResult(fwd, sm, kf.stats, al.rpy.copy())

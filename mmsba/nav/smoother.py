@@ -1,0 +1,117 @@
+"""Rauch–Tung–Striebel fixed-interval smoother over the stored epochs of :class:`ForwardFilter`, and
+the navigation solution (forward or smoothed) as arrays and as a trajectory table.
+
+For the closed-loop error-state filter, with dx_{k+1} the correction applied at epoch k+1 (so that the
+error of the *predicted* nominal state is the smoothed error of the filtered one plus dx_{k+1}):
+
+    δx^s_k = A_k (δx^s_{k+1} + dx_{k+1}),   P^s_k = P⁺_k + A_k (P^s_{k+1} − P⁻_{k+1}) A_kᵀ,
+
+and the smoothed nominal state is the filtered one corrected by δx^s_k, as in the filter's reset.
+"""
+
+from __future__ import annotations
+
+from collections.abc import Callable
+from dataclasses import dataclass
+
+import numpy as np
+import pymap3d
+from scipy.spatial.transform import Rotation
+
+from mmsba.geometry.frames import ecef_from_enu_rotation
+from mmsba.geometry.rotations import ENU_FROM_NED, matrix_to_rpy, rot_y, rot_z
+from mmsba.nav.ekf import IA, IP, IV, EpochStore
+
+
+@dataclass
+class NavSolution:
+    """Navigation solution at epochs ``t`` (N,) GPS s: ECEF position r (N, 3) m and velocity v (N, 3)
+    m/s of the body origin, C (N, 3, 3) R_ecef_from_body, and covariances of position (N, 3, 3) m²
+    and attitude rotation vector (N, 3, 3) rad², ECEF axes."""
+
+    t: np.ndarray
+    r: np.ndarray
+    v: np.ndarray
+    C: np.ndarray
+    cov_r: np.ndarray
+    cov_att: np.ndarray
+    bg: np.ndarray | None = None
+    ba: np.ndarray | None = None
+
+    def geodetic(self) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+        """lat, lon (deg), h (m) of the body origin."""
+        lat, lon, h = pymap3d.ecef2geodetic(self.r[:, 0], self.r[:, 1], self.r[:, 2])
+        return np.asarray(lat), np.asarray(lon), np.asarray(h)
+
+    def local_level(self):
+        """(lat, lon, h, rpy (N, 3) rad vs local NED, sigma_enu (N, 3) m, sigma_rpy (N, 3) rad)."""
+        lat, lon, h = self.geodetic()
+        R_ee = ecef_from_enu_rotation(lat, lon)  # ecef_from_enu (N, 3, 3)
+        R_en = R_ee @ ENU_FROM_NED
+        ned_from_body = np.swapaxes(R_en, 1, 2) @ self.C
+        rpy = matrix_to_rpy(ned_from_body)
+        cov_enu = np.swapaxes(R_ee, 1, 2) @ self.cov_r @ R_ee
+        cov_n = np.swapaxes(R_en, 1, 2) @ self.cov_att @ R_en
+        # rotation-vector error in NED -> roll, pitch, heading errors: φ = E [δr, δp, δh]
+        Rz, Ry = rot_z(rpy[:, 2]), rot_y(rpy[:, 1])
+        E = np.empty_like(cov_n)
+        E[:, :, 0] = (Rz @ Ry)[:, :, 0]
+        E[:, :, 1] = Rz[:, :, 1]
+        E[:, :, 2] = [0.0, 0.0, 1.0]
+        Ei = np.linalg.inv(E)
+        cov_e = Ei @ cov_n @ np.swapaxes(Ei, 1, 2)
+        sig_enu = np.sqrt(np.maximum(np.diagonal(cov_enu, axis1=1, axis2=2), 0))
+        sig_rpy = np.sqrt(np.maximum(np.diagonal(cov_e, axis1=1, axis2=2), 0))
+        return lat, lon, h, rpy, sig_enu, sig_rpy
+
+
+def _solution_from(t, x, P, d=None) -> NavSolution:
+    x = np.asarray(x)
+    r, v = x[:, 0:3].copy(), x[:, 3:6].copy()
+    C = x[:, 6:15].reshape(-1, 3, 3).copy()
+    if d is not None:
+        r -= d[:, IP]
+        v -= d[:, IV]
+        C = Rotation.from_rotvec(-d[:, IA]).as_matrix() @ C
+    return NavSolution(np.asarray(t).copy(), r, v, C, np.asarray(P[:, IP, IP]).copy(),
+                       np.asarray(P[:, IA, IA]).copy(), x[:, 15:18].copy(), x[:, 18:21].copy())
+
+
+def forward_solution(store: EpochStore) -> NavSolution:
+    """The filtered (forward) solution of each epoch."""
+    return _solution_from(store.t, store.x, store.P)
+
+
+def rts_smooth(store: EpochStore, progress: Callable[[float], None] | None = None) -> NavSolution:
+    """Backward RTS pass over ``store``; returns the smoothed solution (biases left as filtered, plus
+    their smoothed correction)."""
+    N, n = store.dx.shape
+    d = np.zeros((N, n))
+    cov_r = np.empty((N, 3, 3))
+    cov_a = np.empty((N, 3, 3))
+    Ps = np.array(store.P[N - 1])
+    cov_r[N - 1], cov_a[N - 1] = Ps[IP, IP], Ps[IA, IA]
+    ds = np.zeros(n)
+    every = max(1, N // 100)
+    chunk = 4096
+    for hi in range(N - 1, 0, -chunk):  # read the stores in chunks (memory-mapped for long missions)
+        lo = max(0, hi - chunk)
+        A_c = np.asarray(store.A[lo:hi])
+        P_c = np.asarray(store.P[lo:hi])
+        Pm_c = np.asarray(store.Pm[lo + 1:hi + 1])
+        dx_c = np.asarray(store.dx[lo + 1:hi + 1])
+        for k in range(hi - 1, lo - 1, -1):
+            j = k - lo
+            A = A_c[j]
+            ds = A @ (ds + dx_c[j])
+            Ps = P_c[j] + A @ (Ps - Pm_c[j]) @ A.T
+            d[k] = ds
+            cov_r[k], cov_a[k] = Ps[IP, IP], Ps[IA, IA]
+            if progress is not None and k % every == 0:
+                progress(1.0 - k / N)
+    x = np.asarray(store.x)
+    sol = _solution_from(store.t, x, store.P, d)
+    sol.cov_r, sol.cov_att = cov_r, cov_a
+    sol.bg = x[:, 15:18] - d[:, 9:12]
+    sol.ba = x[:, 18:21] - d[:, 12:15]
+    return sol
