@@ -10,7 +10,7 @@ import pymap3d
 
 from mmsba.nav.alignment import heading_from_track, static_alignment
 from mmsba.nav.config import NavConfig
-from mmsba.nav.ekf import FilterStats, ForwardFilter, initial_state
+from mmsba.nav.ekf import EpochStore, FilterStats, ForwardFilter, initial_state
 from mmsba.nav.measurements import GnssFixes, PoseUpdate
 from mmsba.nav.smoother import NavSolution, forward_solution, rts_smooth
 from mmsba.sim.imu import ImuData
@@ -26,7 +26,7 @@ class NavResult:
 
 def run_navigation(imu: ImuData, gnss: GnssFixes, cfg: NavConfig,
                    pose_updates: list[PoseUpdate] | None = None, static_windows=(),
-                   detect_stops: bool = True, smooth: bool = True,
+                   detect_stops: bool = True, smooth: bool = True, store_ram_limit_bytes: float = 1.0e9,
                    progress: Callable[[str, float], None] | None = None) -> NavResult:
     """Align at the start (the vehicle must be at rest for ``cfg.align_static_s``), run the forward
     filter over the whole IMU record, then the RTS smoother. Body-frame IMU increments expected
@@ -50,7 +50,8 @@ def run_navigation(imu: ImuData, gnss: GnssFixes, cfg: NavConfig,
     s0 = initial_state(r_ant, al.ned_from_body)
     s0.r = s0.r - s0.C @ np.asarray(cfg.lever_arm_antenna_m, float)
     kf = ForwardFilter(imu, cfg, s0, al, g, pose_updates, static_windows, detect_stops)
-    store = kf.run(progress=None if progress is None else (lambda f: progress("filter", f)))
+    store = EpochStore(len(kf.idx), kf.n, store_ram_limit_bytes)
+    kf.run(store, progress=None if progress is None else (lambda f: progress("filter", f)))
     try:
         fwd = forward_solution(store)
         sm = rts_smooth(store, None if progress is None else (lambda f: progress("smoother", f))) if smooth \
