@@ -23,7 +23,7 @@ from __future__ import annotations
 import os
 import tempfile
 from collections.abc import Callable
-from dataclasses import dataclass
+from dataclasses import dataclass, field
 
 import numpy as np
 import pymap3d
@@ -89,6 +89,8 @@ class FilterStats:
     n_nhc: int = 0
     n_pose: int = 0
     gnss_nis_mean: float = float("nan")
+    #: per GNSS update: (time s, innovation E, N, U m — predicted minus measured antenna, NIS)
+    gnss_innovations: list = field(default_factory=list)
 
 
 def _static_flags(imu: ImuData, idx: np.ndarray, cfg: NavConfig) -> np.ndarray:
@@ -154,6 +156,8 @@ class ForwardFilter:
             static |= (te >= t0) & (te <= t1)
         self.static = static & cfg.zupt
         self._P0(alignment)
+        lat0, lon0, _ = pymap3d.ecef2geodetic(*self.s.r)
+        self._enu_rot = ecef_from_enu_rotation(lat0, lon0)
 
     def _nearest(self, times) -> np.ndarray:
         t = self.imu.t
@@ -292,7 +296,10 @@ class ForwardFilter:
                         self.stats.n_gnss_rejected += 1
                         g_ptr += 1
                         continue
-                nis_sum += self._update(y, H, R, dx_total)
+                R_ne = self._enu_rot
+                nis = self._update(y, H, R, dx_total)
+                self.stats.gnss_innovations.append((self.gnss.t[g_ptr], *(R_ne.T @ y), nis))
+                nis_sum += nis
                 nis_cnt += 1
                 self.stats.n_gnss += 1
                 g_ptr += 1
@@ -315,7 +322,7 @@ class ForwardFilter:
                 self.stats.n_pose += 1
                 p_ptr += 1
             if self.is_regular[e]:
-                if self.static[e]:
+                if self.static[e] and float(np.linalg.norm(s.v)) < cfg.static_max_speed_mps:
                     H = self._H(3)
                     H[:, IV] = np.eye(3)
                     self._update(s.v.copy(), H, np.eye(3) * cfg.zupt_sigma_mps**2, dx_total)

@@ -46,3 +46,61 @@ def errors_against_truth(sol: NavSolution, traj: SplineTrajectory, frame: Mappin
     nees_p = np.einsum("ni,nij,nj->n", dr, np.linalg.inv(sol.cov_r), dr)
     nees_a = np.einsum("ni,nij,nj->n", psi, np.linalg.inv(sol.cov_att), psi)
     return NavErrors(sol.t, d_enu, d_rpy, sig_enu, sig_rpy, nees_p, nees_a)
+
+
+def interpolate_solution(sol: NavSolution, t) -> tuple[np.ndarray, np.ndarray]:
+    """Body-origin ECEF position (M, 3) m (linear) and R_ecef_from_body (M, 3, 3) (slerp) at times
+    ``t`` (M,) s within the solution's span."""
+    from scipy.spatial.transform import Rotation, Slerp
+
+    t = np.asarray(t, float)
+    r = np.stack([np.interp(t, sol.t, sol.r[:, i]) for i in range(3)], axis=-1)
+    C = Slerp(sol.t, Rotation.from_matrix(sol.C))(t).as_matrix()
+    return r, C
+
+
+@dataclass
+class WindowErrors:
+    """Errors of held-back GNSS fixes in one outage window [t0, t1] (GPS s): horizontal and 3-D max and
+    RMS (m) of the forward and smoothed antenna positions."""
+
+    t0: float
+    t1: float
+    n: int
+    fwd_h_max: float
+    fwd_h_rms: float
+    fwd_3d_max: float
+    smo_h_max: float
+    smo_h_rms: float
+    smo_3d_max: float
+
+
+def held_back_errors(forward: NavSolution, smoothed: NavSolution, fixes, lever_arm, windows):
+    """Compare both solutions' antenna positions with the withheld GNSS fixes in each window. Returns
+    ([WindowErrors], per-window dicts of times and E, N, U errors (m) for plotting)."""
+    lever = np.asarray(lever_arm, float)
+    out, curves = [], []
+    for t0, t1 in windows:
+        m = (fixes.t >= t0) & (fixes.t <= t1)
+        if not np.any(m):
+            continue
+        t = fixes.t[m]
+        row, curve = [], {"t": t}
+        for name, sol in (("fwd", forward), ("smo", smoothed)):
+            r, C = interpolate_solution(sol, t)
+            d = r + C @ lever - fixes.r_ecef[m]
+            lat, lon, _ = pymap3d_geodetic(fixes.r_ecef[m])
+            d_enu = np.einsum("nji,nj->ni", ecef_from_enu_rotation(lat, lon), d)
+            hz = np.linalg.norm(d_enu[:, :2], axis=1)
+            row += [hz.max(), np.sqrt(np.mean(hz**2)), np.linalg.norm(d_enu, axis=1).max()]
+            curve[name] = d_enu
+        out.append(WindowErrors(float(t0), float(t1), int(m.sum()), *map(float, row)))
+        curves.append(curve)
+    return out, curves
+
+
+def pymap3d_geodetic(r_ecef):
+    import pymap3d
+
+    lat, lon, h = pymap3d.ecef2geodetic(r_ecef[:, 0], r_ecef[:, 1], r_ecef[:, 2])
+    return np.asarray(lat), np.asarray(lon), np.asarray(h)

@@ -59,3 +59,58 @@ def run_navigation(imu: ImuData, gnss: GnssFixes, cfg: NavConfig,
     finally:
         store.close()
     return NavResult(fwd, sm, kf.stats, al.rpy.copy())
+
+
+def load_imu(path, cfg: NavConfig) -> ImuData:
+    """Read an IMU file into body-frame increments: the rtklibexplorer GPS-time CSV (header with
+    ``gps_sow_s``) or the raw CSV with its ``.tag`` time-tag file beside it; applies
+    ``cfg.body_from_imu`` and ``cfg.imu_time_offset_s``."""
+    from pathlib import Path
+
+    from mmsba.nav.readers import NavInputError, rates_to_increments, read_imu_csv_tag, read_imu_gpst_csv
+
+    path = Path(path)
+    with open(path, encoding="utf-8", errors="replace") as f:
+        head = "".join(f.readline() for _ in range(3))
+    if "gps_sow_s" in head:
+        rates = read_imu_gpst_csv(path)
+    elif path.with_name(path.name + ".tag").exists():
+        rates, _ = read_imu_csv_tag(path)
+    else:
+        raise NavInputError(path, "unknown IMU format: need a 'gps_sow_s' header or a .tag file beside it")
+    return rates_to_increments(rates, cfg.body_from_imu, cfg.imu_time_offset_s)
+
+
+def navigate_files(imu_path, gnss_path, cfg: NavConfig, out_path,
+                   progress: Callable[[str, float], None] | None = None) -> dict:
+    """Files in, ``trajectory.csv`` (smoothed) and ``<stem>_forward.csv`` plus ``<stem>.json`` summary
+    out. Returns the summary."""
+    import time
+    from pathlib import Path
+
+    from mmsba.nav.output import trajectory_table, write_json_summary, write_trajectory_csv
+    from mmsba.nav.readers import read_rtklib_pos
+
+    t_wall = time.perf_counter()
+    out_path = Path(out_path)
+    imu = load_imu(imu_path, cfg)
+    pos = read_rtklib_pos(gnss_path)
+    res = run_navigation(imu, pos.fixes, cfg, progress=progress)
+    write_trajectory_csv(out_path, trajectory_table(res.smoothed))
+    fwd_path = out_path.with_name(out_path.stem + "_forward.csv")
+    write_trajectory_csv(fwd_path, trajectory_table(res.forward))
+    _, _, _, _, sig_p, sig_a = res.smoothed.local_level()
+    summary = {
+        "imu": str(imu_path), "gnss": str(gnss_path), "trajectory": str(out_path),
+        "trajectory_forward": str(fwd_path), "gps_week": pos.week,
+        "t_start": float(imu.t[0]), "t_end": float(imu.t[-1]), "imu_samples": len(imu),
+        "epochs": res.stats.n_epochs, "gnss_updates": res.stats.n_gnss,
+        "gnss_rejected": res.stats.n_gnss_rejected, "zupt_updates": res.stats.n_zupt,
+        "nhc_updates": res.stats.n_nhc, "gnss_nis_mean": res.stats.gnss_nis_mean,
+        "alignment_rpy_deg": np.degrees(res.alignment_rpy).tolist(),
+        "smoothed_sigma_enu_m_max": sig_p.max(0).tolist(),
+        "smoothed_sigma_rpy_deg_max": np.degrees(sig_a.max(0)).tolist(),
+        "config": cfg.to_dict(), "wall_time_s": time.perf_counter() - t_wall,
+    }
+    write_json_summary(out_path.with_suffix(".json"), summary)
+    return summary

@@ -1,0 +1,54 @@
+"""``mmsba nav``: raw IMU + GNSS to a smoothed trajectory.csv with sigmas (parsing only; the work is
+:func:`mmsba.nav.pipeline.navigate_files`)."""
+
+from __future__ import annotations
+
+from pathlib import Path
+from typing import Annotated
+
+import typer
+
+ImuOpt = Annotated[Path, typer.Option("--imu", exists=True, dir_okay=False,
+                                      help="IMU CSV: GPS-time CSV (gps_sow_s header) or raw CSV + .tag")]
+GnssOpt = Annotated[Path, typer.Option("--gnss", exists=True, dir_okay=False, help="RTKLIB .pos solution")]
+ConfigOpt = Annotated[Path | None, typer.Option("--config", exists=True, dir_okay=False,
+                                                help="TOML navigation config (mmsba.nav.config.NavConfig)")]
+OutOpt = Annotated[Path, typer.Option("--out", help="output trajectory.csv")]
+
+
+def register(app: typer.Typer) -> None:
+    """Add the ``nav`` command to ``app``."""
+
+    @app.command("nav")
+    def nav(imu: ImuOpt, gnss: GnssOpt, config: ConfigOpt = None,
+            out: OutOpt = Path("trajectory.csv")) -> None:
+        """Strapdown INS + loosely coupled EKF + RTS smoother.
+
+        Writes OUT (smoothed, with sigmas), OUT_forward.csv and a JSON summary OUT.json.
+
+        Example: mmsba nav --imu imu_1934_gpst.csv --gnss gnss_1934_sf.pos --config drive.toml
+        --out trajectory.csv
+        """
+        from rich.console import Console
+        from rich.progress import Progress
+
+        from mmsba.nav.config import NavConfig
+        from mmsba.nav.pipeline import navigate_files
+
+        console = Console(stderr=True)
+        try:
+            cfg = NavConfig.from_toml(config) if config else NavConfig()
+            with Progress(console=console, transient=True) as bar:
+                tasks: dict[str, int] = {}
+
+                def progress(stage: str, frac: float) -> None:
+                    if stage not in tasks:
+                        tasks[stage] = bar.add_task(stage, total=1.0)
+                    bar.update(tasks[stage], completed=frac)
+
+                summary = navigate_files(imu, gnss, cfg, out, progress)
+        except (ValueError, OSError) as e:
+            console.print(f"[red]mmsba nav failed:[/red] {e}")
+            raise typer.Exit(code=1) from None
+        console.print(f"wrote {summary['trajectory']} ({summary['epochs']} epochs, "
+                      f"{summary['gnss_updates']} GNSS updates, {summary['wall_time_s']:.1f} s)")
