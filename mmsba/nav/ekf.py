@@ -29,12 +29,12 @@ import numpy as np
 import pymap3d
 
 from mmsba.geometry.frames import ecef_from_enu_rotation
-from mmsba.geometry.rotations import ENU_FROM_NED, exp_so3, log_so3, skew
+from mmsba.geometry.rotations import ENU_FROM_NED, log_so3, skew
 from mmsba.nav.alignment import Alignment
 from mmsba.nav.config import NavConfig
 from mmsba.nav.earth import OMEGA_IE, OMEGA_IE_ECEF, gravity_gradient_ecef
 from mmsba.nav.measurements import GnssFixes, PoseUpdate
-from mmsba.nav.mechanization import NavState
+from mmsba.nav.mechanization import NavState, _exp_so3
 from mmsba.sim.imu import ImuData
 
 IP, IV, IA, IBG, IBA, ISG, ISA = (slice(0, 3), slice(3, 6), slice(6, 9), slice(9, 12), slice(12, 15),
@@ -129,6 +129,7 @@ class ForwardFilter:
                  gnss: GnssFixes | None = None, pose_updates: list[PoseUpdate] | None = None,
                  static_windows=(), detect_stops: bool = True):
         self.imu, self.cfg, self.s = imu, cfg, state
+        self.dts = imu.dt  # computed once (ImuData.dt is a property)
         self.grade = cfg.grade
         self.n = 21 if cfg.estimate_scale_factors else 15
         self.gnss = gnss if gnss is not None else GnssFixes(np.zeros(0), np.zeros((0, 3)),
@@ -219,7 +220,9 @@ class ForwardFilter:
         s = self.s
         s.r -= dx[IP]
         s.v -= dx[IV]
-        s.C = exp_so3(-dx[IA]) @ s.C
+        E = np.empty((3, 3))
+        _exp_so3(-dx[6], -dx[7], -dx[8], E)
+        s.C = E @ s.C
         s.bg -= dx[IBG]
         s.ba -= dx[IBA]
         if self.n == 21:
@@ -257,7 +260,7 @@ class ForwardFilter:
         for e in range(1, N):
             k0, k1 = idx[e - 1] + 1, idx[e] + 1
             C_prev = s.C.copy()
-            s.propagate(imu.dtheta[k0:k1], imu.dvel[k0:k1], imu.dt[k0:k1])
+            s.propagate(imu.dtheta[k0:k1], imu.dvel[k0:k1], self.dts[k0:k1])
             T = float(imu.t[idx[e]] - imu.t[idx[e - 1]])
             sums = s.sums
             C_mid = C_prev if k1 - k0 < 2 else 0.5 * (C_prev + s.C)
