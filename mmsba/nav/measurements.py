@@ -25,14 +25,16 @@ class GnssFixes:
     q: np.ndarray
 
     @staticmethod
-    def from_geodetic(t, lat_deg, lon_deg, h, sigma_enu, q=None) -> GnssFixes:
-        """From geodetic antenna positions (deg, deg, m) and per-axis local E, N, U sigmas (N, 3) m."""
+    def from_geodetic(t, lat_deg, lon_deg, h, sigma_enu, q=None, cov_enu=None) -> GnssFixes:
+        """From geodetic antenna positions (deg, deg, m) and per-axis local E, N, U sigmas (N, 3) m, or
+        full local E, N, U covariances ``cov_enu`` (N, 3, 3) m² (then ``sigma_enu`` is ignored)."""
         t = np.asarray(t, float)
         x, y, z = pymap3d.geodetic2ecef(np.asarray(lat_deg, float), np.asarray(lon_deg, float),
                                         np.asarray(h, float))
         R = ecef_from_enu_rotation(lat_deg, lon_deg)
-        s2 = np.asarray(sigma_enu, float) ** 2
-        cov = np.einsum("nij,nj,nkj->nik", R, s2, R)
+        if cov_enu is None:
+            cov_enu = np.asarray(sigma_enu, float)[:, :, None] ** 2 * np.eye(3)
+        cov = R @ np.asarray(cov_enu, float) @ np.swapaxes(R, 1, 2)
         q = np.ones(len(t), int) if q is None else np.asarray(q, int)
         return GnssFixes(t, np.stack([x, y, z], -1), cov, q)
 

@@ -74,8 +74,15 @@ def read_rtklib_pos(path: str | Path) -> RtklibPos:
         raise NavInputError(path, "no solution lines")
     a = np.asarray(rows)
     t, lat, lon, h, q = a[:, 0], a[:, 1], a[:, 2], a[:, 3], a[:, 4].astype(int)
-    sig = np.column_stack([a[:, 8], a[:, 7], a[:, 9]])  # sde, sdn, sdu
-    fixes = GnssFixes.from_geodetic(t, lat, lon, h, np.maximum(sig, 1e-4), q)
+    # columns after Q, ns: sdn, sde, sdu, sdne, sdeu, sdun (off-diagonals as signed square roots)
+    sdn, sde, sdu, sdne, sdeu, sdun = (a[:, 6 + i] for i in range(6))
+    cov = np.zeros((len(t), 3, 3))
+    cov[:, 0, 0], cov[:, 1, 1], cov[:, 2, 2] = sde**2, sdn**2, sdu**2
+    ssq = lambda x: np.sign(x) * x**2  # noqa: E731
+    cov[:, 0, 1] = cov[:, 1, 0] = ssq(sdne)
+    cov[:, 0, 2] = cov[:, 2, 0] = ssq(sdeu)
+    cov[:, 1, 2] = cov[:, 2, 1] = ssq(sdun)
+    fixes = GnssFixes.from_geodetic(t, lat, lon, h, np.ones((len(t), 3)), q, cov_enu=cov)
     v = np.asarray(vel) if len(vel) == len(rows) else None
     return RtklibPos(fixes, v, int(week), lat, lon, h)
 

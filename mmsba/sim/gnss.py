@@ -87,3 +87,28 @@ def nav_mission(outage_minutes: float = 10.0, open_seconds: float = 120.0, speed
     traj = mb.build()
     stops = [(a + 0.05, b - 0.05) for a, b in mb.stops]
     return NavMission(traj, frame, [(t_in + 1.0, t_out - 1.0)], stops, align_until)
+
+
+def write_rtklib_pos(path, fixes: GnssFixes, week: int) -> None:
+    """Write fixes as an RTKLIB ``.pos`` file (GPST date/time, lat/lon/height, Q, ns, sdn/sde/sdu),
+    times ``fixes.t`` being seconds of GPS week ``week``."""
+    from datetime import UTC, datetime, timedelta
+
+    lat, lon, h = pymap3d.ecef2geodetic(fixes.r_ecef[:, 0], fixes.r_ecef[:, 1], fixes.r_ecef[:, 2])
+    from mmsba.geometry.frames import ecef_from_enu_rotation
+
+    R = ecef_from_enu_rotation(lat, lon)
+    cov_enu = np.swapaxes(R, 1, 2) @ fixes.cov_ecef @ R
+    sd = np.sqrt(np.diagonal(cov_enu, axis1=1, axis2=2))
+    epoch = datetime(1980, 1, 6, tzinfo=UTC)
+    lines = ["% program   : mmsba.sim.gnss (simulated)",
+             "%  GPST                  latitude(deg) longitude(deg)  height(m)   Q  ns   sdn(m)   sde(m)"
+             "   sdu(m)  sdne(m)  sdeu(m)  sdun(m) age(s)  ratio"]
+    for i in range(len(fixes)):
+        ms = int(round((week * 604800.0 + fixes.t[i]) * 1000.0))
+        ts = epoch + timedelta(milliseconds=ms)
+        lines.append(f"{ts:%Y/%m/%d %H:%M:%S}.{ms % 1000:03d} {lat[i]:14.9f} {lon[i]:14.9f} {h[i]:10.4f}"
+                     f" {int(fixes.q[i]):3d} {10:3d} {sd[i, 1]:8.4f} {sd[i, 0]:8.4f} {sd[i, 2]:8.4f}"
+                     f" {0.0:8.4f} {0.0:8.4f} {0.0:8.4f} {0.0:6.2f} {0.0:6.1f}")
+    with open(path, "w", encoding="utf-8") as f:
+        f.write("\n".join(lines) + "\n")

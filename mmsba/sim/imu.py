@@ -194,3 +194,18 @@ def add_imu_errors(imu: ImuData, grade: ImuGrade, seed: int = 0) -> tuple[ImuDat
     dth = (1.0 + sg) * imu.dtheta + bg * dt + grade.arw * np.sqrt(dt) * rng.standard_normal((n, 3))
     dv = (1.0 + sa) * imu.dvel + ba * dt + grade.vrw * np.sqrt(dt) * rng.standard_normal((n, 3))
     return ImuData(imu.t.copy(), dth, dv), ImuErrors(bg, ba, sg, sa)
+
+
+def write_imu_gpst_csv(path, imu: ImuData, week: int, imu_from_body=None) -> None:
+    """Write increments as the rtklibexplorer GPS-time IMU CSV (rates in g and deg/s, sensor axes =
+    ``imu_from_body`` @ body), each rate = increment / interval, tagged at the interval's middle."""
+    R = np.eye(3) if imu_from_body is None else np.asarray(imu_from_body, float)
+    dt = imu.dt[:, None]
+    acc = imu.dvel / dt @ R.T / G0
+    gyr = np.degrees(imu.dtheta / dt @ R.T)
+    t = imu.t - 0.5 * imu.dt
+    data = np.column_stack([np.full(len(t), week), t, acc, gyr, np.round((t - t[0]) * 1000.0)])
+    header = ("# simulated by mmsba.sim.imu\n"
+              "gps_week,gps_sow_s,acc_x_g,acc_y_g,acc_z_g,gyro_x_dps,gyro_y_dps,gyro_z_dps,raw_ms_counter")
+    np.savetxt(path, data, delimiter=",", header=header, comments="",
+               fmt=["%d", "%.6f"] + ["%.10f"] * 6 + ["%d"])
