@@ -34,11 +34,12 @@ def main(argv=None) -> int:
     ap.add_argument("--out", type=Path, default=Path("bench_out"))
     ap.add_argument("--config", type=Path, default=HERE / "configs" / "rtklibexplorer_drive_0708.toml")
     a = ap.parse_args(argv)
-    if not (a.data / "imu_1934_gpst.csv").exists():
+    if not (a.data / "imu_1934.csv.tag").exists():
         print(f"real drive data not found in {a.data}", file=sys.stderr)
         return 2
     cfg = NavConfig.from_toml(a.config)
-    imu = load_imu(a.data / "imu_1934_gpst.csv", cfg)
+    # the raw CSV + its .tag (tag-span clock scale): GNSS NIS 2.4, vs 5.0 with imu_1934_gpst.csv
+    imu = load_imu(a.data / "imu_1934.csv", cfg)
     pos = read_rtklib_pos(a.data / "gnss_1934_sf.pos")
     fixes = pos.fixes.select(pos.fixes.q == 1)
     windows = [(imu.t[0] + s, imu.t[0] + s + d) for s, d in WINDOWS]

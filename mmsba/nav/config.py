@@ -57,6 +57,9 @@ class NavConfig:
     gnss_accept_q: tuple = (1, 2)
     #: GNSS withheld in these [t0, t1] GPS-second windows (outage experiments).
     gnss_outages: list = field(default_factory=list)
+    #: GNSS antenna velocity updates (when the file has velocities); sigmas scaled like positions.
+    gnss_velocity_update: bool = False
+    gnss_velocity_sigma_min_mps: float = 0.02
     #: innovation gate on GNSS (normalised, chi-square with 3 dof); 0 disables.
     gnss_gate_chi2: float = 0.0
     #: zero-velocity (ZUPT) and zero-angular-rate (ZARU) updates at detected stops.
@@ -69,6 +72,8 @@ class NavConfig:
     static_accel_std_mps2: float = 0.05
     static_gyro_mean_dps: float = 0.2
     static_max_speed_mps: float = 0.5
+    #: when a GNSS velocity is within 1 s of the epoch, a stop also needs its speed below this (m/s)
+    static_gnss_speed_mps: float = 0.1
     #: non-holonomic constraint: body lateral (y) and vertical (z) velocity zero, sigmas m/s.
     nhc: bool = True
     nhc_sigma_mps: tuple = (0.02, 0.02)

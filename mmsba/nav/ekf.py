@@ -153,6 +153,12 @@ class ForwardFilter:
         if detect_stops and cfg.zupt:
             static = _static_flags(imu, self.idx, cfg)
         te = imu.t[self.idx]
+        if self.gnss.v_ecef is not None and len(self.gnss) and np.any(static):
+            j = np.clip(np.searchsorted(self.gnss.t, te), 1, len(self.gnss) - 1)
+            j -= (te - self.gnss.t[j - 1]) < (self.gnss.t[j] - te)
+            near = np.abs(self.gnss.t[j] - te) < 1.0
+            fast = np.linalg.norm(self.gnss.v_ecef[j], axis=1) > cfg.static_gnss_speed_mps
+            static &= ~(near & fast)
         for t0, t1 in static_windows:
             static |= (te >= t0) & (te <= t1)
         self.static = static & cfg.zupt
@@ -305,6 +311,17 @@ class ForwardFilter:
                 nis_sum += nis
                 nis_cnt += 1
                 self.stats.n_gnss += 1
+                if cfg.gnss_velocity_update and self.gnss.v_ecef is not None:
+                    # v_ant = v + C (ω_ib × l) − Ω_ie C l; attitude enters through the lever-arm term
+                    w_b = sums[6:9] / T
+                    Cwl = s.C @ np.cross(w_b, self.lever)
+                    y = s.v + Cwl - _OMEGA @ (s.C @ self.lever) - self.gnss.v_ecef[g_ptr]
+                    H = self._H(3)
+                    H[:, IV] = np.eye(3)
+                    H[:, IA] = -skew(Cwl)
+                    R = self.gnss.vcov_ecef[g_ptr] * cfg.gnss_sigma_scale**2 \
+                        + np.eye(3) * cfg.gnss_velocity_sigma_min_mps**2
+                    self._update(y, H, R, dx_total)
                 g_ptr += 1
             # generic pose updates
             while p_ptr < len(p_by_epoch) and p_by_epoch[p_ptr] == e:

@@ -16,13 +16,16 @@ from mmsba.geometry.frames import MappingFrame, ecef_from_enu_rotation
 
 @dataclass
 class GnssFixes:
-    """GNSS antenna positions: ``t`` (N,) GPS s, ``r_ecef`` (N, 3) m, ``cov_ecef`` (N, 3, 3) m², and the
-    receiver quality flag ``q`` (N,) (RTKLIB: 1 fix, 2 float, 5 single)."""
+    """GNSS antenna positions: ``t`` (N,) GPS s, ``r_ecef`` (N, 3) m, ``cov_ecef`` (N, 3, 3) m², the
+    receiver quality flag ``q`` (N,) (RTKLIB: 1 fix, 2 float, 5 single), and optionally the antenna
+    velocity ``v_ecef`` (N, 3) m/s with covariance ``vcov_ecef`` (N, 3, 3) (m/s)²."""
 
     t: np.ndarray
     r_ecef: np.ndarray
     cov_ecef: np.ndarray
     q: np.ndarray
+    v_ecef: np.ndarray | None = None
+    vcov_ecef: np.ndarray | None = None
 
     @staticmethod
     def from_geodetic(t, lat_deg, lon_deg, h, sigma_enu, q=None, cov_enu=None) -> GnssFixes:
@@ -42,7 +45,19 @@ class GnssFixes:
         return len(self.t)
 
     def select(self, mask) -> GnssFixes:
-        return GnssFixes(self.t[mask], self.r_ecef[mask], self.cov_ecef[mask], self.q[mask])
+        v = None if self.v_ecef is None else self.v_ecef[mask]
+        vc = None if self.vcov_ecef is None else self.vcov_ecef[mask]
+        return GnssFixes(self.t[mask], self.r_ecef[mask], self.cov_ecef[mask], self.q[mask], v, vc)
+
+    def with_velocity_enu(self, vel_enu, sigma_enu) -> GnssFixes:
+        """The same fixes with antenna velocities given in local E, N, U (N, 3) m/s and their sigmas."""
+        import pymap3d as pm
+
+        lat, lon, _ = pm.ecef2geodetic(self.r_ecef[:, 0], self.r_ecef[:, 1], self.r_ecef[:, 2])
+        R = ecef_from_enu_rotation(lat, lon)
+        v = np.einsum("nij,nj->ni", R, np.asarray(vel_enu, float))
+        s2 = np.asarray(sigma_enu, float)[:, :, None] ** 2 * np.eye(3)
+        return GnssFixes(self.t, self.r_ecef, self.cov_ecef, self.q, v, R @ s2 @ np.swapaxes(R, 1, 2))
 
     def without_windows(self, windows) -> GnssFixes:
         """Drop fixes inside any [t0, t1] window (GNSS outages)."""

@@ -40,8 +40,9 @@ def _gpst_sow(date: str, time: str) -> tuple[int, float]:
 
 @dataclass
 class RtklibPos:
-    """An RTKLIB solution: fixes (antenna, with sdE/sdN/sdU sigmas and Q) plus the NED-order velocity
-    columns (N, 3) m/s when present (vn, ve, vu), and the GPS week."""
+    """An RTKLIB solution: fixes (antenna, with the sdn/sde/sdu/sdne/sdeu/sdun covariance, Q, and the
+    velocity with sdvn/sdve/sdvu when the file has them), the raw (vn, ve, vu) columns (N, 3) m/s or
+    None, and the GPS week."""
 
     fixes: GnssFixes
     vel_neu: np.ndarray | None
@@ -68,8 +69,11 @@ def read_rtklib_pos(path: str | Path) -> RtklibPos:
             if week is None:
                 week = wk
             rows.append([sow + (wk - week) * WEEK] + vals)
-            if len(p) >= 18:
-                vel.append([float(x) for x in p[15:18]])
+            if len(p) >= 21:  # vn, ve, vu, sdvn, sdve, sdvu
+                try:
+                    vel.append([float(x) for x in p[15:21]])
+                except ValueError:
+                    raise NavInputError(path, "cannot parse velocity columns", ln) from None
     if not rows:
         raise NavInputError(path, "no solution lines")
     a = np.asarray(rows)
@@ -83,7 +87,11 @@ def read_rtklib_pos(path: str | Path) -> RtklibPos:
     cov[:, 0, 2] = cov[:, 2, 0] = ssq(sdeu)
     cov[:, 1, 2] = cov[:, 2, 1] = ssq(sdun)
     fixes = GnssFixes.from_geodetic(t, lat, lon, h, np.ones((len(t), 3)), q, cov_enu=cov)
-    v = np.asarray(vel) if len(vel) == len(rows) else None
+    v = None
+    if len(vel) == len(rows):
+        vv = np.asarray(vel)
+        v = vv[:, 0:3]
+        fixes = fixes.with_velocity_enu(vv[:, [1, 0, 2]], np.maximum(np.abs(vv[:, [4, 3, 5]]), 1e-3))
     return RtklibPos(fixes, v, int(week), lat, lon, h)
 
 
