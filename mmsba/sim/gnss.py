@@ -112,3 +112,10 @@ def write_rtklib_pos(path, fixes: GnssFixes, week: int) -> None:
                      f" {0.0:8.4f} {0.0:8.4f} {0.0:8.4f} {0.0:6.2f} {0.0:6.1f}")
     with open(path, "w", encoding="utf-8") as f:
         f.write("\n".join(lines) + "\n")
+
+
+def as_nav_mission(mission, frame: MappingFrame, align_s: float = 60.0) -> NavMission:
+    """Adapt a mission of ``mmsba.sim.missions`` (attributes ``traj``, ``outages``, ``stops``; static for
+    ``align_s`` at the start) to :class:`NavMission`, so the navigation benchmarks can run on it."""
+    stops = [(a + 0.05, b - 0.05) for a, b in mission.stops]
+    return NavMission(mission.traj, frame, list(mission.outages), stops, mission.traj.t_start + align_s)
