@@ -39,7 +39,7 @@ def main(argv=None) -> int:
     gnss, _ = simulate_gnss(m.traj, m.frame, LEVER, outages=m.outages, seed=2)
     t_sim = time.perf_counter() - t
     rss_sim = peak_rss_mb()
-    cfg = NavConfig(lever_arm_antenna_m=LEVER, nhc_sigma_mps=(0.01, 0.01))
+    cfg = NavConfig(lever_arm_antenna_m=LEVER, nhc_sigma_mps=(0.01, 0.03))
     t = time.perf_counter()
     res = run_navigation(imu, gnss, cfg, static_windows=m.stops, detect_stops=False)
     t_nav = time.perf_counter() - t

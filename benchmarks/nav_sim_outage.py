@@ -42,13 +42,15 @@ def main(argv=None) -> int:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--grade", default="navigation", choices=sorted(IMU_GRADES))
     ap.add_argument("--seeds", type=int, default=3)
-    ap.add_argument("--nhc", type=float, nargs=2, default=(0.01, 0.01), help="NHC sigmas y, z (m/s)")
+    ap.add_argument("--nhc", type=float, nargs=2, default=(0.01, 0.03), help="NHC sigmas y, z (m/s)")
+    ap.add_argument("--nhc-gate", type=float, default=9.21, help="NHC chi-square gate (0: none)")
     ap.add_argument("--out", type=Path, default=Path("bench_out"))
     a = ap.parse_args(argv)
     m = nav_mission(outage_minutes=10.0, open_seconds=120.0)
     t0, t1 = m.outages[0]
     imu0 = simulate_ideal_imu(m.traj, m.frame, 200.0)
-    base = NavConfig(imu_grade=a.grade, lever_arm_antenna_m=LEVER, nhc_sigma_mps=tuple(a.nhc))
+    base = NavConfig(imu_grade=a.grade, lever_arm_antenna_m=LEVER, nhc_sigma_mps=tuple(a.nhc),
+                     nhc_gate_chi2=a.nhc_gate)
     setups = {"cart": (base, m.stops), "ins-only": (dataclasses.replace(base, nhc=False), [])}
     marks = np.arange(0, 11) * 60.0
     results, curves = {}, {}

@@ -26,8 +26,12 @@ def register(app: typer.Typer) -> None:
 
         Writes OUT (smoothed, with sigmas), OUT_forward.csv and a JSON summary OUT.json.
 
-        Example: mmsba nav --imu imu_1934_gpst.csv --gnss gnss_1934_sf.pos --config drive.toml
-        --out trajectory.csv
+        Example (the real drive; raw IMU CSV with its .tag beside it):
+
+        \b
+        mmsba nav --imu ../shared/data/rtklibexplorer_drive_0708/imu_1934.csv \\
+                  --gnss ../shared/data/rtklibexplorer_drive_0708/gnss_1934_sf.pos \\
+                  --config benchmarks/configs/rtklibexplorer_drive_0708.toml --out trajectory.csv
         """
         from rich.console import Console
         from rich.progress import Progress

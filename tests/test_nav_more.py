@@ -53,7 +53,7 @@ def test_mems_heading_from_motion_and_velocity_updates(mission):
     v_enu_noisy = (v_ant + w_world) + np.random.default_rng(4).normal(0, 0.02, (len(t), 3))
     gnss_v = gnss.with_velocity_enu(v_enu_noisy @ (R.T @ R), np.full((len(t), 3), 0.02))
     cfg = NavConfig(imu_grade="mems", lever_arm_antenna_m=LEVER, alignment="motion", align_static_s=50.0,
-                    align_motion_speed_mps=1.0, nhc_sigma_mps=(0.01, 0.01))
+                    align_motion_speed_mps=1.0, nhc_sigma_mps=(0.01, 0.03))
     a = run_navigation(imu, gnss, cfg, static_windows=m.stops, detect_stops=False)
     heading_true = m.traj.rpy_world(m.traj.t_start)[2]
     assert abs(a.alignment_rpy[2] - heading_true) < np.radians(3.0)

@@ -76,7 +76,9 @@ class NavConfig:
     static_gnss_speed_mps: float = 0.1
     #: non-holonomic constraint: body lateral (y) and vertical (z) velocity zero, sigmas m/s.
     nhc: bool = True
-    nhc_sigma_mps: tuple = (0.02, 0.02)
+    nhc_sigma_mps: tuple = (0.02, 0.03)
+    #: NHC innovation gate (chi-square, 2 dof; 0 disables): skips skids, corners, kerbs.
+    nhc_gate_chi2: float = 9.21
     #: initial alignment: "static" (levelling + gyrocompassing) or "motion" (levelling + heading from
     #: the GNSS track when moving); the static part uses the first ``align_static_s`` seconds.
     alignment: str = "static"

@@ -87,6 +87,7 @@ class FilterStats:
     n_gnss_rejected: int = 0
     n_zupt: int = 0
     n_nhc: int = 0
+    n_nhc_rejected: int = 0
     n_pose: int = 0
     gnss_nis_mean: float = float("nan")
     #: per GNSS update: (time s, innovation E, N, U m — predicted minus measured antenna, NIS)
@@ -362,8 +363,19 @@ class ForwardFilter:
                     H = self._H(2)
                     H[:, IV] = s.C.T[1:3]
                     H[:, IA] = (s.C.T @ skew(s.v))[1:3]
-                    self._update(vb[1:3], H, np.diag(sig_nhc**2), dx_total)
-                    self.stats.n_nhc += 1
+                    Rn = np.diag(sig_nhc**2)
+                    if cfg.nhc_gate_chi2 > 0:
+                        S = H @ self.P @ H.T + Rn
+                        if float(vb[1:3] @ np.linalg.solve(S, vb[1:3])) > cfg.nhc_gate_chi2:
+                            self.stats.n_nhc_rejected += 1
+                            continue_nhc = False
+                        else:
+                            continue_nhc = True
+                    else:
+                        continue_nhc = True
+                    if continue_nhc:
+                        self._update(vb[1:3], H, Rn, dx_total)
+                        self.stats.n_nhc += 1
             store.t[e] = t_e
             store.x[e] = s.pack()
             store.P[e] = self.P
