@@ -32,6 +32,7 @@ def main(argv=None) -> int:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--data", type=Path, default=DEFAULT_DATA)
     ap.add_argument("--out", type=Path, default=Path("bench_out"))
+    ap.add_argument("--shift", type=float, default=0.0, help="shift all windows by this many seconds")
     ap.add_argument("--config", type=Path, default=HERE / "configs" / "rtklibexplorer_drive_0708.toml")
     a = ap.parse_args(argv)
     if not (a.data / "imu_1934.csv.tag").exists():
@@ -42,7 +43,7 @@ def main(argv=None) -> int:
     imu = load_imu(a.data / "imu_1934.csv", cfg)
     pos = read_rtklib_pos(a.data / "gnss_1934_sf.pos")
     fixes = pos.fixes.select(pos.fixes.q == 1)
-    windows = [(imu.t[0] + s, imu.t[0] + s + d) for s, d in WINDOWS]
+    windows = [(imu.t[0] + s + a.shift, imu.t[0] + s + a.shift + d) for s, d in WINDOWS]
     t = time.perf_counter()
     full = run_navigation(imu, pos.fixes, cfg)
     cut = run_navigation(imu, pos.fixes, dataclasses.replace(cfg, gnss_outages=windows))
