@@ -104,3 +104,17 @@ def test_gyrocompassing_heading_within_its_sigma(mission):
         errs.append((al.rpy - m.traj.rpy_world(m.traj.t_start)) / al.sigma_rpy)
     z = np.sqrt(np.mean(np.square(errs), axis=0))
     assert np.all(z < 2.0) and np.all(z > 0.1), z
+
+
+def test_fifteen_state_filter_runs_and_stays_honest(mission):
+    m, imu0 = mission
+    g = IMU_GRADES["navigation"]
+    imu, _ = add_imu_errors(imu0, g, seed=7)
+    gnss, _ = simulate_gnss(m.traj, m.frame, LEVER, outages=m.outages, seed=8)
+    cfg = NavConfig(lever_arm_antenna_m=LEVER, align_static_s=50.0, nhc_sigma_mps=(0.01, 0.03),
+                    estimate_scale_factors=False)
+    res = run_navigation(imu, gnss, cfg, static_windows=m.stops, detect_stops=False)
+    e = errors_against_truth(res.smoothed, m.traj, m.frame)
+    # unmodelled scale factors (5 ppm gyro, 50 ppm accel) are small for this grade and mission
+    assert np.abs(e.pos).max() < 0.1
+    assert np.sqrt(np.mean((e.att / e.sigma_att) ** 2)) < 1.6
