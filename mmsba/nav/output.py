@@ -68,7 +68,12 @@ def write_trajectory_csv(path: str | Path, table: TrajectoryTable) -> None:
     """Write ``trajectory.csv`` (the one place to switch to mmsba.io when merged)."""
     if _io_write_trajectory is not None:
         _io_write_trajectory(path, table)
-        return
+    else:
+        write_trajectory_csv_local(path, table)
+
+
+def write_trajectory_csv_local(path: str | Path, table) -> None:
+    """The fallback writer: same header, atomic (temporary file + rename)."""
     deg = np.degrees(table.rpy)
     cols = [table.time, table.lat_deg, table.lon_deg, table.h, deg[:, 0], deg[:, 1], deg[:, 2]]
     fmts = ["%.4f", "%.10f", "%.10f", "%.4f", "%.6f", "%.6f", "%.6f"]
