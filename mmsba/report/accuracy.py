@@ -1,0 +1,114 @@
+"""Check-point accuracy: DG minus surveyed coordinates and the paper's Table 3 statistics.
+
+Errors are ``DG - surveyed`` in the mapping frame (E, N, H = ENU, m). Table 3 (Chu & Chiang):
+``Number`` of check points; rows AVG, STD, RMS; columns E, N, H, 2D, 3D. For E, N, H the rows are the
+mean, the sample standard deviation (n - 1) and the root mean square of the signed errors. For 2D and
+3D, as in the paper, they are the same statistics of the error *magnitudes*
+``sqrt(dE² + dN²)`` and ``sqrt(dE² + dN² + dH²)`` (so AVG is the mean magnitude, and
+RMS² = AVG² + STD² (n - 1) / n in every column).
+"""
+
+from __future__ import annotations
+
+from collections.abc import Sequence
+from dataclasses import dataclass
+
+import numpy as np
+
+from mmsba.io.control_points import ControlPoints
+
+COLUMNS = ("E", "N", "H", "2D", "3D")
+ROWS = ("AVG", "STD", "RMS")
+
+
+@dataclass
+class CheckPointErrors:
+    """Per check point (n): id, DG minus surveyed (n, 3) m, 2D and 3D magnitudes (m), object distance
+    (mean ray range, m), ray count, flag, and the normalized squared error ``e^T S^-1 e / 3`` with
+    ``S`` = DG covariance + survey covariance (expectation 1 when the sigmas are right)."""
+
+    ids: list[str]
+    d: np.ndarray
+    object_distance: np.ndarray
+    n_rays: np.ndarray
+    nees: np.ndarray
+    flag: list[str]
+    sigma_dg: np.ndarray
+
+    @property
+    def d2(self) -> np.ndarray:
+        return np.hypot(self.d[:, 0], self.d[:, 1])
+
+    @property
+    def d3(self) -> np.ndarray:
+        return np.linalg.norm(self.d, axis=1)
+
+    def __len__(self) -> int:
+        return len(self.ids)
+
+    def subset(self, mask) -> CheckPointErrors:
+        idx = np.flatnonzero(mask)
+        return CheckPointErrors([self.ids[i] for i in idx], self.d[idx], self.object_distance[idx],
+                                self.n_rays[idx], self.nees[idx], [self.flag[i] for i in idx], self.sigma_dg[idx])
+
+
+def check_point_errors(point_ids: Sequence[str], xyz: np.ndarray, cov: np.ndarray, object_distance: np.ndarray,
+                       n_rays: np.ndarray, flag: Sequence[str], surveyed: ControlPoints,
+                       roles: Sequence[str] = ("check",)) -> CheckPointErrors:
+    """Compare georeferenced points (mapping frame, m; covariances m²) with the surveyed points of the
+    given roles that were georeferenced (finite coordinates)."""
+    idx = {p: i for i, p in enumerate(point_ids)}
+    keep = [(j, idx[p]) for j, p in enumerate(surveyed.ids)
+            if surveyed.role[j] in roles and p in idx and np.isfinite(xyz[idx[p]]).all()]
+    js = np.array([j for j, _ in keep], int)
+    ks = np.array([k for _, k in keep], int)
+    cov = np.asarray(cov, float).reshape(-1, 3, 3)
+    d = xyz[ks] - surveyed.xyz[js]
+    S = cov[ks] + np.einsum("ni,ij->nij", surveyed.sigma[js] ** 2, np.eye(3))
+    nees = np.array([e @ np.linalg.solve(s, e) / 3 if np.isfinite(s).all() else np.nan
+                     for e, s in zip(d, S, strict=True)])
+    return CheckPointErrors([surveyed.ids[j] for j in js], d.reshape(-1, 3), np.asarray(object_distance)[ks],
+                            np.asarray(n_rays)[ks], nees, [flag[k] for k in ks],
+                            np.sqrt(np.einsum("nii->ni", cov[ks])).reshape(-1, 3))
+
+
+def table3(errors: CheckPointErrors) -> dict:
+    """The paper's Table 3: ``{"number": n, "rows": {"AVG": {"E": .., ...}, "STD": .., "RMS": ..}}`` (m)."""
+    cols = {"E": errors.d[:, 0], "N": errors.d[:, 1], "H": errors.d[:, 2], "2D": errors.d2, "3D": errors.d3}
+    n = len(errors)
+    rows: dict[str, dict[str, float]] = {r: {} for r in ROWS}
+    for c, v in cols.items():
+        rows["AVG"][c] = float(np.mean(v)) if n else float("nan")
+        rows["STD"][c] = float(np.std(v, ddof=1)) if n > 1 else float("nan")
+        rows["RMS"][c] = float(np.sqrt(np.mean(v**2))) if n else float("nan")
+    return {"number": n, "unit": "m", "rows": rows}
+
+
+def table3_markdown(t: dict, title: str = "DG accuracy of the check points", decimals: int = 3) -> str:
+    """Table 3 as Markdown: a title line with Number, then AVG/STD/RMS by E, N, H, 2D, 3D (metres)."""
+    lines = [f"**{title}** — Number: {t['number']}", "", "| (meter) | " + " | ".join(COLUMNS) + " |",
+             "|---|" + "---:|" * len(COLUMNS)]
+    for r in ROWS:
+        lines.append(f"| {r} | " + " | ".join(f"{t['rows'][r][c]:.{decimals}f}" for c in COLUMNS) + " |")
+    return "\n".join(lines) + "\n"
+
+
+def table3_csv_columns(t: dict) -> dict[str, list]:
+    """Table 3 as CSV columns (``row, number, E, N, H, 2D, 3D``) for :func:`mmsba.io.csvtable.write_csv`."""
+    cols: dict[str, list] = {"row": list(ROWS), "number": [t["number"]] * len(ROWS)}
+    for c in COLUMNS:
+        cols[c] = [t["rows"][r][c] for r in ROWS]
+    return cols
+
+
+def nees_summary(errors: CheckPointErrors, alpha: float = 0.01) -> dict:
+    """Mean normalized squared error and its chi-square acceptance interval for independent points
+    (``3 n * mean ~ chi2(3 n)``); the interval is only a guide when errors correlate between points."""
+    from scipy.stats import chi2
+
+    v = errors.nees[np.isfinite(errors.nees)]
+    n = len(v)
+    lo = chi2.ppf(alpha / 2, 3 * n) / (3 * n) if n else float("nan")
+    hi = chi2.ppf(1 - alpha / 2, 3 * n) / (3 * n) if n else float("nan")
+    return {"mean_nees": float(np.mean(v)) if n else float("nan"), "median_nees": float(np.median(v)) if n
+            else float("nan"), "number": n, "interval_independent": [float(lo), float(hi)], "alpha": alpha}
