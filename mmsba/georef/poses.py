@@ -64,7 +64,7 @@ class ImagePoses:
         return Rigid3(self.R[i], self.center[i])
 
 
-def _calibration_jacobian(body_from_cam: Rigid3, h: float = 1e-6) -> np.ndarray:
+def calibration_jacobian(body_from_cam: Rigid3, h: float = 1e-6) -> np.ndarray:
     """6x6: d[dtheta_body, dlever] / d[lever x, y, z, omega, phi, kappa] of body_from_cam (central diff.)."""
     from mmsba.geometry.rigid import calibration_from_body_from_cam
 
@@ -116,7 +116,7 @@ def image_poses(images: Images, trajectory: Trajectory, calibration: SystemCalib
     first = np.array([np.flatnonzero(exposure == k)[0] for k in range(len(etime))])
     sample = trajectory.interpolate(etime, [images.ids[i] for i in first])
     Jatt = _attitude_jacobian(trajectory, sample.position, sample.rpy)
-    cal_J = {c: _calibration_jacobian(cal.body_from_cam) for c, cal in calibration.cameras.items()}
+    cal_J = {c: calibration_jacobian(cal.body_from_cam) for c, cal in calibration.cameras.items()}
 
     M = len(images)
     R = np.empty((M, 3, 3))

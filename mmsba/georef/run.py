@@ -33,6 +33,7 @@ from mmsba.report.accuracy import (
     CheckPointErrors,
     check_point_errors,
     nees_summary,
+    predicted_calibration_sigma,
     table3,
     table3_csv_columns,
     table3_markdown,
@@ -124,6 +125,8 @@ def georeference(project: Project, calibration_path: str | Path, cameras_path: s
         "frame": {"mapping": "local ENU at the field origin", "origin_lat_lon_h": [
             project.field.frame.lat0_deg, project.field.frame.lon0_deg, project.field.frame.h0_m],
                   "crs_epsg": project.field.crs_epsg},
+        "predicted_calibration": predicted_calibration_sigma(
+            cal, sorted({7.0, 10.0, 20.0, round(_nanstat(np.median, checks.object_distance), 1)} - {float("nan")})),
         "calibration_sigma": {c: (None if v.sigma is None else
                                   {"lever_arm_m": v.sigma[:3].tolist(),
                                    "boresight_deg": np.degrees(v.sigma[3:]).tolist()})

@@ -112,3 +112,31 @@ def nees_summary(errors: CheckPointErrors, alpha: float = 0.01) -> dict:
     hi = chi2.ppf(1 - alpha / 2, 3 * n) / (3 * n) if n else float("nan")
     return {"mean_nees": float(np.mean(v)) if n else float("nan"), "median_nees": float(np.median(v)) if n
             else float("nan"), "number": n, "interval_independent": [float(lo), float(hi)], "alpha": alpha}
+
+
+def predicted_calibration_sigma(calibration, distances_m: Sequence[float]) -> dict:
+    """Predicted 3D sigma (m) that the calibration's lever-arm/boresight uncertainty alone gives a
+    point on a camera's optical axis at each object distance (m), per camera and their RMS.
+
+    ``X_body = lever + d * u`` with ``u`` the optical axis in the body frame; ``Sigma = J C J^T`` with
+    ``J = [I, -d [u]x] dq/dp`` over calibration.json's 6x6 covariance ``C`` (m, rad). This is the
+    paper's "0.18 deg causes about 6 cm for 20 m objects" made per camera and per axis.
+    """
+    from mmsba.geometry.rotations import skew
+    from mmsba.georef.poses import calibration_jacobian
+
+    out: dict = {"distance_m": [float(d) for d in distances_m], "per_camera": {}}
+    for cid, c in calibration.cameras.items():
+        if c.covariance is None:
+            continue
+        Jc = calibration_jacobian(c.body_from_cam)  # d[dtheta_body, dlever] / d[params]
+        u = c.body_from_cam.R[:, 2]
+        sig = []
+        for d in distances_m:
+            J = np.hstack([-skew(d * u), np.eye(3)]) @ Jc
+            sig.append(float(np.sqrt(np.trace(J @ c.covariance @ J.T))))
+        out["per_camera"][cid] = sig
+    if out["per_camera"]:
+        v = np.array(list(out["per_camera"].values()))
+        out["rms"] = np.sqrt(np.mean(v**2, axis=0)).tolist()
+    return out
