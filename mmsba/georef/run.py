@@ -25,8 +25,8 @@ from mmsba.georef.ground import GroundPlane, intersect_ground
 from mmsba.georef.intersect import Intersection, IntersectOptions, intersect_points
 from mmsba.georef.poses import ImagePoses, image_poses
 from mmsba.io.atomic import write_json, write_text
-from mmsba.io.calibration import read_calibration
-from mmsba.io.cameras import read_cameras
+from mmsba.io.calibration import SystemCalibration, read_calibration
+from mmsba.io.cameras import CameraModel, read_cameras
 from mmsba.io.csvtable import write_csv
 from mmsba.io.project import Project, load_project
 from mmsba.report.accuracy import (
@@ -62,14 +62,25 @@ class DGResult:
     summary: dict
 
 
-def georeference(project: Project, calibration_path: str | Path, cameras_path: str | Path | None = None,
+def georeference(project: Project, calibration_path: str | Path | SystemCalibration,
+                 cameras_path: str | Path | dict[str, CameraModel] | None = None,
                  options: DGOptions | None = None) -> DGResult:
-    """Georeference every measured point of ``project`` (in memory; see :func:`run_dg` for files)."""
+    """Georeference every measured point of ``project`` (in memory; see :func:`run_dg` for files).
+
+    ``calibration_path``: calibration.json or a SystemCalibration; ``cameras_path``: cameras.json, a dict
+    of CameraModel, or None for the project's intrinsics.
+    """
     opt = options or DGOptions(IntersectOptions())
     if project.trajectory is None:
         raise ValueError(f"project {project.folder} has no trajectory.csv: direct georeferencing needs one")
-    cal = read_calibration(calibration_path)
-    cameras = read_cameras(cameras_path) if cameras_path else project.cameras
+    cal = (calibration_path if isinstance(calibration_path, SystemCalibration)
+           else read_calibration(calibration_path))
+    if cameras_path is None:
+        cameras = project.cameras
+    elif isinstance(cameras_path, dict):
+        cameras = cameras_path
+    else:
+        cameras = read_cameras(cameras_path)
     missing = sorted(set(project.images.camera_ids) - set(cameras))
     if missing:
         raise ValueError(f"cameras file has no intrinsics for camera(s) {', '.join(missing)}")
@@ -107,7 +118,9 @@ def georeference(project: Project, calibration_path: str | Path, cameras_path: s
     t3_all = table3(checks)
     summary = {
         "project": str(project.folder) if project.folder else project.name,
-        "calibration": str(calibration_path), "cameras": str(cameras_path or "project cameras.json"),
+        "calibration": str(calibration_path) if not isinstance(calibration_path, SystemCalibration) else "(in memory)",
+        "cameras": str(cameras_path) if isinstance(cameras_path, (str, Path)) else (
+            "project cameras.json" if cameras_path is None else "(in memory)"),
         "calibration_method": cal.method,
         "options": {**asdict(opt.intersect), "check_roles": list(opt.check_roles),
                     "ground_height_m": opt.ground_height_m, "ground_sigma_m": opt.ground_sigma_m},
@@ -122,6 +135,9 @@ def georeference(project: Project, calibration_path: str | Path, cameras_path: s
                               "median": _nanstat(np.median, checks.object_distance)},
         "predicted_rms_3d_m": float(np.sqrt(np.mean(np.sum(checks.sigma_dg[ok] ** 2, axis=1)))) if ok.any()
         else float("nan"),
+        "predicted_rms_3d_with_survey_m": float(np.sqrt(np.mean(np.sum(checks.sigma_dg[ok] ** 2
+                                                                       + checks.sigma_survey[ok] ** 2, axis=1))))
+        if ok.any() else float("nan"),
         "frame": {"mapping": "local ENU at the field origin", "origin_lat_lon_h": [
             project.field.frame.lat0_deg, project.field.frame.lon0_deg, project.field.frame.h0_m],
                   "crs_epsg": project.field.crs_epsg},

@@ -24,8 +24,9 @@ ROWS = ("AVG", "STD", "RMS")
 @dataclass
 class CheckPointErrors:
     """Per check point (n): id, DG minus surveyed (n, 3) m, 2D and 3D magnitudes (m), object distance
-    (mean ray range, m), ray count, flag, and the normalized squared error ``e^T S^-1 e / 3`` with
-    ``S`` = DG covariance + survey covariance (expectation 1 when the sigmas are right)."""
+    (mean ray range, m), ray count, flag, DG and survey sigmas (n, 3) m, and the normalized squared
+    error ``e^T S^-1 e / 3`` with ``S`` = DG covariance + survey covariance (expectation 1 when the
+    sigmas are right)."""
 
     ids: list[str]
     d: np.ndarray
@@ -34,6 +35,7 @@ class CheckPointErrors:
     nees: np.ndarray
     flag: list[str]
     sigma_dg: np.ndarray
+    sigma_survey: np.ndarray
 
     @property
     def d2(self) -> np.ndarray:
@@ -49,7 +51,8 @@ class CheckPointErrors:
     def subset(self, mask) -> CheckPointErrors:
         idx = np.flatnonzero(mask)
         return CheckPointErrors([self.ids[i] for i in idx], self.d[idx], self.object_distance[idx],
-                                self.n_rays[idx], self.nees[idx], [self.flag[i] for i in idx], self.sigma_dg[idx])
+                                self.n_rays[idx], self.nees[idx], [self.flag[i] for i in idx], self.sigma_dg[idx],
+                                self.sigma_survey[idx])
 
 
 def check_point_errors(point_ids: Sequence[str], xyz: np.ndarray, cov: np.ndarray, object_distance: np.ndarray,
@@ -69,7 +72,7 @@ def check_point_errors(point_ids: Sequence[str], xyz: np.ndarray, cov: np.ndarra
                      for e, s in zip(d, S, strict=True)])
     return CheckPointErrors([surveyed.ids[j] for j in js], d.reshape(-1, 3), np.asarray(object_distance)[ks],
                             np.asarray(n_rays)[ks], nees, [flag[k] for k in ks],
-                            np.sqrt(np.einsum("nii->ni", cov[ks])).reshape(-1, 3))
+                            np.sqrt(np.einsum("nii->ni", cov[ks])).reshape(-1, 3), surveyed.sigma[js].reshape(-1, 3))
 
 
 def table3(errors: CheckPointErrors) -> dict:

@@ -149,7 +149,9 @@ def build_report(run_dir: str | Path, out: str | Path, compare: str | Path | Non
     check_head = ["point", "dE", "dN", "dH", "2D", "3D", "object dist. (m)", "rays", "sigma 3D", "NEES", "flag"]
     pred_rows = [[f"{d:g}", _fmt(v)] for d, v in zip(pc.get("distance_m", []), pc.get("rms", []), strict=False)]
     meas = [["predicted RMS 3D (DG covariances: image + trajectory + calibration)", _fmt(pred_rms)],
-            ["measured RMS 3D (check points)", _fmt(t3["rows"]["RMS"]["3D"])],
+            ["predicted RMS 3D of DG − surveyed (adds the survey sigmas)",
+             _fmt(s.get("predicted_rms_3d_with_survey_m", float("nan")))],
+            ["measured RMS 3D (check points: DG − surveyed)", _fmt(t3["rows"]["RMS"]["3D"])],
             ["median object distance (m)", _fmt(dist_med, 1)],
             ["mean NEES (e^T S^-1 e / 3; 1 = sigmas right)", _fmt(nees["mean_nees"], 2)],
             ["NEES interval if the points were independent (99 %)",
