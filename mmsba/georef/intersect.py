@@ -168,11 +168,11 @@ def intersect_points(poses: ImagePoses, projector: Projector, image_ids: list[st
         angle[p] = np.degrees(np.arccos(cosang.min()))
         dist[p] = rng[rows].mean()
         min_rng[p] = rng[rows].min()
-        if not np.isfinite(X[p]).all() or not np.isfinite(r[rows]).all():
-            flags[p] = "failed: ray behind camera or no solution"
-            continue
-        if np.any(s[rows] <= 0):
-            flags[p] = "failed: ray behind camera"
+        weak = (f"weak intersection angle {angle[p]:.2f} deg < {opt.min_angle_deg:g}"
+                if angle[p] < opt.min_angle_deg else "")
+        if not np.isfinite(X[p]).all() or not np.isfinite(r[rows]).all() or np.any(s[rows] <= 0):
+            flags[p] = "; ".join(filter(None, ["failed: no solution in front of the cameras", weak]))
+            X[p] = np.nan
             continue
         J = Jx[rows].reshape(-1, 3)
         wr = np.repeat(w[rows], 2)
@@ -191,9 +191,7 @@ def intersect_points(poses: ImagePoses, projector: Projector, image_ids: list[st
         reasons = []
         if stat[p] > limit[p]:
             reasons.append(f"rays meet badly (chi2 {stat[p]:.1f} > {limit[p]:.1f}, dof {dof[p]})")
-        if angle[p] < opt.min_angle_deg:
-            reasons.append(f"weak intersection angle {angle[p]:.2f} deg < {opt.min_angle_deg:g}")
-        flags[p] = "; ".join(reasons)
+        flags[p] = "; ".join(filter(None, [*reasons, weak]))
     return Intersection(ids, X, cov, cov_img, n_rays, angle, dist, min_rng, stat, dof, limit, flags,
                         ["intersection"] * P, pt, im, np.arange(N), s, rng, r,
                         {"propagate_trajectory": opt.propagate_trajectory,
