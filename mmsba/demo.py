@@ -3,6 +3,12 @@
 Stages: simulate the calibration-field mission and the survey mission (10-minute indoor GNSS
 outage), then check both against their truth (re-projection of every measurement from the written
 files; POS errors against the stated sigmas). Later stages append themselves to ``STAGES``.
+
+Direct georeferencing: simulate an open-sky survey, take the system calibration (a previous stage's
+``results["calibration_json"]`` when there is one, otherwise a stand-in: the true lever arms and
+boresights disturbed by 1 cm / 0.02 deg with those sigmas), georeference the open-sky and the outage
+survey, and write the accuracy report of the open-sky run beside the outage run. Intrinsics: the
+true cameras.json until a stage calibrates them (``results["cameras_json"]``).
 """
 
 from __future__ import annotations
@@ -51,11 +57,57 @@ def _check(ctx: DemoContext, scenario: str) -> None:
     r["pos_normalized_rms"] = np.sqrt(np.mean(z**2, axis=0)).tolist()
 
 
+def _simulate_open_sky(ctx: DemoContext) -> None:
+    from mmsba.sim.scenario import simulate
+
+    sim, proj, truth = simulate("survey", ctx.seed, ctx.out / "survey-open-sky", indoor_minutes=0.0)
+    ctx.results["survey_open_sky"] = {"project": str(proj), "truth": str(truth), "images": len(sim.project.images),
+                                      "measurements": len(sim.project.observations),
+                                      "points": len(sim.project.control_points)}
+
+
+def _calibration(ctx: DemoContext) -> None:
+    if "calibration_json" in ctx.results:
+        return
+    from mmsba.georef.stand_in import write_stand_in_calibration
+
+    truth = Path(ctx.results["survey_open_sky"]["truth"])
+    path = write_stand_in_calibration(truth / "calibration.json", ctx.out / "calibration-stand-in.json",
+                                      sigma_lever_m=0.01, sigma_boresight_deg=0.02, seed=ctx.seed + 100)
+    ctx.results["calibration_json"] = str(path)
+    ctx.results["calibration_note"] = "stand-in: truth disturbed by 1 cm / 0.02 deg, with those sigmas"
+
+
+def _dg(ctx: DemoContext, key: str, name: str) -> None:
+    from mmsba.georef.run import run_dg
+
+    data = ctx.results[key]
+    cameras = ctx.results.get("cameras_json", str(Path(data["truth"]) / "cameras.json"))
+    r = run_dg(data["project"], ctx.results["calibration_json"], ctx.out / name, cameras, command="demo dg")
+    data["dg"] = {"run": str(ctx.out / name), "table3": r.summary["table3"], "nees": r.summary["nees"]["mean_nees"],
+                  "counts": r.summary["counts"], "object_distance_m": r.summary["object_distance_m"]["median"],
+                  "predicted_rms_3d_m": r.summary["predicted_rms_3d_with_survey_m"]}
+
+
+def _report(ctx: DemoContext) -> None:
+    from mmsba.report.build import build_report
+
+    r = build_report(ctx.out / "dg-open-sky", ctx.out / "report", compare=ctx.out / "dg-outage",
+                     label="open sky", compare_label="10-min GNSS outage")
+    ctx.results["report"] = {"html": str(ctx.out / "report" / "report.html"),
+                             "overview_rendered": r["overview_rendered"], "overview_note": r["overview_note"]}
+
+
 STAGES: list[tuple[str, Callable[[DemoContext], None]]] = [
     ("simulate calibration mission", lambda c: _simulate(c, "calibration")),
     ("check calibration data against truth", lambda c: _check(c, "calibration")),
     ("simulate survey mission (10 min indoors)", lambda c: _simulate(c, "survey")),
     ("check survey data against truth", lambda c: _check(c, "survey")),
+    ("simulate open-sky survey", _simulate_open_sky),
+    ("system calibration for DG", _calibration),
+    ("direct georeferencing, open-sky survey", lambda c: _dg(c, "survey_open_sky", "dg-open-sky")),
+    ("direct georeferencing, 10-min outage survey", lambda c: _dg(c, "survey", "dg-outage")),
+    ("accuracy report", _report),
 ]
 
 
@@ -69,6 +121,19 @@ def summary_markdown(results: dict) -> str:
         lines.append(f"| {name} | {r['images']} | {r['measurements']} | {r['points']} | "
                      f"{r['reprojection_rms_px']:.3f} | {' / '.join(f'{v:.3f}' for v in r['pos_error_rms_m'])} | "
                      f"{' / '.join(f'{v:.2f}' for v in r['pos_normalized_rms'])} |")
+    dg = [(label, results[k]["dg"]) for k, label in (("survey_open_sky", "open sky"), ("survey", "10-min outage"))
+          if k in results and "dg" in results[k]]
+    if dg:
+        lines += ["", "Direct georeferencing, check points (DG − surveyed, m; Table 3 RMS row):", "",
+                  "| survey | check points | E | N | H | 2D | 3D | predicted 3D | mean NEES | object distance (m) |",
+                  "|---|---|---|---|---|---|---|---|---|---|"]
+        for label, d in dg:
+            rms = d["table3"]["rows"]["RMS"]
+            lines.append(f"| {label} | {d['table3']['number']} | " + " | ".join(f"{rms[c]:.3f}" for c in
+                                                                          ("E", "N", "H", "2D", "3D"))
+                         + f" | {d['predicted_rms_3d_m']:.3f} | {d['nees']:.2f} | {d['object_distance_m']:.1f} |")
+        if "report" in results:
+            lines += ["", f"Report: {results['report']['html']}"]
     return "\n".join(lines) + "\n"
 
 
