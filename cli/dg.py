@@ -26,6 +26,9 @@ def register(app: typer.Typer) -> None:
                                                       "comma separated (e.g. check,control)"),
         ground_height: float = typer.Option(None, help="intersect single-ray points with the plane U = this (m)"),
         ground_sigma: float = typer.Option(0.0, help="sigma (m) of that ground height"),
+        pass_gap: float = typer.Option(None, help="use each point's best pass only: split its rays where the "
+                                                  "exposure times jump by more than this (s)"),
+        max_range: float = typer.Option(None, help="use only rays shorter than this (m), the two nearest at least"),
         ply: bool = typer.Option(True, help="write points/trajectory/cameras PLY files"),
     ) -> None:
         """Georeference every measured point by Eq. (1) and multi-image intersection, with covariances,
@@ -42,7 +45,7 @@ def register(app: typer.Typer) -> None:
         with fail_cleanly():
             roles = tuple(r.strip() for r in check_roles.split(",") if r.strip())
             opts = DGOptions(IntersectOptions(propagate_trajectory, propagate_calibration, tau_pos, tau_att, alpha,
-                                              min_angle), roles, ground_height, ground_sigma, ply)
+                                              min_angle), roles, ground_height, ground_sigma, ply, pass_gap, max_range)
             with console.status("georeferencing"):
                 r = run_dg(project, calibration, out, cameras, opts)
             console.print(Markdown(table3_markdown(r.summary["table3"])))

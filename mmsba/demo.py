@@ -7,8 +7,9 @@ files; POS errors against the stated sigmas). Later stages append themselves to 
 Direct georeferencing: simulate an open-sky survey, take the system calibration (a previous stage's
 ``results["calibration_json"]`` when there is one, otherwise a stand-in: the true lever arms and
 boresights disturbed by 1 cm / 0.02 deg with those sigmas), georeference the open-sky and the outage
-survey, and write the accuracy report of the open-sky run beside the outage run. Intrinsics: the
-true cameras.json until a stage calibrates them (``results["cameras_json"]``).
+survey (each point from its near images, at most 9 m, of one pass), and write the accuracy report of
+the open-sky run beside the outage run. Intrinsics: the true cameras.json until a stage calibrates
+them (``results["cameras_json"]``).
 """
 
 from __future__ import annotations
@@ -79,11 +80,14 @@ def _calibration(ctx: DemoContext) -> None:
 
 
 def _dg(ctx: DemoContext, key: str, name: str) -> None:
-    from mmsba.georef.run import run_dg
+    from mmsba.georef.intersect import IntersectOptions
+    from mmsba.georef.run import DGOptions, run_dg
 
     data = ctx.results[key]
     cameras = ctx.results.get("cameras_json", str(Path(data["truth"]) / "cameras.json"))
-    r = run_dg(data["project"], ctx.results["calibration_json"], ctx.out / name, cameras, command="demo dg")
+    # as an operator would: each point from the near images (<= 9 m, ~7 m object distance) of one pass
+    opts = DGOptions(IntersectOptions(), pass_gap_s=20.0, max_range_m=9.0)
+    r = run_dg(data["project"], ctx.results["calibration_json"], ctx.out / name, cameras, opts, command="demo dg")
     data["dg"] = {"run": str(ctx.out / name), "table3": r.summary["table3"], "nees": r.summary["nees"]["mean_nees"],
                   "counts": r.summary["counts"], "object_distance_m": r.summary["object_distance_m"]["median"],
                   "predicted_rms_3d_m": r.summary["predicted_rms_3d_with_survey_m"]}

@@ -82,7 +82,8 @@ class Intersection:
 
     @property
     def sigma(self) -> np.ndarray:
-        return np.sqrt(np.einsum("pii->pi", self.cov))
+        with np.errstate(invalid="ignore"):  # NaN for a degenerate (flagged) point
+            return np.sqrt(np.einsum("pii->pi", self.cov))
 
 
 def _linear_start(d: np.ndarray, C: np.ndarray, pt: np.ndarray, P: int) -> np.ndarray:

@@ -15,7 +15,7 @@ Outputs (``out/``)::
 
 from __future__ import annotations
 
-from dataclasses import asdict, dataclass
+from dataclasses import asdict, dataclass, replace
 from pathlib import Path
 
 import numpy as np
@@ -44,13 +44,19 @@ from mmsba.trajectory import Trajectory
 @dataclass
 class DGOptions:
     """Options of a DG run: intersection options, check-point roles, an optional ground surface for
-    single-ray points (height U in m, or None), and whether to write PLYs."""
+    single-ray points (height U in m, or None), whether to write PLYs, and ``pass_gap_s``: when set,
+    a point's rays are split into passes at exposure-time gaps longer than this (s) and only the pass
+    with the most rays is used (an operator measures a point in the images of one pass); the other
+    rays are counted per point, not used. ``max_range_m``: rays longer than this (m, from a first
+    intersection) are left out too, keeping at least the two nearest; counted the same way."""
 
     intersect: IntersectOptions
     check_roles: tuple[str, ...] = ("check",)
     ground_height_m: float | None = None
     ground_sigma_m: float = 0.0
     write_ply: bool = True
+    pass_gap_s: float | None = None  # use only each point's best pass (rays split at time gaps above this)
+    max_range_m: float | None = None  # use only rays shorter than this (m); the two nearest at least
 
 
 @dataclass
@@ -94,7 +100,28 @@ def georeference(project: Project, calibration_path: str | Path | SystemCalibrat
     poses = image_poses(images, traj, cal)
     proj = Projector(cameras)
     obs = project.observations
+    dropped: dict[str, int] = {}
+    if opt.pass_gap_s is not None:
+        keep, dropped = best_pass(obs.point_ids, project.images.time[[img_idx[i] for i in obs.image_ids]],
+                                  opt.pass_gap_s)
+        project = replace(project, observations=obs.subset(keep))
+        obs = project.observations
     res = intersect_points(poses, proj, obs.image_ids, obs.point_ids, obs.xy, project.sigma_px(), opt.intersect)
+    if opt.max_range_m is not None:
+        keep = np.zeros(len(obs), bool)
+        for k in range(len(res.point_ids)):
+            rows = np.flatnonzero(res.ray_point == k)
+            rng = np.where(np.isfinite(res.ray_range[rows]), res.ray_range[rows], np.inf)
+            near = rows[rng <= opt.max_range_m]
+            if len(near) < 2:
+                near = rows[np.argsort(rng)[:2]]
+            keep[res.ray_obs[near]] = True
+            if len(near) < len(rows):
+                p = res.point_ids[k]
+                dropped[p] = dropped.get(p, 0) + int(len(rows) - len(near))
+        project = replace(project, observations=obs.subset(keep))
+        obs = project.observations
+        res = intersect_points(poses, proj, obs.image_ids, obs.point_ids, obs.xy, project.sigma_px(), opt.intersect)
     n_ground = 0
     if opt.ground_height_m is not None:
         plane = GroundPlane.height(opt.ground_height_m, opt.ground_sigma_m)
@@ -123,7 +150,9 @@ def georeference(project: Project, calibration_path: str | Path | SystemCalibrat
             "project cameras.json" if cameras_path is None else "(in memory)"),
         "calibration_method": cal.method,
         "options": {**asdict(opt.intersect), "check_roles": list(opt.check_roles),
-                    "ground_height_m": opt.ground_height_m, "ground_sigma_m": opt.ground_sigma_m},
+                    "ground_height_m": opt.ground_height_m, "ground_sigma_m": opt.ground_sigma_m,
+                    "pass_gap_s": opt.pass_gap_s, "max_range_m": opt.max_range_m},
+        "rays_in_other_passes": dropped,
         "counts": {"images": len(poses), "exposures": len(poses.exposure_time), "measurements": len(obs),
                    "points": len(res.point_ids), "intersected": int(np.isfinite(res.xyz).all(1).sum()),
                    "single_ray": int(np.sum(res.n_rays == 1)), "ground": n_ground,
@@ -149,6 +178,25 @@ def georeference(project: Project, calibration_path: str | Path | SystemCalibrat
                               for c, v in cal.cameras.items()},
     }
     return DGResult(project, poses, res, checks, summary)
+
+
+def best_pass(point_ids: list[str], times: np.ndarray, gap_s: float) -> tuple[np.ndarray, dict[str, int]]:
+    """Mask of the measurements in each point's pass with the most rays (passes split where the
+    exposure times (s) of a point's rays jump by more than ``gap_s``), and the rays left out per point."""
+    keep = np.zeros(len(point_ids), bool)
+    dropped: dict[str, int] = {}
+    by_point: dict[str, list[int]] = {}
+    for k, p in enumerate(point_ids):
+        by_point.setdefault(p, []).append(k)
+    for p, rows in by_point.items():
+        rows_a = np.array(rows)[np.argsort(times[rows], kind="stable")]
+        cuts = np.flatnonzero(np.diff(times[rows_a]) > gap_s) + 1
+        passes = np.split(rows_a, cuts)
+        best = max(passes, key=len)
+        keep[best] = True
+        if len(best) < len(rows_a):
+            dropped[p] = int(len(rows_a) - len(best))
+    return keep, dropped
 
 
 def _nanstat(f, v) -> float:
@@ -179,7 +227,8 @@ def write_dg(result: DGResult, out: str | Path, write_ply: bool = True) -> Path:
         cols |= {"easting": xyh[:, 0], "northing": xyh[:, 1], "height": xyh[:, 2]}
         result.summary["frame"]["crs_name"] = crs.name
     s = res.sigma
-    si = np.sqrt(np.einsum("pii->pi", res.cov_image))
+    with np.errstate(invalid="ignore"):  # a degenerate (flagged) point may have no valid variance
+        si = np.sqrt(np.einsum("pii->pi", res.cov_image))
     cols |= {"sigma_E": s[:, 0], "sigma_N": s[:, 1], "sigma_U": s[:, 2],
              "sigma_E_image": si[:, 0], "sigma_N_image": si[:, 1], "sigma_U_image": si[:, 2],
              "cov_EE": cov[:, 0, 0], "cov_EN": cov[:, 0, 1], "cov_EU": cov[:, 0, 2],
@@ -201,6 +250,7 @@ def write_dg(result: DGResult, out: str | Path, write_ply: bool = True) -> Path:
         "point_id": c.ids, "dE": c.d[:, 0], "dN": c.d[:, 1], "dH": c.d[:, 2], "d2D": c.d2, "d3D": c.d3,
         "object_distance_m": c.object_distance, "n_rays": c.n_rays,
         "sigma_E": c.sigma_dg[:, 0], "sigma_N": c.sigma_dg[:, 1], "sigma_U": c.sigma_dg[:, 2],
+        "sigma_3d_with_survey": np.sqrt(np.sum(c.sigma_dg**2 + c.sigma_survey**2, axis=1)),
         "nees": c.nees, "flag": c.flag})
     t3 = result.summary["table3"]
     write_csv(out / "table3.csv", table3_csv_columns(t3))

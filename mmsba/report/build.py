@@ -51,6 +51,7 @@ def load_run(run_dir: str | Path) -> dict:
         "sigma": np.column_stack([ck.number(c, default=np.nan) for c in ("sigma_E", "sigma_N", "sigma_U")])
         if len(ck) else np.empty((0, 3)),
         "nees": ck.number("nees", default=np.nan), "flag": ck.rows["flag"],
+        "sigma3_total": ck.number("sigma_3d_with_survey", default=np.nan),
         "check_xyz": p_xyz[[pidx[p] for p in c_ids]] if len(ck) else np.empty((0, 3)),
         "points": p_xyz, "point_ids": p_ids, "point_flag": pts.rows["flag"],
         "track": np.column_stack([tr.number(c) for c in ("E", "N", "U")]),
@@ -80,6 +81,8 @@ def build_report(run_dir: str | Path, out: str | Path, compare: str | Path | Non
     ok = np.array([not f for f in run["flag"]], bool)
     d3 = np.linalg.norm(run["d"], axis=1)
     sig3 = np.linalg.norm(run["sigma"], axis=1)
+    sig3_total = run["sigma3_total"]
+    pred_total = s.get("predicted_rms_3d_with_survey_m", float("nan"))
     nees = s["nees"]
     pred_rms = s.get("predicted_rms_3d_m", float("nan"))
     pc = s.get("predicted_calibration", {})
@@ -98,8 +101,9 @@ def build_report(run_dir: str | Path, out: str | Path, compare: str | Path | Non
     pngs = {
         "plan.png": plan_plot(run["track"], run["cameras"], run["points"], run["check_xyz"], run["d"], ~ok,
                               f"Route plan and check-point errors ({label})"),
-        "error_vs_distance.png": distance_plot(run["distance"], d3, sig3, ~ok, pc.get("distance_m"), pc.get("rms")),
-        "error_histogram.png": histogram_plot(d3[ok], t3["rows"]["RMS"]["3D"], pred_rms),
+        "error_vs_distance.png": distance_plot(run["distance"], d3, sig3_total, ~ok, pc.get("distance_m"),
+                                               pc.get("rms")),
+        "error_histogram.png": histogram_plot(d3[ok], t3["rows"]["RMS"]["3D"], pred_total),
     }
     for name, png in pngs.items():
         with open(out / name, "wb") as f:
@@ -176,7 +180,11 @@ def build_report(run_dir: str | Path, out: str | Path, compare: str | Path | Non
     md = [f"# DG accuracy report — {label}", "", counts, "", crs_note, "", method, "",
           "## Table 3", "", table3_markdown(t3, "DG accuracy of the check points"),
           "2D and 3D: statistics of the error magnitudes (AVG = mean magnitude), as in the paper; "
-          "STD with n − 1.", "", "## Predicted and measured accuracy", "", md_table(["quantity", "value"], meas),
+          "STD with n − 1.", "",
+          *([table3_markdown(s["table3_including_flagged"],
+                             f"Including the {c['check_points_flagged']} flagged check points"), ""]
+            if c["check_points_flagged"] else []),
+          "## Predicted and measured accuracy", "", md_table(["quantity", "value"], meas),
           "", "Calibration alone (lever-arm and boresight sigmas), predicted 3D sigma on the optical axis, "
           "RMS over cameras:", "", md_table(["object distance (m)", "3D sigma (m)"], pred_rows), "",
           "## Check points", "", md_table(check_head, check_rows)]
@@ -192,6 +200,9 @@ def build_report(run_dir: str | Path, out: str | Path, compare: str | Path | Non
              hp.table(f"Number: {t3['number']}", ["(meter)", *COLUMNS], _t3_rows(t3)),
              hp.paragraph("2D and 3D: statistics of the error magnitudes (AVG = mean magnitude), as in the "
                          "paper; STD with n − 1.", "note"),
+             *([hp.table(f"Including the {c['check_points_flagged']} flagged check points — Number: "
+                         f"{s['table3_including_flagged']['number']}", ["(meter)", *COLUMNS],
+                         _t3_rows(s["table3_including_flagged"]))] if c["check_points_flagged"] else []),
              "<h2>Predicted and measured accuracy</h2>", hp.table("", ["quantity", "value"], meas),
              hp.table("Calibration alone: predicted 3D sigma on the optical axis (RMS over cameras)",
                      ["object distance (m)", "3D sigma (m)"], pred_rows),

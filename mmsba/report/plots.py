@@ -36,7 +36,9 @@ def plan_plot(track: np.ndarray, cameras: np.ndarray, points: np.ndarray, check_
               check_err: np.ndarray, check_flag: np.ndarray, title: str) -> bytes:
     """Plan (E, N) of the trajectory, camera centres, points and check-point error vectors (horizontal
     error, exaggerated by a stated factor; colour = vertical error)."""
-    fig, ax = _figure(9.5, 5.5)
+    ext = np.vstack([track[:, :2], points[np.isfinite(points).all(1), :2]])
+    w, h = np.ptp(ext[:, 0]) + 10.0, np.ptp(ext[:, 1]) + 10.0
+    fig, ax = _figure(9.5, float(np.clip(9.5 * h / w + 1.2, 3.2, 8.0)))
     ax.plot(track[:, 0], track[:, 1], "-", color="0.35", lw=1.2, label="trajectory (body)")
     ax.plot(cameras[:, 0], cameras[:, 1], ".", color="orange", ms=2, label="camera centres")
     ok = np.isfinite(points).all(1)
@@ -44,10 +46,11 @@ def plan_plot(track: np.ndarray, cameras: np.ndarray, points: np.ndarray, check_
     if len(check_xyz):
         h = np.hypot(check_err[:, 0], check_err[:, 1])
         span = max(np.ptp(track[:, 0]), np.ptp(track[:, 1]), 1.0)
-        scale = 0.06 * span / max(float(np.max(h)), 1e-6)
+        scale = 0.08 * span / max(float(np.max(h)), 1e-6)
         scale = _nice(scale)
         q = ax.quiver(check_xyz[:, 0], check_xyz[:, 1], check_err[:, 0] * scale, check_err[:, 1] * scale,
-                      check_err[:, 2], cmap="coolwarm", angles="xy", scale_units="xy", scale=1, width=0.004)
+                      check_err[:, 2], cmap="coolwarm", angles="xy", scale_units="xy", scale=1, width=0.005,
+                      zorder=5)
         fig.colorbar(q, ax=ax, label="height error dH (m)", shrink=0.8)
         bad = np.asarray(check_flag, bool)
         ax.plot(check_xyz[~bad, 0], check_xyz[~bad, 1], "^", color="tab:green", ms=6, label="check points")
@@ -58,7 +61,7 @@ def plan_plot(track: np.ndarray, cameras: np.ndarray, points: np.ndarray, check_
         ax.set_title(title)
     ax.set_xlabel("E (m)")
     ax.set_ylabel("N (m)")
-    ax.set_aspect("equal", adjustable="datalim")
+    ax.set_aspect("equal", adjustable="box")
     ax.grid(alpha=0.3)
     ax.legend(loc="best", fontsize=8)
     return _png(fig)
@@ -73,7 +76,7 @@ def distance_plot(distance: np.ndarray, err3d: np.ndarray, sigma3d: np.ndarray, 
     ax.plot(distance[~bad], err3d[~bad], "o", color="tab:green", label="measured 3D error")
     if bad.any():
         ax.plot(distance[bad], err3d[bad], "x", color="red", ms=8, label="flagged")
-    ax.plot(distance, sigma3d, "_", color="k", ms=12, mew=2, label="stated 3D sigma (DG covariance)")
+    ax.plot(distance, sigma3d, "_", color="k", ms=12, mew=2, label="stated 3D sigma of DG − surveyed")
     if calib_d and calib_sigma:
         ax.plot(calib_d, calib_sigma, "--", color="tab:purple", label="calibration alone (predicted)")
     ax.set_xlabel("object distance: mean ray range (m)")

@@ -66,6 +66,7 @@ def _render(folder: Path, png: Path, width: int, height: int) -> None:
 
     r = rendering.OffscreenRenderer(width, height)
     r.scene.set_background([1.0, 1.0, 1.0, 1.0])
+    r.scene.view.set_post_processing(False)
     pts = o3d.io.read_point_cloud(str(folder / "points.ply"))
     cams = o3d.io.read_point_cloud(str(folder / "cameras.ply"))
     track = o3d.io.read_line_set(str(folder / "trajectory.ply"))
