@@ -38,15 +38,16 @@ def plan_plot(track: np.ndarray, cameras: np.ndarray, points: np.ndarray, check_
     error, exaggerated by a stated factor; colour = vertical error)."""
     ext = np.vstack([track[:, :2], points[np.isfinite(points).all(1), :2]])
     w, h = np.ptp(ext[:, 0]) + 10.0, np.ptp(ext[:, 1]) + 10.0
-    fig, ax = _figure(9.5, float(np.clip(9.5 * h / w + 1.2, 3.2, 8.0)))
+    ratio = float(np.clip(h / w, 0.3, 0.9))  # a long street gets some margin across, equal scales kept
+    fig, ax = _figure(9.5, 9.5 * ratio + 1.5)
     ax.plot(track[:, 0], track[:, 1], "-", color="0.35", lw=1.2, label="trajectory (body)")
     ax.plot(cameras[:, 0], cameras[:, 1], ".", color="orange", ms=2, label="camera centres")
     ok = np.isfinite(points).all(1)
     ax.plot(points[ok, 0], points[ok, 1], "o", mfc="none", mec="tab:blue", ms=4, lw=0.5, label="points")
     if len(check_xyz):
-        h = np.hypot(check_err[:, 0], check_err[:, 1])
+        herr = np.hypot(check_err[:, 0], check_err[:, 1])
         span = max(np.ptp(track[:, 0]), np.ptp(track[:, 1]), 1.0)
-        scale = 0.08 * span / max(float(np.max(h)), 1e-6)
+        scale = 0.08 * span / max(float(np.max(herr)), 1e-6)
         scale = _nice(scale)
         q = ax.quiver(check_xyz[:, 0], check_xyz[:, 1], check_err[:, 0] * scale, check_err[:, 1] * scale,
                       check_err[:, 2], cmap="coolwarm", angles="xy", scale_units="xy", scale=1, width=0.005,
@@ -61,9 +62,9 @@ def plan_plot(track: np.ndarray, cameras: np.ndarray, points: np.ndarray, check_
         ax.set_title(title)
     ax.set_xlabel("E (m)")
     ax.set_ylabel("N (m)")
-    ax.set_aspect("equal", adjustable="box")
+    ax.set_aspect("equal", adjustable="datalim")
     ax.grid(alpha=0.3)
-    ax.legend(loc="best", fontsize=8)
+    ax.legend(loc="upper center", bbox_to_anchor=(0.5, -0.12), ncol=5, fontsize=8, frameon=False)
     return _png(fig)
 
 
