@@ -82,6 +82,7 @@ def pos_runs(sims):
     return out
 
 
+@pytest.mark.slow
 def test_propagation_makes_sigmas_consistent(pos_runs):
     """With trajectory and calibration propagation the stated sigmas match the actual errors (mean
     NEES in [0.5, 2]); image sigmas alone are far too optimistic."""
@@ -95,6 +96,7 @@ def test_propagation_makes_sigmas_consistent(pos_runs):
     assert flags <= max(2, 5 * 0.001 * n)
 
 
+@pytest.mark.slow
 def test_shared_trajectory_errors_are_not_averaged_away(pos_runs):
     """Treating the exposures' trajectory errors as independent under-states the point sigmas."""
     on = np.concatenate([nees_vs_truth(r["on"], s)[0] for s, r in pos_runs])
