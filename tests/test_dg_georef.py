@@ -228,3 +228,68 @@ def test_projected_crs_columns(tmp_path, sims):
                                                                        t.numbers(["easting", "northing", "height"]))
     np.testing.assert_allclose(back, enu, atol=1e-4)
     assert (tmp_path / "dg.json").is_file() and (tmp_path / "checkpoints.csv").is_file()
+
+
+@pytest.mark.slow
+def test_first_order_propagation_matches_monte_carlo(sims):
+    """Draw trajectory errors (exposures correlated) and calibration errors (shared per camera) from
+    their stated covariances, rebuild every pose from the drawn parameters by the forward model (not
+    the Jacobians), re-intersect noise-free measurements: the scatter of the points matches the
+    propagated covariance (chi-square bound of the normalized errors)."""
+    from mmsba.geometry.rigid import body_from_cam_from_calibration, calibration_from_body_from_cam
+    from mmsba.georef.intersect import pose_parameter_covariance
+
+    sim = sims[0]
+    p = sim.project
+    traj = Trajectory(p.trajectory, p.field.frame)
+    cal = stand_in_calibration(truth_calibration(sim), 0.01, 0.05, seed=None)
+    poses = image_poses(p.images, traj, cal)
+    proj = Projector(sim.rig.cameras)
+    obs = p.observations
+    pick = {"K002", "K005", "K009", "C013"}
+    sel = np.array([q in pick for q in obs.point_ids])
+    ids = [obs.image_ids[k] for k in np.flatnonzero(sel)]
+    pts = [obs.point_ids[k] for k in np.flatnonzero(sel)]
+    truth = dict(zip(sim.truth_points.ids, sim.truth_points.xyz, strict=True))
+    idx = poses.index()
+    im = np.array([idx[i] for i in ids])
+    cams = np.asarray(poses.camera_ids, dtype=object)[im]
+    Xc = np.einsum("nji,nj->ni", poses.R[im], np.array([truth[q] for q in pts]) - poses.center[im])
+    xy = proj.project(cams, Xc)  # exact at the nominal poses
+    sig = np.full(len(xy), 0.5)
+    opt = IntersectOptions(tau_pos_s=30.0, tau_att_s=60.0)
+    base = intersect_points(poses, proj, ids, pts, xy, sig, opt)
+    pred = base.cov - base.cov_image
+
+    allimg = np.arange(len(poses))
+    tc, cc, S = pose_parameter_covariance(poses, allimg, True, True, 30.0, 60.0)
+    L = np.linalg.cholesky(S + 1e-18 * np.eye(len(S)))
+    sample = traj.interpolate(poses.exposure_time)
+    ex_of_col = {c: k for k, c in zip(poses.exposure, tc, strict=True)}
+    cams_all = np.asarray(poses.camera_ids, dtype=object)
+    rng = np.random.default_rng(7)
+    stats = []
+    for _ in range(150):
+        z = L @ rng.normal(size=len(S))
+        dtraj = np.zeros((len(poses.exposure_time), 6))
+        for c, k in ex_of_col.items():
+            dtraj[k] = z[c:c + 6]
+        Rwb = traj.world_from_body_at(sample.position + dtraj[:, :3], sample.rpy + dtraj[:, 3:])
+        bfc = {}
+        for cid, c0 in cal.cameras.items():
+            col = cc[np.flatnonzero(cams_all == cid)[0]]
+            lever, opk = calibration_from_body_from_cam(c0.body_from_cam)
+            q = np.concatenate([lever, opk]) + z[col:col + 6]
+            bfc[cid] = body_from_cam_from_calibration(q[:3], *q[3:])
+        R = np.array([Rwb[k] @ bfc[c].R for k, c in zip(poses.exposure, poses.camera_ids, strict=True)])
+        C = np.array([sample.position[k] + dtraj[k, :3] + Rwb[k] @ bfc[c].t
+                      for k, c in zip(poses.exposure, poses.camera_ids, strict=True)])
+        r = intersect_points(replace(poses, R=R, center=C), proj, ids, pts, xy, sig, opt)
+        for j in range(len(r.point_ids)):
+            e = r.xyz[j] - base.xyz[j]
+            stats.append(e @ np.linalg.solve(pred[j], e))
+    stats = np.array(stats).reshape(150, -1)
+    # points share the draws, so test each point's 150 independent samples on its own
+    lo, hi = chi2_bounds(3 * 150)
+    for j in range(stats.shape[1]):
+        assert lo < stats[:, j].mean() / 3 < hi, (base.point_ids[j], stats[:, j].mean() / 3)

@@ -167,8 +167,12 @@ def build_report(run_dir: str | Path, out: str | Path, compare: str | Path | Non
               f"{c['ground']} on the ground surface), {c['flagged']} flagged; {c['check_points']} check points, "
               f"{c['check_points_flagged']} of them flagged and left out of Table 3.")
     opts = s["options"]
+    em = s.get("error_model", {})
+    given = (f" (trajectory.csv {'has' if em.get('trajectory_sigmas') else 'has NO'} sigmas; calibration "
+             f"covariances for {len(em.get('calibration_covariances', []))} camera(s); image sigma "
+             f"{em.get('image_sigma_px_median', float('nan')):g} px)") if em else ""
     method = (f"Propagation: trajectory {'on' if opts['propagate_trajectory'] else 'off'}, calibration "
-              f"{'on' if opts['propagate_calibration'] else 'off'}; trajectory error correlation times "
+              f"{'on' if opts['propagate_calibration'] else 'off'}{given}; trajectory error correlation times "
               f"{opts['tau_pos_s']:g} s (position), {opts['tau_att_s']:g} s (attitude). Calibration: "
               f"{s['calibration']} ({s.get('calibration_method', '')}). Flags: chi-square test at "
               f"alpha = {opts['alpha']:g}, intersection angle below {opts['min_angle_deg']:g} deg.")
