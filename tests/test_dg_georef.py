@@ -227,6 +227,9 @@ def test_projected_crs_columns(tmp_path, sims):
     back = ProjectedCRS(sim.project.field.crs_epsg).enu_from_projected(sim.project.field.frame,
                                                                        t.numbers(["easting", "northing", "height"]))
     np.testing.assert_allclose(back, enu, atol=1e-4)
+    s_enu, s_crs = t.numbers(["sigma_E", "sigma_N", "sigma_U"]), t.numbers(["sigma_easting", "sigma_northing",
+                                                                          "sigma_height"])
+    np.testing.assert_allclose(s_crs, s_enu, rtol=0.02)  # TM grid near the origin: nearly the same axes
     assert (tmp_path / "dg.json").is_file() and (tmp_path / "checkpoints.csv").is_file()
 
 

@@ -146,3 +146,38 @@ def test_html_report_in_a_headless_browser(runs):
     assert img.shape[0] >= 1500 and img.shape[1] >= 1100
     assert img[..., :3].std() > 0.05  # text, tables and plots, not an empty page
     assert "DG accuracy of the check points" in dom and dom.count("<img") >= 3 and "<table>" in dom
+
+
+def test_dg_input_errors_fail_cleanly(runs, tmp_path):
+    base, _ = runs
+    proj = base / "open" / "project"
+    bad = tmp_path / "calibration.json"
+    bad.write_text('{"cameras": {"cam1": {"lever_arm_m": [0, 0], "boresight_opk_deg": [0, 0, 0]}}}')
+    r = CliRunner().invoke(app, ["dg", str(proj), "--calibration", str(bad), "--out", str(tmp_path / "o")])
+    assert r.exit_code == 2 and "lever_arm_m" in r.output
+    one = tmp_path / "one.json"
+    one.write_text('{"cameras": {"cam1": {"lever_arm_m": [0, 0, 0], "boresight_opk_deg": [0, 0, 0]}}}')
+    r = CliRunner().invoke(app, ["dg", str(proj), "--calibration", str(one), "--out", str(tmp_path / "o")])
+    assert r.exit_code == 1 and "cam2" in r.output
+
+
+def test_dg_command_ground_height_for_single_rays(runs, tmp_path):
+    """A point measured in one image only is put on the given ground height and marked so."""
+    from mmsba.io.csvtable import read_csv
+    from mmsba.io.images import read_observations, write_observations
+
+    base, _ = runs
+    src = base / "open" / "project"
+    proj = tmp_path / "project"
+    shutil.copytree(src, proj)
+    obs = read_observations(proj / "observations.csv")
+    first = obs.point_ids.index("K004")
+    write_observations(proj / "observations.csv",
+                       obs.subset([p != "K004" or k == first for k, p in enumerate(obs.point_ids)]))
+    r = CliRunner().invoke(app, ["dg", str(proj), "--calibration", str(base / "open" / "calibration.json"),
+                                 "--out", str(tmp_path / "dg"), "--ground-height", "1.25", "--no-ply"])
+    assert r.exit_code == 0, r.output
+    t = read_csv(tmp_path / "dg" / "points.csv", ["point_id", "U", "method", "n_rays"])
+    k = t.rows["point_id"].index("K004")
+    assert t.rows["method"][k].startswith("ground") and t.number("U")[k] == pytest.approx(1.25)
+    assert not (tmp_path / "dg" / "points.ply").exists()

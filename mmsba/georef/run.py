@@ -227,7 +227,18 @@ def write_dg(result: DGResult, out: str | Path, write_ply: bool = True) -> Path:
         ok = np.isfinite(res.xyz).all(1)
         if ok.any():
             xyh[ok] = crs.projected_from_enu(project.field.frame, res.xyz[ok])
-        cols |= {"easting": xyh[:, 0], "northing": xyh[:, 1], "height": xyh[:, 2]}
+        sig_crs = np.full_like(res.xyz, np.nan)
+        if ok.any():  # covariance through the numerical Jacobian of ENU -> projected (convergence, scale)
+            J = np.empty((int(ok.sum()), 3, 3))
+            for k in range(3):
+                d = np.zeros(3)
+                d[k] = 0.5
+                J[:, :, k] = (crs.projected_from_enu(project.field.frame, res.xyz[ok] + d)
+                              - crs.projected_from_enu(project.field.frame, res.xyz[ok] - d))
+            with np.errstate(invalid="ignore"):
+                sig_crs[ok] = np.sqrt(np.einsum("pii->pi", J @ res.cov[ok] @ np.swapaxes(J, 1, 2)))
+        cols |= {"easting": xyh[:, 0], "northing": xyh[:, 1], "height": xyh[:, 2],
+                 "sigma_easting": sig_crs[:, 0], "sigma_northing": sig_crs[:, 1], "sigma_height": sig_crs[:, 2]}
         result.summary["frame"]["crs_name"] = crs.name
     s = res.sigma
     with np.errstate(invalid="ignore"):  # a degenerate (flagged) point may have no valid variance
