@@ -108,6 +108,15 @@ def intersect_points(poses: ImagePoses, projector: Projector, image_ids: list[st
     measurements in images without a pose must be removed beforehand. Points with one ray get NaN
     coordinates and the flag ``single ray`` (see :mod:`mmsba.georef.ground`).
     """
+    from threadpoolctl import threadpool_limits
+
+    # thousands of small (<= a few hundred) matrix products: BLAS threads only cost time here
+    with threadpool_limits(limits=1, user_api="blas"):
+        return _intersect_points(poses, projector, image_ids, point_ids, xy, sigma_px, options)
+
+
+def _intersect_points(poses: ImagePoses, projector: Projector, image_ids: list[str], point_ids: list[str],
+                      xy: np.ndarray, sigma_px: np.ndarray, options: IntersectOptions | None) -> Intersection:
     opt = options or IntersectOptions()
     img_index = poses.index()
     im = np.array([img_index[i] for i in image_ids], int)
