@@ -181,3 +181,10 @@ def test_dg_command_ground_height_for_single_rays(runs, tmp_path):
     k = t.rows["point_id"].index("K004")
     assert t.rows["method"][k].startswith("ground") and t.number("U")[k] == pytest.approx(1.25)
     assert not (tmp_path / "dg" / "points.ply").exists()
+
+
+def test_render_unavailable_is_reported_not_raised(tmp_path):
+    from mmsba.report.ply import render_overview
+
+    ok, why = render_overview(tmp_path, tmp_path / "overview.png", timeout_s=60)
+    assert not ok and "unavailable" in why and not (tmp_path / "overview.png").exists()
