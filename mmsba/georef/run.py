@@ -174,7 +174,8 @@ def georeference(project: Project, calibration_path: str | Path | SystemCalibrat
             project.field.frame.lat0_deg, project.field.frame.lon0_deg, project.field.frame.h0_m],
                   "crs_epsg": project.field.crs_epsg},
         "predicted_calibration": predicted_calibration_sigma(
-            cal, sorted({7.0, 10.0, 20.0, round(_nanstat(np.median, checks.object_distance), 1)} - {float("nan")})),
+            cal, sorted(d for d in {3.0, 5.0, 7.0, 10.0, 15.0, 20.0,
+                                    round(_nanstat(np.median, checks.object_distance), 1)} if np.isfinite(d))),
         "calibration_sigma": {c: (None if v.sigma is None else
                                   {"lever_arm_m": v.sigma[:3].tolist(),
                                    "boresight_deg": np.degrees(v.sigma[3:]).tolist()})

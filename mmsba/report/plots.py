@@ -80,6 +80,10 @@ def distance_plot(distance: np.ndarray, err3d: np.ndarray, sigma3d: np.ndarray, 
     ax.plot(distance, sigma3d, "_", color="k", ms=12, mew=2, label="stated 3D sigma of DG − surveyed")
     if calib_d and calib_sigma:
         ax.plot(calib_d, calib_sigma, "--", color="tab:purple", label="calibration alone (predicted)")
+    d = np.asarray(distance, float)
+    d = d[np.isfinite(d)]
+    if d.size:  # the measured range; the calibration curve is cut to it
+        ax.set_xlim(min(0.9 * d.min(), d.min() - 1.0), max(1.1 * d.max(), d.max() + 1.0))
     ax.set_xlabel("object distance: mean ray range (m)")
     ax.set_ylabel("3D error (m)")
     ax.set_ylim(bottom=0)
