@@ -16,7 +16,7 @@ def test_every_command_has_help_with_an_example():
     assert {"simulate", "demo"} <= set(names)
     for name in names:
         r = runner.invoke(app, [name, "--help"])
-        assert r.exit_code == 0 and "Example: mmsba" in r.output, name
+        assert r.exit_code == 0 and "Example" in r.output and f"mmsba {name}" in r.output, name
 
 
 def test_simulate_writes_project_truth_and_provenance(tmp_path):
