@@ -115,7 +115,8 @@ def write_rtklib_pos(path, fixes: GnssFixes, week: int) -> None:
 
 
 def as_nav_mission(mission, frame: MappingFrame, align_s: float = 60.0) -> NavMission:
-    """Adapt a mission of ``mmsba.sim.missions`` (attributes ``traj``, ``outages``, ``stops``; static for
-    ``align_s`` at the start) to :class:`NavMission`, so the navigation benchmarks can run on it."""
+    """Adapt a :class:`mmsba.sim.missions.Mission` (``trajectory``, ``outages``, ``stops``; static for
+    ``align_s`` at the start) to :class:`NavMission`, so the navigation stages can run on it."""
     stops = [(a + 0.05, b - 0.05) for a, b in mission.stops]
-    return NavMission(mission.traj, frame, list(mission.outages), stops, mission.traj.t_start + align_s)
+    traj = mission.trajectory
+    return NavMission(traj, frame, list(mission.outages), stops, traj.t_start + align_s)
