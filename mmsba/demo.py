@@ -93,6 +93,21 @@ def _dg(ctx: DemoContext, key: str, name: str) -> None:
                   "predicted_rms_3d_m": r.summary["predicted_rms_3d_with_survey_m"]}
 
 
+def _navigation(ctx: DemoContext) -> None:
+    """Raw IMU (navigation grade) and GNSS of the outage survey's cart through the filter and smoother."""
+    from mmsba.io.trajectory import write_trajectory
+    from mmsba.nav.simulated import navigate_mission, outage_summary
+    from mmsba.sim.field import ORIGIN
+    from mmsba.sim.missions import survey_mission
+
+    nav = navigate_mission(survey_mission(seed=ctx.seed), ORIGIN, "navigation", seed=ctx.seed)
+    out = ctx.out / "navigation"
+    write_trajectory(out / "trajectory.csv", nav.smoothed)
+    summary = outage_summary(nav)
+    write_json(out / "summary.json", summary)
+    ctx.results["navigation"] = {"trajectory": str(out / "trajectory.csv"), **summary}
+
+
 def _report(ctx: DemoContext) -> None:
     from mmsba.report.build import build_report
 
@@ -112,6 +127,7 @@ STAGES: list[tuple[str, Callable[[DemoContext], None]]] = [
     ("direct georeferencing, open-sky survey", lambda c: _dg(c, "survey_open_sky", "dg-open-sky")),
     ("direct georeferencing, 10-min outage survey", lambda c: _dg(c, "survey", "dg-outage")),
     ("accuracy report", _report),
+    ("navigation: IMU + GNSS, forward filter and RTS smoother through the outage", _navigation),
 ]
 
 
@@ -138,6 +154,16 @@ def summary_markdown(results: dict) -> str:
                          + f" | {d['predicted_rms_3d_m']:.3f} | {d['nees']:.2f} | {d['object_distance_m']:.1f} |")
         if "report" in results:
             lines += ["", f"Report: {results['report']['html']}"]
+    nav = results.get("navigation")
+    if nav:
+        lines += ["", "Navigation (navigation-grade IMU, ZUPT at stops, NHC) inside the GNSS outage:", "",
+                  "| outage (s) | forward horizontal max / RMS (m) | smoothed horizontal max / RMS (m) | "
+                  "smoothed heading RMS (deg) | smoothed error / sigma E, N, U |", "|---|---|---|---|---|"]
+        for o in nav["outages"]:
+            f, sm = o["forward"], o["smoothed"]
+            lines.append(f"| {o['outage_s']:.0f} | {f['horizontal_max_m']:.3f} / {f['horizontal_rms_m']:.3f} | "
+                         f"{sm['horizontal_max_m']:.3f} / {sm['horizontal_rms_m']:.3f} | {sm['heading_rms_deg']:.4f} | "
+                         + ", ".join(f"{v:.2f}" for v in sm["normalised_rms_enu"]) + " |")
     return "\n".join(lines) + "\n"
 
 
