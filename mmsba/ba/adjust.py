@@ -1,0 +1,636 @@
+"""Weighted bundle adjustment on Ceres through pycolmap and pyceres.
+
+The Ceres problem is created by pycolmap (which gives the 7-number pose blocks their quaternion ×
+Euclidean manifold), then every residual is ours and C++:
+
+- image measurements: ``pycolmap.cost_functions.ReprojErrorCost(model, sigma² I, xy)`` (whitened, px/σ),
+- control points: ``pyceres.factors.NormalPrior(xyz, diag(σ²))`` on the point block (mapping frame, m),
+- camera intrinsics: per-group free/fixed through a ``pyceres.SubsetManifold`` on the camera block.
+
+Pose tangent space (found by differentiation against Ceres' Jacobian): ``cam_from_world`` rotation
+is updated as ``q ← [sin|δ| δ/|δ|, cos|δ|] ⊗ q``, i.e. a rotation vector of ``2δ`` left-multiplied
+(camera frame), and the translation by ``t ← t + δt``.
+
+Precision follows Australis: all covariances are σ0² (JᵀJ)⁻¹ of the whitened Jacobian, computed by a
+Schur complement (points eliminated) so that it scales to tens of thousands of observations.
+"""
+
+from __future__ import annotations
+
+import time
+from collections.abc import Callable
+from dataclasses import dataclass, field
+
+import numpy as np
+import pyceres
+import pycolmap
+import pycolmap.cost_functions  # noqa: F401  (loads the C++ cost functions)
+import scipy.sparse as sp
+
+from mmsba.ba.problem import ROLE_CHECK, ROLE_CONTROL, FieldData, copy_camera
+from mmsba.geometry.rigid import Rigid3, eop_from_world_from_cam
+
+# Parameter-group indices per camera model (pycolmap parameter order).
+_GROUPS: dict[str, dict[str, list[int]]] = {
+    "SIMPLE_PINHOLE": {"focal": [0], "principal_point": [1, 2], "radial": [], "decentering": []},
+    "PINHOLE": {"focal": [0, 1], "principal_point": [2, 3], "radial": [], "decentering": []},
+    "SIMPLE_RADIAL": {"focal": [0], "principal_point": [1, 2], "radial": [3], "decentering": []},
+    "RADIAL": {"focal": [0], "principal_point": [1, 2], "radial": [3, 4], "decentering": []},
+    "OPENCV": {"focal": [0, 1], "principal_point": [2, 3], "radial": [4, 5], "decentering": [6, 7]},
+    # k4..k6 (indices 9-11) are never estimated: they stay at their value (normally 0).
+    "FULL_OPENCV": {"focal": [0, 1], "principal_point": [2, 3], "radial": [4, 5, 8], "decentering": [6, 7]},
+}
+
+
+@dataclass
+class IntrinsicsGroups:
+    """Which self-calibration groups of a camera are free (True) or held at their value."""
+
+    focal: bool = True
+    principal_point: bool = True
+    radial: bool = True
+    decentering: bool = True
+
+    @staticmethod
+    def fixed() -> IntrinsicsGroups:
+        return IntrinsicsGroups(False, False, False, False)
+
+    def free_indices(self, model_name: str) -> list[int]:
+        """Indices into the camera's params that are estimated."""
+        if model_name not in _GROUPS:
+            raise ValueError(f"self-calibration groups not defined for camera model {model_name}")
+        g = _GROUPS[model_name]
+        idx: list[int] = []
+        for name in ("focal", "principal_point", "radial", "decentering"):
+            if getattr(self, name):
+                idx += g[name]
+        return sorted(idx)
+
+
+@dataclass
+class AdjustOptions:
+    """Options of :func:`adjust`.
+
+    intrinsics: groups per camera id (a single value applies to all cameras).
+    datum: ``"control"`` (weighted control points) or ``"free"`` (minimal datum: first image's pose
+    fixed and the scale by one coordinate of the tie/control point farthest from it; covariances then
+    refer to that datum).
+    """
+
+    intrinsics: IntrinsicsGroups | dict[int, IntrinsicsGroups] = field(default_factory=IntrinsicsGroups)
+    datum: str = "control"
+    max_iterations: int = 100
+    tolerance: float = 1e-10
+    num_threads: int = 1
+    progress: Callable[[str], None] | None = None
+
+    def groups(self, camera_id: int) -> IntrinsicsGroups:
+        if isinstance(self.intrinsics, dict):
+            return self.intrinsics.get(camera_id, IntrinsicsGroups.fixed())
+        return self.intrinsics
+
+
+@dataclass
+class BAProblem:
+    """A built adjustment: the pycolmap reconstruction (live parameter blocks), the Ceres problem, and
+    the bookkeeping that maps residual rows back to measurements."""
+
+    reconstruction: pycolmap.Reconstruction
+    problem: pyceres.Problem
+    config: pycolmap.BundleAdjustmentConfig
+    ba_options: pycolmap.BundleAdjustmentOptions
+    adjuster: object  # keeps pycolmap's problem alive
+    obs_index: np.ndarray  # (M,) index into FieldData.observations of each reprojection block
+    obs_blocks: list
+    control_ids: list[int]
+    control_blocks: list
+    image_ids: list[int]
+    point_ids: list[int]
+    camera_ids: list[int]
+    free_camera_idx: dict[int, list[int]]
+    fixed_image_ids: set[int] = field(default_factory=set)
+    datum_point: tuple[int, int] | None = None  # (point id, fixed axis) of a minimal datum
+    single_ray: np.ndarray = field(default_factory=lambda: np.zeros(0, dtype=np.int64))  # left out: 1 ray
+
+    def pose_block(self, image_id: int) -> np.ndarray:
+        return self.reconstruction.frames[image_id].rig_from_world.params
+
+    def point_block(self, point_id: int) -> np.ndarray:
+        return self.reconstruction.points3D[point_id].xyz
+
+    def camera_block(self, camera_id: int) -> np.ndarray:
+        return self.reconstruction.cameras[camera_id].params
+
+    def residual_blocks(self) -> list:
+        return self.obs_blocks + self.control_blocks
+
+    def whitened_residuals(self) -> np.ndarray:
+        """Whitened residuals (unit-less), reprojection rows first (2 each) then control (3 each)."""
+        return np.asarray(self.problem.evaluate_residuals(self.residual_blocks()), dtype=float)
+
+    def cam_from_world(self, image_id: int) -> Rigid3:
+        return Rigid3.from_pycolmap(self.reconstruction.frames[image_id].rig_from_world)
+
+
+def build_problem(
+    data: FieldData,
+    cam_from_world: dict[int, Rigid3],
+    point_xyz: dict[int, np.ndarray],
+    options: AdjustOptions,
+    obs_mask: np.ndarray | None = None,
+) -> BAProblem:
+    """Build the weighted problem for the images in ``cam_from_world`` and points in ``point_xyz``.
+
+    Observations of check points, of images or points without start values and those masked out
+    (``obs_mask`` False) are left out. Start values: cam_from_world, points in the mapping frame (m).
+    """
+    obs = data.observations
+    pmap = data.point_map()
+    imap = data.image_map()
+    if obs_mask is None:
+        obs_mask = np.ones(len(obs), dtype=bool)
+    role_ok = np.array([pmap[int(p)].role != ROLE_CHECK if int(p) in pmap else True for p in obs.point_id])
+    known = np.array(
+        [
+            int(i) in cam_from_world and int(p) in point_xyz
+            for i, p in zip(obs.image_id, obs.point_id, strict=True)
+        ],
+        dtype=bool,
+    )
+    use = obs_mask & role_ok & known
+    # Points that only observations fix (tie points; every point in a free network) need two rays.
+    is_prior = np.array(
+        [
+            int(p) in pmap and pmap[int(p)].role == ROLE_CONTROL and options.datum == "control"
+            for p in obs.point_id
+        ],
+        dtype=bool,
+    )
+    counts = np.bincount(np.unique(obs.point_id[use], return_inverse=True)[1]) if use.any() else np.zeros(0)
+    n_rays = dict(zip(np.unique(obs.point_id[use]).tolist(), counts.tolist(), strict=True))
+    weak = use & ~is_prior & np.array([n_rays.get(int(p), 0) < 2 for p in obs.point_id], dtype=bool)
+    single_ray = np.flatnonzero(weak)
+    use &= ~weak
+    obs_index = np.flatnonzero(use)
+    image_ids = sorted({int(i) for i in obs.image_id[use]})
+    point_ids = sorted({int(p) for p in obs.point_id[use]})
+
+    rec = pycolmap.Reconstruction()
+    camera_ids = sorted({imap[i].camera_id for i in image_ids})
+    for cid in camera_ids:
+        rec.add_camera(copy_camera(data.cameras[cid]))
+        rig = pycolmap.Rig(rig_id=cid)
+        rig.add_ref_sensor(pycolmap.sensor_t(pycolmap.SensorType.CAMERA, cid))
+        rec.add_rig(rig)
+
+    # Per image: its measurements (in obs_index order) and one dummy keypoint at the end.
+    per_image: dict[int, list[int]] = {i: [] for i in image_ids}
+    for k in obs_index:
+        per_image[int(obs.image_id[k])].append(int(k))
+    local_idx = np.full(len(obs), -1, dtype=np.int64)
+    for iid in image_ids:
+        ks = per_image[iid]
+        local_idx[ks] = np.arange(len(ks))
+        kp = np.vstack([obs.xy[ks], [[1.0, 1.0]]])
+        img = pycolmap.Image(
+            name=imap[iid].name or str(iid), keypoints=kp, camera_id=imap[iid].camera_id, image_id=iid
+        )
+        frame = pycolmap.Frame(
+            rig_id=imap[iid].camera_id, frame_id=iid, rig_from_world=cam_from_world[iid].to_pycolmap()
+        )
+        frame.add_data_id(img.data_id)
+        rec.add_frame(frame)
+        img.frame_id = iid
+        rec.add_image(img)
+        rec.register_frame(iid)
+    for pid in point_ids:
+        p = pycolmap.Point3D()
+        p.xyz = np.asarray(point_xyz[pid], dtype=float)
+        rec.add_point3D_with_id(pid, p)
+    # A dummy point seen once by every image makes pycolmap give each pose block its manifold.
+    track = pycolmap.Track()
+    for iid in image_ids:
+        track.add_element(iid, len(per_image[iid]))
+    dummy = rec.add_point3D(np.zeros(3), track)
+
+    ba_options = pycolmap.BundleAdjustmentOptions()
+    ba_options.refine_focal_length = False
+    ba_options.refine_principal_point = False
+    ba_options.refine_extra_params = False
+    ba_options.print_summary = False
+    config = pycolmap.BundleAdjustmentConfig()
+    for iid in image_ids:
+        config.add_image(iid)
+    adjuster = pycolmap.create_default_ceres_bundle_adjuster(ba_options, config, rec)
+    problem = adjuster.problem
+    problem.remove_parameter_block(rec.points3D[dummy].xyz)
+    rec.delete_point3D(dummy)
+
+    obs_blocks = []
+    for k in obs_index:
+        iid, pid = int(obs.image_id[k]), int(obs.point_id[k])
+        rec.add_observation(pid, pycolmap.TrackElement(iid, int(local_idx[k])))
+        camera = rec.cameras[imap[iid].camera_id]
+        cost = pycolmap.cost_functions.ReprojErrorCost(camera.model, np.eye(2) * obs.sigma[k] ** 2, obs.xy[k])
+        obs_blocks.append(
+            problem.add_residual_block(
+                cost, None, [rec.points3D[pid].xyz, rec.frames[iid].rig_from_world.params, camera.params]
+            )
+        )
+
+    control_ids, control_blocks = [], []
+    for pid in point_ids:
+        spec = pmap.get(pid)
+        if spec is None or spec.role != ROLE_CONTROL or options.datum != "control":
+            continue
+        sig = np.asarray(spec.sigma, dtype=float)
+        if np.all(sig <= 0):
+            problem.set_parameter_block_constant(rec.points3D[pid].xyz)
+            continue
+        cov = np.diag(np.maximum(sig, 1e-9) ** 2)
+        control_blocks.append(
+            problem.add_residual_block(
+                pyceres.factors.NormalPrior(np.asarray(spec.xyz, dtype=float), cov),
+                None,
+                [rec.points3D[pid].xyz],
+            )
+        )
+        control_ids.append(pid)
+
+    free_camera_idx: dict[int, list[int]] = {}
+    for cid in camera_ids:
+        cam = rec.cameras[cid]
+        free = options.groups(cid).free_indices(cam.model_name)
+        free_camera_idx[cid] = free
+        if free:
+            n = len(cam.params)
+            problem.set_parameter_block_variable(cam.params)
+            const = sorted(set(range(n)) - set(free))
+            if const:
+                problem.set_manifold(cam.params, pyceres.SubsetManifold(n, const))
+
+    result = BAProblem(
+        rec,
+        problem,
+        config,
+        ba_options,
+        adjuster,
+        obs_index,
+        obs_blocks,
+        control_ids,
+        control_blocks,
+        image_ids,
+        point_ids,
+        camera_ids,
+        free_camera_idx,
+        single_ray=single_ray,
+    )
+    if options.datum == "free":
+        _minimal_datum(result)
+    elif options.datum != "control":
+        raise ValueError(f"unknown datum {options.datum!r}")
+    elif not control_ids:
+        raise ValueError("datum by control points requested but no control point is observed")
+    return result
+
+
+def _minimal_datum(ba: BAProblem) -> None:
+    """Fix the first image's pose (6 dof) and one coordinate of the farthest point (scale)."""
+    iid = ba.image_ids[0]
+    ba.problem.set_parameter_block_constant(ba.pose_block(iid))
+    ba.fixed_image_ids.add(iid)
+    centre = ba.cam_from_world(iid).inverse().t
+    xyz = np.array([ba.point_block(p) for p in ba.point_ids])
+    far = int(np.argmax(np.linalg.norm(xyz - centre, axis=1)))
+    axis = int(np.argmax(np.abs(xyz[far] - centre)))
+    pid = ba.point_ids[far]
+    ba.problem.set_manifold(ba.point_block(pid), pyceres.SubsetManifold(3, [axis]))
+    ba.datum_point = (pid, axis)
+
+
+def solve(ba: BAProblem, options: AdjustOptions) -> pyceres.SolverSummary:
+    """Run Ceres (Levenberg–Marquardt, pycolmap's choice of linear solver) to convergence."""
+    so = ba_solver_options(ba, options)
+    summary = pyceres.SolverSummary()
+    pyceres.solve(so, ba.problem, summary)
+    return summary
+
+
+def ba_solver_options(ba: BAProblem, options: AdjustOptions) -> pyceres.SolverOptions:
+    so = ba.ba_options.ceres.create_solver_options(ba.config, ba.problem)
+    so.max_num_iterations = options.max_iterations
+    so.function_tolerance = options.tolerance
+    so.gradient_tolerance = options.tolerance
+    so.parameter_tolerance = options.tolerance
+    so.num_threads = options.num_threads
+    so.minimizer_progress_to_stdout = False
+    if options.progress is not None:
+        progress = options.progress
+
+        class _Progress(pyceres.IterationCallback):
+            def __call__(self, it: pyceres.IterationSummary) -> pyceres.CallbackReturnType:
+                progress(f"iteration {it.iteration}: cost {it.cost:.6e}")
+                return pyceres.CallbackReturnType.SOLVER_CONTINUE
+
+        so.callbacks = [_Progress()]
+    return so
+
+
+# ---------------------------------------------------------------------------------------------
+# Normal-equation statistics by Schur complement
+
+
+@dataclass
+class NormalStats:
+    """Inverse normal matrix pieces of the whitened problem (unit a-priori variance).
+
+    Camera-side parameters (poses then free intrinsics) have the dense inverse ``Qcc``; each point p
+    has ``Ainv[p]`` and ``Y[p] = A_p⁻¹ B_p``; its covariance is ``Ainv[p] + Y[p] Qcc Y[p]ᵀ``.
+    ``h`` is the diagonal of the hat matrix J N⁻¹ Jᵀ per residual row (redundancy r = 1 − h).
+    """
+
+    Qcc: np.ndarray
+    Ainv: np.ndarray
+    Y: np.ndarray
+    h: np.ndarray
+    pose_cols: dict[int, slice]
+    camera_cols: dict[int, slice]
+    point_pad: dict[int, int]
+    n_rows: int
+    n_unknowns: int
+
+    def point_cov(self, point_id: int) -> np.ndarray:
+        p = self.point_pad[point_id]
+        return self.Ainv[p] + self.Y[p] @ self.Qcc @ self.Y[p].T
+
+
+def normal_stats(ba: BAProblem, chunk: int = 4096) -> NormalStats:
+    """Hat-matrix diagonal and inverse normal matrix by eliminating the 3D points (Schur)."""
+    prob = ba.problem
+    pblocks = [ba.point_block(p) for p in ba.point_ids]
+    cblocks, pose_cols, camera_cols = [], {}, {}
+    off = 0
+    for iid in ba.image_ids:
+        if iid in ba.fixed_image_ids:
+            continue
+        cblocks.append(ba.pose_block(iid))
+        pose_cols[iid] = slice(off, off + 6)
+        off += 6
+    for cid in ba.camera_ids:
+        if ba.free_camera_idx[cid]:
+            blk = ba.camera_block(cid)
+            n = prob.parameter_block_tangent_size(blk)
+            cblocks.append(blk)
+            camera_cols[cid] = slice(off, off + n)
+            off += n
+    m = off
+    p_sizes = [
+        prob.parameter_block_tangent_size(b) if not prob.is_parameter_block_constant(b) else 0
+        for b in pblocks
+    ]
+    var_p = [i for i, s in enumerate(p_sizes) if s > 0]
+    eo = pyceres.EvaluateOptions()
+    eo.set_parameter_blocks([pblocks[i] for i in var_p] + cblocks)
+    eo.set_residual_blocks(ba.residual_blocks())
+    crs = prob.evaluate_jacobian(eo)
+    rows, cols, vals = crs.to_tuple()
+    rows, cols, vals = np.asarray(rows), np.asarray(cols), np.asarray(vals)
+    n_rows = crs.num_rows
+    npts = len(ba.point_ids)
+    # Point columns -> padded 3-per-point layout.
+    pad_of_col = []
+    for i in var_p:
+        if p_sizes[i] == 3:
+            pad_of_col += [3 * i, 3 * i + 1, 3 * i + 2]
+        else:  # minimal-datum point: one axis held by a SubsetManifold
+            axis = ba.datum_point[1] if ba.datum_point else 2
+            pad_of_col += [3 * i + a for a in range(3) if a != axis]
+    pad_of_col = np.asarray(pad_of_col, dtype=np.int64)
+    npc = len(pad_of_col)
+    is_p = cols < npc
+    Jp = sp.csr_matrix((vals[is_p], (rows[is_p], pad_of_col[cols[is_p]])), shape=(n_rows, 3 * npts))
+    Jc = sp.csr_matrix((vals[~is_p], (rows[~is_p], cols[~is_p] - npc)), shape=(n_rows, m))
+    # Block-diagonal A (3x3 per point), padded unused axes get 1 on the diagonal.
+    A = (Jp.T @ Jp).tocoo()
+    keep = A.row // 3 == A.col // 3
+    Ab = np.zeros((npts, 3, 3))
+    np.add.at(Ab, (A.row[keep] // 3, A.row[keep] % 3, A.col[keep] % 3), A.data[keep])
+    used = np.zeros(3 * npts, dtype=bool)
+    used[pad_of_col] = True
+    unused = np.flatnonzero(~used)
+    Ab[unused // 3, unused % 3, unused % 3] = 1.0
+    Ainv = np.linalg.inv(Ab)
+    B = np.asarray((Jp.T @ Jc).todense()).reshape(npts, 3, m)
+    B[unused // 3, unused % 3, :] = 0.0
+    Y = np.einsum("pij,pjm->pim", Ainv, B)
+    C = np.asarray((Jc.T @ Jc).todense())
+    S = C - B.reshape(-1, m).T @ Y.reshape(-1, m)
+    S = 0.5 * (S + S.T)
+    Qcc = np.linalg.inv(S) if m else np.zeros((0, 0))
+    # Hat diagonal per row: Jp A⁻¹ Jpᵀ + g Qcc gᵀ with g = Jp Y − Jc.
+    row_pt = np.full(n_rows, -1, dtype=np.int64)
+    Jp_coo = Jp.tocoo()
+    row_pt[Jp_coo.row] = Jp_coo.col // 3
+    Jp3 = np.zeros((n_rows, 3))
+    Jp3[Jp_coo.row, Jp_coo.col % 3] = Jp_coo.data
+    h = np.einsum("ri,rij,rj->r", Jp3, Ainv[np.maximum(row_pt, 0)], Jp3)
+    for s0 in range(0, n_rows, chunk):
+        s1 = min(n_rows, s0 + chunk)
+        g = np.einsum("ri,rim->rm", Jp3[s0:s1], Y[np.maximum(row_pt[s0:s1], 0)]) - Jc[s0:s1].toarray()
+        h[s0:s1] += np.einsum("rm,mn,rn->r", g, Qcc, g)
+    n_unknowns = npc + m
+    return NormalStats(
+        Qcc,
+        Ainv,
+        Y,
+        h,
+        pose_cols,
+        camera_cols,
+        {pid: i for i, pid in enumerate(ba.point_ids)},
+        n_rows,
+        n_unknowns,
+    )
+
+
+# ---------------------------------------------------------------------------------------------
+# Conversions of covariances to the reported quantities
+
+
+def _quat_left_plus(q: np.ndarray, d: np.ndarray) -> np.ndarray:
+    n = np.linalg.norm(d)
+    dq = np.r_[np.sinc(n / np.pi) * d, np.cos(n)]  # [sin|d| d/|d|, cos|d|]
+    ax, ay, az, aw = dq
+    bx, by, bz, bw = q
+    return np.array(
+        [
+            aw * bx + ax * bw + ay * bz - az * by,
+            aw * by - ax * bz + ay * bw + az * bx,
+            aw * bz + ax * by - ay * bx + az * bw,
+            aw * bw - ax * bx - ay * by - az * bz,
+        ]
+    )
+
+
+def eop_of_pose_params(params: np.ndarray) -> np.ndarray:
+    """Pose block [qx qy qz qw tx ty tz] of cam_from_world to EOP [X Y Z (m) omega phi kappa (rad)]."""
+    cw = Rigid3.from_quat_xyzw(params[:4], params[4:])
+    c, opk = eop_from_world_from_cam(cw.inverse())
+    return np.r_[c, opk]
+
+
+def eop_jacobian(params: np.ndarray, step: float = 1e-7) -> np.ndarray:
+    """6×6 Jacobian of the EOP [X Y Z omega phi kappa] w.r.t. the pose block's Ceres tangent."""
+    J = np.zeros((6, 6))
+    for k in range(6):
+        cols = []
+        for sgn in (1.0, -1.0):
+            d = np.zeros(6)
+            d[k] = sgn * step
+            p = params.copy()
+            p[:4] = _quat_left_plus(params[:4], d[:3])
+            p[4:] = params[4:] + d[3:]
+            cols.append(eop_of_pose_params(p))
+        diff = cols[0] - cols[1]
+        diff[3:] = (diff[3:] + np.pi) % (2 * np.pi) - np.pi
+        J[:, k] = diff / (2 * step)
+    return J
+
+
+@dataclass
+class AdjustmentResult:
+    """Outcome of one adjustment. Covariances are scaled by σ0² (as Australis reports them).
+
+    eop: image id → [X, Y, Z (m), omega, phi, kappa (rad)], eop_cov the 6×6 covariance in those units.
+    cameras: camera id → adjusted pycolmap.Camera; camera_cov: camera id → (free indices, covariance).
+    points: point id → adjusted xyz (m); point_cov: point id → 3×3 (m²).
+    residuals_px: (M, 2) reprojection residuals (predicted − measured, px) of the used observations,
+    w: (M, 2) w-test statistics, redundancy: (M, 2) redundancy numbers; obs_index links them to
+    FieldData.observations.
+    """
+
+    sigma0: float
+    redundancy_total: float
+    n_obs_rows: int
+    n_unknowns: int
+    iterations: int
+    time_s: float
+    final_cost: float
+    termination: str
+    eop: dict[int, np.ndarray]
+    eop_cov: dict[int, np.ndarray]
+    cam_from_world: dict[int, Rigid3]
+    cameras: dict[int, pycolmap.Camera]
+    camera_cov: dict[int, tuple[list[int], np.ndarray]]
+    points: dict[int, np.ndarray]
+    point_cov: dict[int, np.ndarray]
+    obs_index: np.ndarray
+    residuals_px: np.ndarray
+    w: np.ndarray
+    redundancy: np.ndarray
+    control_ids: list[int]
+    control_residuals: np.ndarray  # (K, 3) adjusted − surveyed, m
+    control_w: np.ndarray
+    fixed_image_ids: set[int]
+    datum: str
+    single_ray: np.ndarray  # observation indices left out: their point had a single ray
+
+    def eop_sigma(self, image_id: int) -> np.ndarray:
+        return np.sqrt(np.diag(self.eop_cov[image_id]))
+
+    def camera_sigma(self, camera_id: int) -> np.ndarray:
+        """Per-parameter sigma (same order as params; 0 for fixed parameters)."""
+        idx, cov = self.camera_cov[camera_id]
+        s = np.zeros(len(self.cameras[camera_id].params))
+        s[idx] = np.sqrt(np.diag(cov))
+        return s
+
+    def camera_correlation(self, camera_id: int) -> np.ndarray:
+        _, cov = self.camera_cov[camera_id]
+        d = np.sqrt(np.diag(cov))
+        return cov / np.outer(d, d)
+
+
+def collect_result(
+    ba: BAProblem, summary: pyceres.SolverSummary, data: FieldData, time_s: float, datum: str
+) -> AdjustmentResult:
+    """σ0, covariances (scaled by σ0²), residuals and w-tests of a solved problem."""
+    stats = normal_stats(ba)
+    e = ba.whitened_residuals()
+    n_rows = len(e)
+    redundancy_total = n_rows - stats.n_unknowns
+    if datum == "free":
+        redundancy_total = n_rows - stats.n_unknowns  # minimal datum: full rank
+    sigma0 = float(np.sqrt(e @ e / redundancy_total)) if redundancy_total > 0 else float("nan")
+    s2 = sigma0**2
+    r = np.clip(1.0 - stats.h, 1e-12, None)
+    w = e / np.sqrt(r)
+    M = len(ba.obs_blocks)
+    sig = data.observations.sigma[ba.obs_index]
+    res_px = e[: 2 * M].reshape(M, 2) * sig[:, None]
+
+    eop, eop_cov, cfw = {}, {}, {}
+    for iid in ba.image_ids:
+        params = np.array(ba.pose_block(iid))
+        eop[iid] = eop_of_pose_params(params)
+        cfw[iid] = ba.cam_from_world(iid)
+        if iid in stats.pose_cols:
+            sl = stats.pose_cols[iid]
+            Je = eop_jacobian(params)
+            eop_cov[iid] = s2 * Je @ stats.Qcc[sl, sl] @ Je.T
+        else:
+            eop_cov[iid] = np.zeros((6, 6))
+    cameras, camera_cov = {}, {}
+    for cid in ba.camera_ids:
+        cameras[cid] = copy_camera(ba.reconstruction.cameras[cid])
+        if cid in stats.camera_cols:
+            sl = stats.camera_cols[cid]
+            camera_cov[cid] = (ba.free_camera_idx[cid], s2 * stats.Qcc[sl, sl])
+        else:
+            camera_cov[cid] = ([], np.zeros((0, 0)))
+    points = {pid: np.array(ba.point_block(pid)) for pid in ba.point_ids}
+    point_cov = {pid: s2 * stats.point_cov(pid) for pid in ba.point_ids}
+    pmap = data.point_map()
+    ctrl_res = np.array([points[p] - pmap[p].xyz for p in ba.control_ids]).reshape(-1, 3)
+    return AdjustmentResult(
+        sigma0=sigma0,
+        redundancy_total=float(redundancy_total),
+        n_obs_rows=n_rows,
+        n_unknowns=stats.n_unknowns,
+        iterations=summary.num_successful_steps + summary.num_unsuccessful_steps,
+        time_s=time_s,
+        final_cost=summary.final_cost,
+        termination=str(summary.termination_type),
+        eop=eop,
+        eop_cov=eop_cov,
+        cam_from_world=cfw,
+        cameras=cameras,
+        camera_cov=camera_cov,
+        points=points,
+        point_cov=point_cov,
+        obs_index=ba.obs_index.copy(),
+        residuals_px=res_px,
+        w=w[: 2 * M].reshape(M, 2),
+        redundancy=r[: 2 * M].reshape(M, 2),
+        control_ids=list(ba.control_ids),
+        control_residuals=ctrl_res,
+        control_w=w[2 * M :].reshape(-1, 3),
+        fixed_image_ids=set(ba.fixed_image_ids),
+        datum=datum,
+        single_ray=ba.single_ray.copy(),
+    )
+
+
+def adjust(
+    data: FieldData,
+    cam_from_world: dict[int, Rigid3],
+    point_xyz: dict[int, np.ndarray],
+    options: AdjustOptions | None = None,
+    obs_mask: np.ndarray | None = None,
+) -> tuple[AdjustmentResult, BAProblem]:
+    """Build, solve and evaluate one weighted adjustment from the given start values."""
+    options = options or AdjustOptions()
+    t0 = time.perf_counter()
+    ba = build_problem(data, cam_from_world, point_xyz, options, obs_mask)
+    summary = solve(ba, options)
+    t1 = time.perf_counter()
+    return collect_result(ba, summary, data, t1 - t0, options.datum), ba

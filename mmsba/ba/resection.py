@@ -1,0 +1,141 @@
+"""Start values without user input: single-image resection on control points, ray intersection.
+
+Frames: points in the mapping frame (m), poses ``cam_from_world``, pixels with COLMAP's origin.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass, field
+
+import numpy as np
+import pycolmap
+from scipy.optimize import least_squares
+
+from mmsba.ba.problem import ROLE_CONTROL, ROLE_TIE, FieldData
+from mmsba.geometry.rigid import Rigid3
+
+
+@dataclass
+class ResectionReport:
+    """Per image: pose found, or why not. ``inliers``: number of RANSAC inliers of the control points."""
+
+    cam_from_world: dict[int, Rigid3] = field(default_factory=dict)
+    inliers: dict[int, int] = field(default_factory=dict)
+    failed: dict[int, str] = field(default_factory=dict)
+
+
+def resect_images(
+    data: FieldData, max_error_px: float = 12.0, min_points: int = 4, seed: int = 0
+) -> ResectionReport:
+    """RANSAC resection (P3P + LO + refinement, pycolmap) of every image on its control points."""
+    pmap = data.point_map()
+    obs = data.observations
+    cams = data.cameras
+    est = pycolmap.AbsolutePoseEstimationOptions()
+    est.ransac.max_error = max_error_px
+    est.ransac.random_seed = seed
+    ref = pycolmap.AbsolutePoseRefinementOptions()
+    ref.gradient_tolerance = 1e-10
+    out = ResectionReport()
+    for im in data.images:
+        sel = [
+            k
+            for k in np.flatnonzero(obs.image_id == im.image_id)
+            if int(obs.point_id[k]) in pmap and pmap[int(obs.point_id[k])].role == ROLE_CONTROL
+        ]
+        if len(sel) < min_points:
+            out.failed[im.image_id] = f"{len(sel)} control points (< {min_points})"
+            continue
+        xyz = np.array([pmap[int(obs.point_id[k])].xyz for k in sel])
+        ans = pycolmap.estimate_and_refine_absolute_pose(obs.xy[sel], xyz, cams[im.camera_id], est, ref)
+        if ans is None:
+            out.failed[im.image_id] = "RANSAC found no pose"
+            continue
+        n_in = int(np.sum(ans["inlier_mask"]))
+        if n_in < min_points:
+            out.failed[im.image_id] = f"{n_in} inliers (< {min_points})"
+            continue
+        out.cam_from_world[im.image_id] = Rigid3.from_pycolmap(ans["cam_from_world"])
+        out.inliers[im.image_id] = n_in
+    return out
+
+
+def _rays(camera: pycolmap.Camera, xy: np.ndarray) -> np.ndarray:
+    """Undistorted normalised image coordinates (N, 2) of pixels (N, 2)."""
+    return np.asarray(camera.cam_from_img(np.asarray(xy, dtype=float)), dtype=float).reshape(-1, 2)
+
+
+def intersect_point(
+    cameras: list[pycolmap.Camera],
+    cam_from_world: list[Rigid3],
+    xy: np.ndarray,
+    sigma_px: np.ndarray | None = None,
+    refine: bool = True,
+) -> tuple[np.ndarray, np.ndarray | None]:
+    """Forward intersection of one point from ≥2 images: linear DLT then weighted Gauss–Newton.
+
+    Returns xyz (m, mapping frame) and its 3×3 covariance (unit a-priori variance, m²) when refined.
+    """
+    xy = np.asarray(xy, dtype=float).reshape(-1, 2)
+    n = len(xy)
+    sigma_px = np.ones(n) if sigma_px is None else np.broadcast_to(np.asarray(sigma_px, float), (n,))
+    rows = []
+    for cam, T, uv in zip(cameras, cam_from_world, xy, strict=True):
+        x, y = _rays(cam, uv[None])[0]
+        P = np.hstack([T.R, T.t[:, None]])
+        rows += [x * P[2] - P[0], y * P[2] - P[1]]
+    _, _, vt = np.linalg.svd(np.array(rows))
+    X = vt[-1, :3] / vt[-1, 3]
+    if not refine:
+        return X, None
+
+    def resid(p: np.ndarray) -> np.ndarray:
+        out = []
+        for cam, T, uv, s in zip(cameras, cam_from_world, xy, sigma_px, strict=True):
+            pc = T.apply(p)
+            out.append((np.asarray(cam.img_from_cam(pc)) - uv) / s)
+        return np.concatenate(out)
+
+    sol = least_squares(resid, X, method="lm", xtol=1e-14, ftol=1e-14)
+    J = sol.jac
+    try:
+        cov = np.linalg.inv(J.T @ J)
+    except np.linalg.LinAlgError:
+        cov = None
+    return sol.x, cov
+
+
+def start_points(
+    data: FieldData, cam_from_world: dict[int, Rigid3]
+) -> tuple[dict[int, np.ndarray], dict[int, str]]:
+    """Start coordinates: surveyed xyz of control points, intersected (DLT) tie points.
+
+    Returns (point id → xyz, point id → reason it has none). Check points get no start value (they
+    never enter the adjustment).
+    """
+    obs = data.observations
+    out: dict[int, np.ndarray] = {}
+    missing: dict[int, str] = {}
+    imap = data.image_map()
+    by_point: dict[int, list[int]] = {}
+    for k, pid in enumerate(obs.point_id):
+        by_point.setdefault(int(pid), []).append(k)
+    for p in data.points:
+        if p.role == ROLE_CONTROL:
+            out[p.point_id] = np.asarray(p.xyz, dtype=float).copy()
+    tie_ids = {p.point_id for p in data.points if p.role == ROLE_TIE}
+    tie_ids |= {pid for pid in by_point if pid not in data.point_map()}
+    for pid in sorted(tie_ids):
+        ks = [k for k in by_point.get(pid, []) if int(obs.image_id[k]) in cam_from_world]
+        if len(ks) < 2:
+            missing[pid] = f"seen in {len(ks)} oriented images (< 2)"
+            continue
+        cams = [data.cameras[imap[int(obs.image_id[k])].camera_id] for k in ks]
+        Ts = [cam_from_world[int(obs.image_id[k])] for k in ks]
+        X, _ = intersect_point(cams, Ts, obs.xy[ks], refine=False)
+        depths = np.array([T.apply(X)[2] for T in Ts])
+        if not np.all(np.isfinite(X)) or np.any(depths <= 0):
+            missing[pid] = "intersection behind a camera or degenerate"
+            continue
+        out[pid] = X
+    return out, missing
