@@ -72,16 +72,16 @@ class AdjustOptions:
     """Options of :func:`adjust`.
 
     intrinsics: groups per camera id (a single value applies to all cameras).
-    datum: ``"control"`` (weighted control points) or ``"free"`` (minimal datum: first image's pose
-    fixed and the scale by one coordinate of the tie/control point farthest from it; covariances then
-    refer to that datum).
+    datum: ``"control"`` (weighted control points), ``"free"`` (minimal datum: first image's pose
+    fixed and the scale by one coordinate of the point farthest from it; covariances then refer to
+    that datum) or ``"none"`` (gauge left to the damping, as a plain pycolmap BA; :func:`solve_only`).
     """
 
     intrinsics: IntrinsicsGroups | dict[int, IntrinsicsGroups] = field(default_factory=IntrinsicsGroups)
     datum: str = "control"
     max_iterations: int = 100
-    tolerance: float = 1e-10
-    num_threads: int = 1
+    tolerance: float | None = 1e-10  # function/gradient/parameter tolerance; None: pycolmap's defaults
+    num_threads: int | None = 1  # None: pycolmap's choice
     progress: Callable[[str], None] | None = None
 
     def groups(self, camera_id: int) -> IntrinsicsGroups:
@@ -151,19 +151,13 @@ def build_problem(
         obs_mask = np.ones(len(obs), dtype=bool)
     role_ok = np.array([pmap[int(p)].role != ROLE_CHECK if int(p) in pmap else True for p in obs.point_id])
     known = np.array(
-        [
-            int(i) in cam_from_world and int(p) in point_xyz
-            for i, p in zip(obs.image_id, obs.point_id, strict=True)
-        ],
+        [int(i) in cam_from_world and int(p) in point_xyz for i, p in zip(obs.image_id, obs.point_id, strict=True)],
         dtype=bool,
     )
     use = obs_mask & role_ok & known
     # Points that only observations fix (tie points; every point in a free network) need two rays.
     is_prior = np.array(
-        [
-            int(p) in pmap and pmap[int(p)].role == ROLE_CONTROL and options.datum == "control"
-            for p in obs.point_id
-        ],
+        [int(p) in pmap and pmap[int(p)].role == ROLE_CONTROL and options.datum == "control" for p in obs.point_id],
         dtype=bool,
     )
     counts = np.bincount(np.unique(obs.point_id[use], return_inverse=True)[1]) if use.any() else np.zeros(0)
@@ -192,9 +186,7 @@ def build_problem(
         ks = per_image[iid]
         local_idx[ks] = np.arange(len(ks))
         kp = np.vstack([obs.xy[ks], [[1.0, 1.0]]])
-        img = pycolmap.Image(
-            name=imap[iid].name or str(iid), keypoints=kp, camera_id=imap[iid].camera_id, image_id=iid
-        )
+        img = pycolmap.Image(name=imap[iid].name or str(iid), keypoints=kp, camera_id=imap[iid].camera_id, image_id=iid)
         frame = pycolmap.Frame(
             rig_id=imap[iid].camera_id, frame_id=iid, rig_from_world=cam_from_world[iid].to_pycolmap()
         )
@@ -226,17 +218,26 @@ def build_problem(
     problem.remove_parameter_block(rec.points3D[dummy].xyz)
     rec.delete_point3D(dummy)
 
+    pt_view = {pid: rec.points3D[pid].xyz for pid in point_ids}
+    pose_view = {iid: rec.frames[iid].rig_from_world.params for iid in image_ids}
+    cam_of = {iid: rec.cameras[imap[iid].camera_id] for iid in image_ids}
+    cam_view = {iid: c.params for iid, c in cam_of.items()}
+    model_of = {iid: c.model for iid, c in cam_of.items()}
+    eye2 = np.eye(2)
+    reproj = pycolmap.cost_functions.ReprojErrorCost
+    add = problem.add_residual_block
     obs_blocks = []
-    for k in obs_index:
-        iid, pid = int(obs.image_id[k]), int(obs.point_id[k])
+    for k, iid, pid, xy, s in zip(
+        obs_index.tolist(),
+        obs.image_id[obs_index].tolist(),
+        obs.point_id[obs_index].tolist(),
+        obs.xy[obs_index],
+        obs.sigma[obs_index].tolist(),
+        strict=True,
+    ):
         rec.add_observation(pid, pycolmap.TrackElement(iid, int(local_idx[k])))
-        camera = rec.cameras[imap[iid].camera_id]
-        cost = pycolmap.cost_functions.ReprojErrorCost(camera.model, np.eye(2) * obs.sigma[k] ** 2, obs.xy[k])
-        obs_blocks.append(
-            problem.add_residual_block(
-                cost, None, [rec.points3D[pid].xyz, rec.frames[iid].rig_from_world.params, camera.params]
-            )
-        )
+        cost = reproj(model_of[iid], xy) if s == 1.0 else reproj(model_of[iid], eye2 * (s * s), xy)
+        obs_blocks.append(add(cost, None, [pt_view[pid], pose_view[iid], cam_view[iid]]))
 
     control_ids, control_blocks = [], []
     for pid in point_ids:
@@ -287,6 +288,8 @@ def build_problem(
     )
     if options.datum == "free":
         _minimal_datum(result)
+    elif options.datum == "none":
+        pass  # gauge left to Levenberg–Marquardt's damping (BAL comparison); no statistics
     elif options.datum != "control":
         raise ValueError(f"unknown datum {options.datum!r}")
     elif not control_ids:
@@ -319,10 +322,12 @@ def solve(ba: BAProblem, options: AdjustOptions) -> pyceres.SolverSummary:
 def ba_solver_options(ba: BAProblem, options: AdjustOptions) -> pyceres.SolverOptions:
     so = ba.ba_options.ceres.create_solver_options(ba.config, ba.problem)
     so.max_num_iterations = options.max_iterations
-    so.function_tolerance = options.tolerance
-    so.gradient_tolerance = options.tolerance
-    so.parameter_tolerance = options.tolerance
-    so.num_threads = options.num_threads
+    if options.tolerance is not None:
+        so.function_tolerance = options.tolerance
+        so.gradient_tolerance = options.tolerance
+        so.parameter_tolerance = options.tolerance
+    if options.num_threads is not None:
+        so.num_threads = options.num_threads
     so.minimizer_progress_to_stdout = False
     if options.progress is not None:
         progress = options.progress
@@ -384,10 +389,7 @@ def normal_stats(ba: BAProblem, chunk: int = 4096) -> NormalStats:
             camera_cols[cid] = slice(off, off + n)
             off += n
     m = off
-    p_sizes = [
-        prob.parameter_block_tangent_size(b) if not prob.is_parameter_block_constant(b) else 0
-        for b in pblocks
-    ]
+    p_sizes = [prob.parameter_block_tangent_size(b) if not prob.is_parameter_block_constant(b) else 0 for b in pblocks]
     var_p = [i for i, s in enumerate(p_sizes) if s > 0]
     eo = pyceres.EvaluateOptions()
     eo.set_parameter_blocks([pblocks[i] for i in var_p] + cblocks)
@@ -557,9 +559,7 @@ def collect_result(
     stats = normal_stats(ba)
     e = ba.whitened_residuals()
     n_rows = len(e)
-    redundancy_total = n_rows - stats.n_unknowns
-    if datum == "free":
-        redundancy_total = n_rows - stats.n_unknowns  # minimal datum: full rank
+    redundancy_total = n_rows - stats.n_unknowns  # control or minimal datum: full rank
     sigma0 = float(np.sqrt(e @ e / redundancy_total)) if redundancy_total > 0 else float("nan")
     s2 = sigma0**2
     r = np.clip(1.0 - stats.h, 1e-12, None)
@@ -634,3 +634,17 @@ def adjust(
     summary = solve(ba, options)
     t1 = time.perf_counter()
     return collect_result(ba, summary, data, t1 - t0, options.datum), ba
+
+
+def solve_only(
+    data: FieldData,
+    cam_from_world: dict[int, Rigid3],
+    point_xyz: dict[int, np.ndarray],
+    options: AdjustOptions | None = None,
+) -> tuple[BAProblem, pyceres.SolverSummary, float]:
+    """Build and solve without statistics (any datum, incl. ``"none"``); returns the seconds taken."""
+    options = options or AdjustOptions()
+    t0 = time.perf_counter()
+    ba = build_problem(data, cam_from_world, point_xyz, options)
+    summary = solve(ba, options)
+    return ba, summary, time.perf_counter() - t0

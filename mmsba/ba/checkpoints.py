@@ -70,11 +70,7 @@ def evaluate_check_points(
     ids = point_ids if point_ids is not None else [p.point_id for p in data.points if p.role == ROLE_CHECK]
     pmap = data.point_map()
     for pid in ids:
-        sel = [
-            int(j)
-            for j in np.flatnonzero(obs.point_id == pid)
-            if int(obs.image_id[j]) in result.cam_from_world
-        ]
+        sel = [int(j) for j in np.flatnonzero(obs.point_id == pid) if int(obs.image_id[j]) in result.cam_from_world]
         while True:
             if len(sel) < 2:
                 rep.not_intersected[pid] = f"{len(sel)} rays in adjusted images (< 2)"
@@ -103,10 +99,7 @@ def evaluate_check_points(
 def _whitened(cams, Ts, xy, sigma, X, h: float = 1e-6):
     def f(p):
         return np.concatenate(
-            [
-                (np.asarray(c.img_from_cam(T.apply(p))) - uv) / s
-                for c, T, uv, s in zip(cams, Ts, xy, sigma, strict=True)
-            ]
+            [(np.asarray(c.img_from_cam(T.apply(p))) - uv) / s for c, T, uv, s in zip(cams, Ts, xy, sigma, strict=True)]
         )
 
     e = f(X)

@@ -24,9 +24,7 @@ class ResectionReport:
     failed: dict[int, str] = field(default_factory=dict)
 
 
-def resect_images(
-    data: FieldData, max_error_px: float = 12.0, min_points: int = 4, seed: int = 0
-) -> ResectionReport:
+def resect_images(data: FieldData, max_error_px: float = 12.0, min_points: int = 4, seed: int = 0) -> ResectionReport:
     """RANSAC resection (P3P + LO + refinement, pycolmap) of every image on its control points."""
     pmap = data.point_map()
     obs = data.observations
@@ -105,9 +103,7 @@ def intersect_point(
     return sol.x, cov
 
 
-def start_points(
-    data: FieldData, cam_from_world: dict[int, Rigid3]
-) -> tuple[dict[int, np.ndarray], dict[int, str]]:
+def start_points(data: FieldData, cam_from_world: dict[int, Rigid3]) -> tuple[dict[int, np.ndarray], dict[int, str]]:
     """Start coordinates: surveyed xyz of control points, intersected (DLT) tie points.
 
     Returns (point id → xyz, point id → reason it has none). Check points get no start value (they

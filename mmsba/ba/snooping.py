@@ -71,8 +71,7 @@ def data_snooping(
         report.rounds = rnd
         if options.progress is not None:
             options.progress(
-                f"snooping round {rnd}: sigma0 {res.sigma0:.3f}, max |w| "
-                f"{np.abs(res.w).max() if res.w.size else 0:.2f}"
+                f"snooping round {rnd}: sigma0 {res.sigma0:.3f}, max |w| {np.abs(res.w).max() if res.w.size else 0:.2f}"
             )
         wmax = np.abs(res.w).max(axis=1) if len(res.w) else np.zeros(0)
         cand = np.flatnonzero(wmax > k)

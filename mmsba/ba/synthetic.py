@@ -57,9 +57,7 @@ def make_scene(
     W, H = 2448, 2048
     cam_true = pycolmap.Camera(model="FULL_OPENCV", width=W, height=H, params=TRUE_PARAMS.copy(), camera_id=1)
     # Target field: a wall (x along E, z up) with depth relief, 12 m × 6 m, in front of the stations.
-    pts = np.column_stack(
-        [rng.uniform(-6, 6, n_points), rng.uniform(-1.5, 1.5, n_points), rng.uniform(0, 6, n_points)]
-    )
+    pts = np.column_stack([rng.uniform(-6, 6, n_points), rng.uniform(-1.5, 1.5, n_points), rng.uniform(0, 6, n_points)])
     target = np.array([0.0, 0.0, 3.0])
     poses: dict[int, Rigid3] = {}
     iid = 1
@@ -70,18 +68,14 @@ def make_scene(
             poses[iid] = _look_at(centre, target + rng.normal(0, 0.5, 3), roll)
             iid += 1
     ids = np.arange(1, n_points + 1)
-    roles = (
-        [ROLE_CONTROL] * n_control + [ROLE_CHECK] * n_check + [ROLE_TIE] * (n_points - n_control - n_check)
-    )
+    roles = [ROLE_CONTROL] * n_control + [ROLE_CHECK] * n_check + [ROLE_TIE] * (n_points - n_control - n_check)
     rng.shuffle(roles)
     points = []
     for pid, role, X in zip(ids, roles, pts, strict=True):
         if role == ROLE_TIE:
             points.append(PointSpec(int(pid), role))
         else:
-            points.append(
-                PointSpec(int(pid), role, X + rng.normal(0, sigma_control_m, 3), np.full(3, sigma_control_m))
-            )
+            points.append(PointSpec(int(pid), role, X + rng.normal(0, sigma_control_m, 3), np.full(3, sigma_control_m)))
     oi, op, oxy = [], [], []
     for i, T in poses.items():
         pc = T.apply(pts)
