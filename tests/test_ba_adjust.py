@@ -125,14 +125,10 @@ def test_fixed_groups_stay_fixed():
     sc = make_scene(seed=6, n_stations=4, n_points=120, n_control=30, n_check=0, start_params=None)
     rep = resect_images(sc.data)
     pts, _ = start_points(sc.data, rep.cam_from_world)
-    opts = AdjustOptions(
-        intrinsics=IntrinsicsGroups(focal=True, principal_point=False, radial=True, decentering=False)
-    )
+    opts = AdjustOptions(intrinsics=IntrinsicsGroups(focal=True, principal_point=False, radial=True, decentering=False))
     res, _ = adjust(sc.data, rep.cam_from_world, pts, opts)
     start = sc.data.cameras[1].params
-    np.testing.assert_array_equal(
-        res.cameras[1].params[[2, 3, 6, 7, 9, 10, 11]], start[[2, 3, 6, 7, 9, 10, 11]]
-    )
+    np.testing.assert_array_equal(res.cameras[1].params[[2, 3, 6, 7, 9, 10, 11]], start[[2, 3, 6, 7, 9, 10, 11]])
     assert np.all(res.camera_sigma(1)[[0, 1, 4, 5, 8]] > 0)
 
 

@@ -31,8 +31,9 @@ from mmsba.geometry.rotations import (
 )
 
 rng = np.random.default_rng(1)
-ANGLES = np.column_stack([rng.uniform(-np.pi, np.pi, 200), rng.uniform(-1.5, 1.5, 200),
-                          rng.uniform(-np.pi, np.pi, 200)])
+ANGLES = np.column_stack(
+    [rng.uniform(-np.pi, np.pi, 200), rng.uniform(-1.5, 1.5, 200), rng.uniform(-np.pi, np.pi, 200)]
+)
 
 
 def test_elementary_rotations_are_right_handed():
@@ -114,7 +115,7 @@ def test_enu_round_trip():
     np.testing.assert_allclose(f.enu_from_geodetic(*f.geodetic_from_enu(pts).T), pts, atol=1e-6)
     # a point 0.001 deg north of the origin is ~111 m north, ~0 east, and slightly below the tangent plane
     e, n, u = f.enu_from_geodetic(42.003582, -81.997752, 1139.7018)
-    assert abs(e) < 1e-6 and n == pytest.approx(111.07, abs=0.05) and u == pytest.approx(-n**2 / 2 / 6.37e6, rel=0.01)
+    assert abs(e) < 1e-6 and n == pytest.approx(111.07, abs=0.05) and u == pytest.approx(-(n**2) / 2 / 6.37e6, rel=0.01)
 
 
 def test_ecef_golden_value():

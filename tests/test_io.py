@@ -55,8 +55,9 @@ CP = "point_id,E,N,U,sigma_E,sigma_N,sigma_U,role\n"
 
 
 def test_control_points_round_trip_and_extra_columns(tmp_path):
-    cp = ControlPoints(["A", "B"], np.array([[1.0, 2.0, 3.0], [-1.5, 0.25, 1e-9]]), np.full((2, 3), 0.02),
-                       ["control", "check"])
+    cp = ControlPoints(
+        ["A", "B"], np.array([[1.0, 2.0, 3.0], [-1.5, 0.25, 1e-9]]), np.full((2, 3), 0.02), ["control", "check"]
+    )
     write_control_points(tmp_path / "cp.csv", cp)
     back = read_control_points(tmp_path / "cp.csv")
     assert back.ids == cp.ids and back.role == cp.role
@@ -65,14 +66,17 @@ def test_control_points_round_trip_and_extra_columns(tmp_path):
     assert read_control_points(p).ids == ["A"]
 
 
-@pytest.mark.parametrize("body, line, column, match", [
-    ("A,1,2,3,0.02,0.02,0.02,control\nB,1,x,3,0.02,0.02,0.02,control\n", 3, "N", "not a number"),
-    ("A,1,2,3,0.02,0.02,0.02,control\nA,1,2,3,0.02,0.02,0.02,check\n", 3, "point_id", "duplicate id"),
-    ("A,1,2,3,0.02,0.02,0.02,tie\n", 2, "role", "not one of"),
-    ("A,1,2,3,0.02,-1,0.02,control\n", 2, "sigma_N", "positive"),
-    ("A,1,2,3,0.02,0.02,control\n", 2, None, "fields"),
-    ("A,1,2,nan,0.02,0.02,0.02,control\n", 2, "U", "finite"),
-])
+@pytest.mark.parametrize(
+    "body, line, column, match",
+    [
+        ("A,1,2,3,0.02,0.02,0.02,control\nB,1,x,3,0.02,0.02,0.02,control\n", 3, "N", "not a number"),
+        ("A,1,2,3,0.02,0.02,0.02,control\nA,1,2,3,0.02,0.02,0.02,check\n", 3, "point_id", "duplicate id"),
+        ("A,1,2,3,0.02,0.02,0.02,tie\n", 2, "role", "not one of"),
+        ("A,1,2,3,0.02,-1,0.02,control\n", 2, "sigma_N", "positive"),
+        ("A,1,2,3,0.02,0.02,control\n", 2, None, "fields"),
+        ("A,1,2,nan,0.02,0.02,0.02,control\n", 2, "U", "finite"),
+    ],
+)
 def test_control_points_bad_input(tmp_path, body, line, column, match):
     expect(read_control_points, write(tmp_path, "control_points.csv", CP + body), line, column, match)
 
@@ -89,8 +93,9 @@ def test_field_round_trip_and_bad(tmp_path):
     write_field(tmp_path / "field.toml", f)
     back = read_field(tmp_path / "field.toml")
     assert back == f
-    expect(read_field, write(tmp_path, "f1.toml", 'name = "a"\n[origin]\nlat = 1\nlon = "x"\nh = 0\n'),
-           column="origin.lon")
+    expect(
+        read_field, write(tmp_path, "f1.toml", 'name = "a"\n[origin]\nlat = 1\nlon = "x"\nh = 0\n'), column="origin.lon"
+    )
     expect(read_field, write(tmp_path, "f2.toml", 'name = "a"\n[origin\n'), line=2)
     expect(read_field, write(tmp_path, "f3.toml", 'name = "a"\n'), column="origin")
 
@@ -107,10 +112,20 @@ def test_images_and_observations(tmp_path):
     assert np.isnan(o2.sigma_px[0]) and o2.sigma_px[1] == 0.3
     expect(read_images, write(tmp_path, "images.csv", "image_id,camera_id,time\ni1,c1,1\ni1,c1,2\n"), 3, "image_id")
     expect(read_images, write(tmp_path, "images.csv", "image_id,camera_id,time\ni1,c1,\n"), 2, "time")
-    expect(read_observations, write(tmp_path, "observations.csv", "image_id,point_id,x,y\ni1,A,1,2\ni1,A,3,4\n"),
-           3, "point_id", "measured twice")
-    expect(read_observations, write(tmp_path, "observations.csv", "image_id,point_id,x,y,sigma_px\ni1,A,1,2,0\n"),
-           2, "sigma_px", "positive")
+    expect(
+        read_observations,
+        write(tmp_path, "observations.csv", "image_id,point_id,x,y\ni1,A,1,2\ni1,A,3,4\n"),
+        3,
+        "point_id",
+        "measured twice",
+    )
+    expect(
+        read_observations,
+        write(tmp_path, "observations.csv", "image_id,point_id,x,y,sigma_px\ni1,A,1,2,0\n"),
+        2,
+        "sigma_px",
+        "positive",
+    )
 
 
 def test_cameras(tmp_path):
@@ -119,19 +134,29 @@ def test_cameras(tmp_path):
     back = read_cameras(tmp_path / "cameras.json")
     np.testing.assert_array_equal(back["cam1"].params, cams["cam1"].params)
     assert back["cam1"].param_names[:4] == ["fx", "fy", "cx", "cy"]
-    expect(read_cameras, write(tmp_path, "cameras.json", '{\n "a": {"model": "PINHOLE",\n "width": 10}\n}'),
-           2, "height")
-    expect(read_cameras, write(tmp_path, "cameras.json",
-                               '{"a": {"model": "NOPE", "width": 10, "height": 10, "params": []}}'), 1, "model")
-    expect(read_cameras, write(tmp_path, "cameras.json",
-                               '{"a": {"model": "PINHOLE", "width": 10, "height": 10, "params": [1, 2]}}'),
-           1, "params", "4 numbers")
+    expect(
+        read_cameras, write(tmp_path, "cameras.json", '{\n "a": {"model": "PINHOLE",\n "width": 10}\n}'), 2, "height"
+    )
+    expect(
+        read_cameras,
+        write(tmp_path, "cameras.json", '{"a": {"model": "NOPE", "width": 10, "height": 10, "params": []}}'),
+        1,
+        "model",
+    )
+    expect(
+        read_cameras,
+        write(tmp_path, "cameras.json", '{"a": {"model": "PINHOLE", "width": 10, "height": 10, "params": [1, 2]}}'),
+        1,
+        "params",
+        "4 numbers",
+    )
     expect(read_cameras, write(tmp_path, "cameras.json", '{"a": \n {"model": }'), 2, None, "not valid JSON")
 
 
 def test_camera_projection_round_trip():
-    cam = CameraModel("c", "FULL_OPENCV", 2448, 2048,
-                      np.array([1270, 1271, 1220, 1030, -0.12, 0.03, 1e-4, -2e-4, -0.004, 0, 0, 0.0]))
+    cam = CameraModel(
+        "c", "FULL_OPENCV", 2448, 2048, np.array([1270, 1271, 1220, 1030, -0.12, 0.03, 1e-4, -2e-4, -0.004, 0, 0, 0.0])
+    )
     X = np.array([[0.3, -0.2, 1.0], [0.0, 0.0, 5.0], [-0.7, 0.5, 1.0]])
     xy = cam.project(X)
     np.testing.assert_allclose(cam.unproject(xy), X / X[:, 2:], atol=1e-9)
@@ -140,9 +165,15 @@ def test_camera_projection_round_trip():
 
 
 def test_trajectory_round_trip_and_bad(tmp_path):
-    tr = TrajectoryTable(np.array([1.0, 1.02]), np.array([22.9, 22.90001]), np.array([120.2, 120.2]),
-                         np.array([30.0, 30.1]), np.radians([[1, 2, 3], [1, 2, 359]]),
-                         np.full((2, 3), 0.02), np.radians(np.full((2, 3), 0.01)))
+    tr = TrajectoryTable(
+        np.array([1.0, 1.02]),
+        np.array([22.9, 22.90001]),
+        np.array([120.2, 120.2]),
+        np.array([30.0, 30.1]),
+        np.radians([[1, 2, 3], [1, 2, 359]]),
+        np.full((2, 3), 0.02),
+        np.radians(np.full((2, 3), 0.01)),
+    )
     write_trajectory(tmp_path / "trajectory.csv", tr)
     back = read_trajectory(tmp_path / "trajectory.csv")
     np.testing.assert_allclose(back.rpy, tr.rpy, atol=1e-15)
@@ -150,13 +181,22 @@ def test_trajectory_round_trip_and_bad(tmp_path):
     head = "time,lat,lon,h,roll,pitch,heading\n"
     expect(read_trajectory, write(tmp_path, "trajectory.csv", head + "1,0,0,0,0,0,0\n1,0,0,0,0,0,0\n"), 3, "time")
     expect(read_trajectory, write(tmp_path, "trajectory.csv", head + "1,91,0,0,0,0,0\n"), 2, "lat")
-    expect(read_trajectory, write(tmp_path, "trajectory.csv",
-                                  head.strip() + ",sigma_E\n1,0,0,0,0,0,0,0.1\n"), 1, None, "come as a set")
+    expect(
+        read_trajectory,
+        write(tmp_path, "trajectory.csv", head.strip() + ",sigma_E\n1,0,0,0,0,0,0,0.1\n"),
+        1,
+        None,
+        "come as a set",
+    )
 
 
 def test_eop_round_trip_and_bad(tmp_path):
-    e = EOPTable(["a", "b"], np.array([[1.0, 2, 3], [4, 5, 6]]), np.radians([[10, -20, 30], [0, 89, -179]]),
-                 np.array([[0.01] * 3 + [1e-4] * 3] * 2))
+    e = EOPTable(
+        ["a", "b"],
+        np.array([[1.0, 2, 3], [4, 5, 6]]),
+        np.radians([[10, -20, 30], [0, 89, -179]]),
+        np.array([[0.01] * 3 + [1e-4] * 3] * 2),
+    )
     write_eop(tmp_path / "eop.csv", e)
     back = read_eop(tmp_path / "eop.csv")
     np.testing.assert_allclose(back.opk, e.opk, atol=1e-15)

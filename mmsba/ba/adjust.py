@@ -240,13 +240,15 @@ def build_problem(
         obs_blocks.append(add(cost, None, [pt_view[pid], pose_view[iid], cam_view[iid]]))
 
     control_ids, control_blocks = [], []
+    n_fixed_control = 0
     for pid in point_ids:
         spec = pmap.get(pid)
         if spec is None or spec.role != ROLE_CONTROL or options.datum != "control":
             continue
         sig = np.asarray(spec.sigma, dtype=float)
-        if np.all(sig <= 0):
+        if np.all(sig <= 0):  # error-free control: held fixed
             problem.set_parameter_block_constant(rec.points3D[pid].xyz)
+            n_fixed_control += 1
             continue
         cov = np.diag(np.maximum(sig, 1e-9) ** 2)
         control_blocks.append(
@@ -292,7 +294,7 @@ def build_problem(
         pass  # gauge left to Levenberg–Marquardt's damping (BAL comparison); no statistics
     elif options.datum != "control":
         raise ValueError(f"unknown datum {options.datum!r}")
-    elif not control_ids:
+    elif not control_ids and not n_fixed_control:
         raise ValueError("datum by control points requested but no control point is observed")
     return result
 
