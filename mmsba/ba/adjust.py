@@ -441,7 +441,7 @@ def normal_stats(ba: BAProblem, chunk: int = 4096) -> NormalStats:
     for s0 in range(0, n_rows, chunk):
         s1 = min(n_rows, s0 + chunk)
         g = np.einsum("ri,rim->rm", Jp3[s0:s1], Y[np.maximum(row_pt[s0:s1], 0)]) - Jc[s0:s1].toarray()
-        h[s0:s1] += np.einsum("rm,mn,rn->r", g, Qcc, g)
+        h[s0:s1] += np.sum((g @ Qcc) * g, axis=1)
     n_unknowns = npc + m
     return NormalStats(
         Qcc,
