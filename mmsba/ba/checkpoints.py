@@ -11,18 +11,20 @@ from dataclasses import dataclass, field
 
 import numpy as np
 import pycolmap
+from scipy.optimize import least_squares
 
 from mmsba.ba.adjust import AdjustmentResult
 from mmsba.ba.problem import ROLE_CHECK, FieldData
 from mmsba.ba.resection import intersect_point
 from mmsba.ba.snooping import critical_value
+from mmsba.geometry.rigid import world_from_cam_from_eop
 
 
 @dataclass
 class CheckPointResult:
     point_id: int
     xyz: np.ndarray  # intersected, m
-    cov: np.ndarray  # 3×3, m² (a-priori image sigmas)
+    cov: np.ndarray  # 3×3, m² (image sigmas and the adjusted EOPs' covariance)
     diff: np.ndarray  # intersected − surveyed, E N U m
     n_rays: int
 
@@ -59,10 +61,46 @@ def _cam(result: AdjustmentResult, data: FieldData, cid: int) -> pycolmap.Camera
     return result.cameras.get(cid, data.cameras[cid])
 
 
+def _project(cam: pycolmap.Camera, eop: np.ndarray, X: np.ndarray) -> np.ndarray:
+    T = world_from_cam_from_eop(eop[:3], *eop[3:]).inverse()
+    return np.asarray(cam.img_from_cam(T.apply(X)[None]))[0]
+
+
+def _ray_covariance(
+    cam: pycolmap.Camera, eop: np.ndarray, eop_cov: np.ndarray, X: np.ndarray, sigma_px: float, h: float = 1e-7
+) -> np.ndarray:
+    """2×2 covariance (px²) of a ray's residual: measurement noise plus the adjusted EOP's covariance."""
+    J = np.zeros((2, 6))
+    for k in range(6):
+        d = np.zeros(6)
+        d[k] = h
+        J[:, k] = (_project(cam, eop + d, X) - _project(cam, eop - d, X)) / (2 * h)
+    return sigma_px**2 * np.eye(2) + J @ eop_cov @ J.T
+
+
+def _intersect(cams, eops, covs, xy, X0):
+    """Weighted (full 2×2 per ray) intersection; returns X, its covariance, whitened residuals, Jacobian."""
+    Linv = [np.linalg.inv(np.linalg.cholesky(c)) for c in covs]
+
+    def f(X):
+        return np.concatenate(
+            [Li @ (_project(c, e, X) - uv) for c, e, Li, uv in zip(cams, eops, Linv, xy, strict=True)]
+        )
+
+    sol = least_squares(f, X0, method="lm", xtol=1e-14, ftol=1e-14)
+    J = sol.jac
+    return sol.x, np.linalg.inv(J.T @ J), sol.fun, J
+
+
 def evaluate_check_points(
     data: FieldData, result: AdjustmentResult, alpha: float = 0.001, point_ids: list[int] | None = None
 ) -> CheckPointReport:
-    """Intersect every check point seen in ≥2 adjusted images and compare with its survey."""
+    """Intersect every check point seen in ≥2 adjusted images and compare with its survey.
+
+    Each ray is weighted by its measurement sigma plus the propagated covariance of its image's
+    adjusted EOP (intrinsics' covariance is not propagated). With ≥3 rays the worst ray is removed
+    while its w-statistic exceeds the critical value of ``alpha``.
+    """
     obs = data.observations
     imap = data.image_map()
     k = critical_value(alpha)
@@ -75,15 +113,21 @@ def evaluate_check_points(
             if len(sel) < 2:
                 rep.not_intersected[pid] = f"{len(sel)} rays in adjusted images (< 2)"
                 break
-            cams = [_cam(result, data, imap[int(obs.image_id[j])].camera_id) for j in sel]
-            Ts = [result.cam_from_world[int(obs.image_id[j])] for j in sel]
-            X, cov = intersect_point(cams, Ts, obs.xy[sel], obs.sigma[sel])
-            if cov is None:
+            iids = [int(obs.image_id[j]) for j in sel]
+            cams = [_cam(result, data, imap[i].camera_id) for i in iids]
+            Ts = [result.cam_from_world[i] for i in iids]
+            X0, _ = intersect_point(cams, Ts, obs.xy[sel], obs.sigma[sel], refine=False)
+            eops = [result.eop[i] for i in iids]
+            covs = [
+                _ray_covariance(c, e, result.eop_cov[i], X0, obs.sigma[j])
+                for c, e, i, j in zip(cams, eops, iids, sel, strict=True)
+            ]
+            try:
+                X, cov, e, J = _intersect(cams, eops, covs, obs.xy[sel], X0)
+            except np.linalg.LinAlgError:
                 rep.not_intersected[pid] = "degenerate intersection"
                 break
             if len(sel) >= 3:
-                # w-test of each ray: residuals, redundancy from the 2n×3 Jacobian.
-                e, J = _whitened(cams, Ts, obs.xy[sel], obs.sigma[sel], X)
                 r = np.clip(1.0 - np.einsum("ij,jk,ik->i", J, cov, J), 1e-12, None)
                 w = np.abs(e / np.sqrt(r)).reshape(-1, 2).max(axis=1)
                 worst = int(np.argmax(w))
@@ -94,14 +138,3 @@ def evaluate_check_points(
             rep.points.append(CheckPointResult(pid, X, cov, X - pmap[pid].xyz, len(sel)))
             break
     return rep
-
-
-def _whitened(cams, Ts, xy, sigma, X, h: float = 1e-6):
-    def f(p):
-        return np.concatenate(
-            [(np.asarray(c.img_from_cam(T.apply(p))) - uv) / s for c, T, uv, s in zip(cams, Ts, xy, sigma, strict=True)]
-        )
-
-    e = f(X)
-    J = np.column_stack([(f(X + h * np.eye(3)[i]) - f(X - h * np.eye(3)[i])) / (2 * h) for i in range(3)])
-    return e, J

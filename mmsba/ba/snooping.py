@@ -4,8 +4,9 @@ For a whitened residual e_i (unit a-priori variance) with redundancy number
 r_i = 1 − (J (JᵀJ)⁻¹ Jᵀ)_ii, Baarda's statistic is w_i = e_i / √r_i ~ N(0, 1) without a blunder.
 An image point is flagged when either coordinate's |w| exceeds the two-sided critical value of
 ``alpha`` (3.29 for α = 0.001); control points' 3D priors are tested the same way per axis.
-Per round only the largest flagged statistic of each object point is removed (a blunder leaks into
-the other rays of its point), then the adjustment is repeated from the current estimates.
+Per round a flagged measurement is removed only if its statistic is the largest flagged one of its
+object point and of its image (a blunder leaks into the other rays of its point and the other
+measurements of its image), then the adjustment is repeated from the current estimates.
 """
 
 from __future__ import annotations
@@ -76,13 +77,19 @@ def data_snooping(
         wmax = np.abs(res.w).max(axis=1) if len(res.w) else np.zeros(0)
         cand = np.flatnonzero(wmax > k)
         new_flags = 0
-        # Largest statistic per object point.
-        best: dict[int, int] = {}
+        # Only the largest statistic of its object point and of its image (a blunder leaks into both).
         pid_of = cur.observations.point_id[res.obs_index]
+        iid_of = cur.observations.image_id[res.obs_index]
+        best_p: dict[int, int] = {}
+        best_i: dict[int, int] = {}
         for j in cand:
-            p = int(pid_of[j])
-            if p not in best or wmax[j] > wmax[best[p]]:
-                best[p] = j
+            p, i = int(pid_of[j]), int(iid_of[j])
+            if p not in best_p or wmax[j] > wmax[best_p[p]]:
+                best_p[p] = j
+            if i not in best_i or wmax[j] > wmax[best_i[i]]:
+                best_i[i] = j
+        chosen = set(best_p.values()) & set(best_i.values())
+        best = {int(pid_of[j]): j for j in chosen}
         for p, j in best.items():
             oi = int(res.obs_index[j])
             mask[oi] = False

@@ -1,0 +1,109 @@
+"""Calibration-field bundle adjustment end to end: start values → adjustment with data snooping →
+check points. Plain inputs (FieldData); the project-folder and report layers sit on top.
+"""
+
+from __future__ import annotations
+
+import time
+from dataclasses import dataclass, field
+
+import numpy as np
+
+from mmsba.ba.adjust import AdjustmentResult, AdjustOptions, BAProblem, adjust
+from mmsba.ba.checkpoints import CheckPointReport, evaluate_check_points
+from mmsba.ba.problem import ROLE_CHECK, FieldData
+from mmsba.ba.resection import ResectionReport, resect_images, start_points
+from mmsba.ba.snooping import SnoopingReport, data_snooping
+from mmsba.geometry.rigid import Rigid3
+
+
+@dataclass
+class FieldBAOptions:
+    adjust: AdjustOptions = field(default_factory=AdjustOptions)
+    snooping: bool = True
+    alpha: float = 0.001
+    max_rounds: int = 30
+    resection_max_error_px: float = 12.0
+
+
+@dataclass
+class FieldBAResult:
+    result: AdjustmentResult
+    problem: BAProblem
+    resection: ResectionReport
+    snooping: SnoopingReport | None
+    check_points: CheckPointReport
+    points_without_start: dict[int, str]
+    counts: dict[str, int]
+    time_s: float
+
+
+def _counts(
+    data: FieldData,
+    res: AdjustmentResult,
+    rs: ResectionReport,
+    sn: SnoopingReport | None,
+    chk: CheckPointReport,
+    no_start: dict[int, str],
+) -> dict[str, int]:
+    obs = data.observations
+    pmap = data.point_map()
+    is_check = np.array([pmap.get(int(p)) is not None and pmap[int(p)].role == ROLE_CHECK for p in obs.point_id])
+    in_img = np.array([int(i) in res.cam_from_world for i in obs.image_id])
+    n_flag = sum(f.kind == "image" for f in sn.flagged) if sn else 0
+    c = {
+        "images": len(data.images),
+        "images_adjusted": len(res.eop),
+        "images_failed_resection": len(rs.failed),
+        "observations": len(obs),
+        "observations_used": len(res.obs_index),
+        "observations_flagged": n_flag,
+        "observations_of_check_points": int((is_check & in_img).sum()),
+        "observations_in_unoriented_images": int((~in_img).sum()),
+        "observations_single_ray": int(len(res.single_ray)),
+        "observations_point_without_start": int(np.sum(in_img & ~is_check & np.isin(obs.point_id, list(no_start)))),
+        "check_point_rays_flagged": len(chk.flagged_obs),
+        "control_points_used": len(res.control_ids),
+        "control_points_demoted": len(sn.demoted_control) if sn else 0,
+        "points_adjusted": len(res.points),
+        "check_points_intersected": len(chk.points),
+        "check_points_not_intersected": len(chk.not_intersected),
+        "cameras_adjusted": len(res.cameras),
+    }
+    # Every measurement is accounted for exactly once.
+    c["observations_accounted"] = (
+        c["observations_used"]
+        + c["observations_flagged"]
+        + c["observations_of_check_points"]
+        + c["observations_in_unoriented_images"]
+        + c["observations_single_ray"]
+        + c["observations_point_without_start"]
+    )
+    return c
+
+
+def run_field_ba(
+    data: FieldData, options: FieldBAOptions | None = None, start_poses: dict[int, Rigid3] | None = None
+) -> FieldBAResult:
+    """Resect every image on its control points (given start poses take precedence), intersect tie
+    points, adjust with data snooping, intersect and compare check points."""
+    options = options or FieldBAOptions()
+    t0 = time.perf_counter()
+    progress = options.adjust.progress
+    rs = resect_images(data, max_error_px=options.resection_max_error_px)
+    poses = {**rs.cam_from_world, **(start_poses or {})}
+    for iid in start_poses or {}:
+        rs.failed.pop(iid, None)
+    if progress:
+        progress(f"resection: {len(rs.cam_from_world)} images oriented, {len(rs.failed)} failed")
+    pts, no_start = start_points(data, poses)
+    if options.snooping:
+        res, ba, sn = data_snooping(
+            data, poses, pts, options.adjust, alpha=options.alpha, max_rounds=options.max_rounds
+        )
+    else:
+        res, ba = adjust(data, poses, pts, options.adjust)
+        sn = None
+    chk = evaluate_check_points(data, res, alpha=options.alpha)
+    counts = _counts(data, res, rs, sn, chk, no_start)
+    return FieldBAResult(res, ba, rs, sn, chk, no_start, counts, time.perf_counter() - t0)
