@@ -4,7 +4,7 @@ from __future__ import annotations
 
 import typer
 
-from cli import demo, simulate
+from cli import demo, field_ba, simulate
 
 app = typer.Typer(
     name="mmsba",
@@ -14,7 +14,7 @@ app = typer.Typer(
     pretty_exceptions_enable=False,
 )
 
-for module in (simulate, demo):
+for module in (simulate, demo, field_ba):
     module.register(app)
 
 if __name__ == "__main__":

@@ -331,15 +331,6 @@ def ba_solver_options(ba: BAProblem, options: AdjustOptions) -> pyceres.SolverOp
     if options.num_threads is not None:
         so.num_threads = options.num_threads
     so.minimizer_progress_to_stdout = False
-    if options.progress is not None:
-        progress = options.progress
-
-        class _Progress(pyceres.IterationCallback):
-            def __call__(self, it: pyceres.IterationSummary) -> pyceres.CallbackReturnType:
-                progress(f"iteration {it.iteration}: cost {it.cost:.6e}")
-                return pyceres.CallbackReturnType.SOLVER_CONTINUE
-
-        so.callbacks = [_Progress()]
     return so
 
 

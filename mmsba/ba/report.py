@@ -1,0 +1,247 @@
+"""Write the outputs of a field bundle adjustment: eop.csv, cameras.json, Australis parameters,
+precision, residual reports and the summary (Markdown and JSON).
+
+Units in the files: metres, degrees for angles (eop.csv), pixels for image residuals, mm for
+Australis parameters. Every measurement of the input is counted in summary.json ("counts").
+"""
+
+from __future__ import annotations
+
+from pathlib import Path
+
+import numpy as np
+
+from mmsba.ba.australis import australis_from_camera
+from mmsba.ba.pipeline import FieldBAResult
+from mmsba.ba.problem import FieldData
+from mmsba.ba.project import IdMaps
+from mmsba.io.atomic import write_json, write_text
+from mmsba.io.cameras import CameraModel, write_cameras
+from mmsba.io.csvtable import write_csv
+from mmsba.io.eop import EOPTable, write_eop
+
+
+def _names(camera) -> list[str]:
+    return [s.strip() for s in camera.params_info.split(",")]
+
+
+def write_field_ba(
+    out: str | Path, data: FieldData, fb: FieldBAResult, ids: IdMaps | None = None, pixel_size_mm: float = 0.00345
+) -> dict:
+    """Write every output file into ``out``; returns the summary dict (also in summary.json)."""
+    out = Path(out)
+    out.mkdir(parents=True, exist_ok=True)
+    res = fb.result
+    if ids is None:
+        ids = IdMaps(
+            {str(i.image_id): i.image_id for i in data.images},
+            {str(c): c for c in data.cameras},
+            {str(p.point_id): p.point_id for p in data.points},
+        )
+    inv_img, inv_cam, inv_pt = ids.inverse()
+    imap = data.image_map()
+    pmap = data.point_map()
+
+    # eop.csv
+    iids = sorted(res.eop)
+    eop = np.array([res.eop[i] for i in iids]).reshape(-1, 6)
+    sig = np.array([res.eop_sigma(i) for i in iids]).reshape(-1, 6)
+    write_eop(out / "eop.csv", EOPTable([inv_img[i] for i in iids], eop[:, :3], eop[:, 3:], sig))
+
+    # cameras.json, Australis, precision
+    cams, aus, prec = {}, {}, {}
+    for cid, cam in res.cameras.items():
+        name = inv_cam[cid]
+        cams[name] = CameraModel(name, cam.model_name, cam.width, cam.height, np.array(cam.params))
+        a, fit = australis_from_camera(cam, pixel_size_mm)
+        aus[name] = {
+            **a.to_dict(),
+            "max_fit_residual_px": fit,
+            "convention": "Fraser 1997: x, y in mm, origin image centre, y up; correction added to "
+            "measured coordinates",
+        }
+        idx, cov = res.camera_cov[cid]
+        names = _names(cam)
+        d = np.sqrt(np.diag(cov)) if len(idx) else np.zeros(0)
+        prec[name] = {
+            "parameters": {
+                names[k]: {"value": float(cam.params[k]), "sigma": float(d[j]) if len(idx) else 0.0}
+                for j, k in enumerate(idx)
+            },
+            "fixed": {names[k]: float(cam.params[k]) for k in range(len(names)) if k not in idx},
+            "correlation_order": [names[k] for k in idx],
+            "correlation": (cov / np.outer(d, d)).tolist() if len(idx) else [],
+        }
+    write_cameras(out / "cameras.json", cams)
+    write_json(out / "cameras_australis.json", aus)
+    write_json(out / "camera_precision.json", prec)
+
+    # points.csv (adjusted control and tie points)
+    pids = sorted(res.points)
+    P = np.array([res.points[p] for p in pids]).reshape(-1, 3)
+    S = np.array([np.sqrt(np.diag(res.point_cov[p])) for p in pids]).reshape(-1, 3)
+    write_csv(
+        out / "points.csv",
+        {
+            "point_id": [inv_pt[p] for p in pids],
+            "E": P[:, 0],
+            "N": P[:, 1],
+            "U": P[:, 2],
+            "sigma_E": S[:, 0],
+            "sigma_N": S[:, 1],
+            "sigma_U": S[:, 2],
+            "role": [pmap[p].role if p in pmap else "tie" for p in pids],
+        },
+    )
+
+    # residuals per image and per point
+    obs = data.observations
+    oi = res.obs_index
+    r = res.residuals_px
+    wabs = np.abs(res.w).max(axis=1) if len(res.w) else np.zeros(0)
+    img_of, pt_of = obs.image_id[oi], obs.point_id[oi]
+    rows_i = {k: [] for k in ("image_id", "camera_id", "n", "rms_x_px", "rms_y_px", "rms_px", "max_abs_w")}
+    for i in iids:
+        m = img_of == i
+        rows_i["image_id"].append(inv_img[i])
+        rows_i["camera_id"].append(inv_cam[imap[i].camera_id])
+        rows_i["n"].append(int(m.sum()))
+        rows_i["rms_x_px"].append(float(np.sqrt(np.mean(r[m, 0] ** 2))) if m.any() else float("nan"))
+        rows_i["rms_y_px"].append(float(np.sqrt(np.mean(r[m, 1] ** 2))) if m.any() else float("nan"))
+        rows_i["rms_px"].append(float(np.sqrt(np.mean(np.sum(r[m] ** 2, axis=1)))) if m.any() else float("nan"))
+        rows_i["max_abs_w"].append(float(wabs[m].max()) if m.any() else float("nan"))
+    write_csv(out / "residuals_images.csv", rows_i)
+    rows_p = {k: [] for k in ("point_id", "role", "n", "rms_px", "max_abs_w")}
+    for p in pids:
+        m = pt_of == p
+        rows_p["point_id"].append(inv_pt[p])
+        rows_p["role"].append(pmap[p].role if p in pmap else "tie")
+        rows_p["n"].append(int(m.sum()))
+        rows_p["rms_px"].append(float(np.sqrt(np.mean(np.sum(r[m] ** 2, axis=1)))) if m.any() else float("nan"))
+        rows_p["max_abs_w"].append(float(wabs[m].max()) if m.any() else float("nan"))
+    write_csv(out / "residuals_points.csv", rows_p)
+
+    # flagged blunders (adjustment and check-point intersections)
+    fl = {
+        k: []
+        for k in (
+            "kind",
+            "round",
+            "image_id",
+            "point_id",
+            "w",
+            "w_x",
+            "w_y",
+            "w_z",
+            "residual_x",
+            "residual_y",
+            "residual_z",
+            "redundancy_x",
+            "redundancy_y",
+        )
+    }
+    flagged = fb.snooping.flagged if fb.snooping else []
+    for f in flagged:
+        w3 = list(f.w_xy) + [float("nan")] * (3 - len(f.w_xy))
+        r3 = list(f.residual) + [float("nan")] * (3 - len(f.residual))
+        red = list(f.redundancy) + [float("nan")] * (2 - len(f.redundancy))
+        fl["kind"].append("image measurement (px)" if f.kind == "image" else "control point (m)")
+        fl["round"].append(f.round)
+        fl["image_id"].append(inv_img.get(f.image_id, ""))
+        fl["point_id"].append(inv_pt[f.point_id])
+        fl["w"].append(f.w)
+        for a, v in zip(("w_x", "w_y", "w_z"), w3, strict=True):
+            fl[a].append(v)
+        for a, v in zip(("residual_x", "residual_y", "residual_z"), r3, strict=True):
+            fl[a].append(v)
+        fl["redundancy_x"].append(red[0])
+        fl["redundancy_y"].append(red[1])
+    for j, w in fb.check_points.flagged_obs:
+        fl["kind"].append("check-point ray (px)")
+        fl["round"].append(0)
+        fl["image_id"].append(inv_img[int(obs.image_id[j])])
+        fl["point_id"].append(inv_pt[int(obs.point_id[j])])
+        fl["w"].append(w)
+        for a in ("w_x", "w_y", "w_z", "residual_x", "residual_y", "residual_z", "redundancy_x", "redundancy_y"):
+            fl[a].append(float("nan"))
+    write_csv(out / "flagged.csv", fl)
+
+    # check points
+    cp = fb.check_points.points
+    D = np.array([p.diff for p in cp]).reshape(-1, 3)
+    CS = np.array([np.sqrt(np.diag(p.cov)) for p in cp]).reshape(-1, 3)
+    write_csv(
+        out / "check_points.csv",
+        {
+            "point_id": [inv_pt[p.point_id] for p in cp],
+            "dE": D[:, 0],
+            "dN": D[:, 1],
+            "dU": D[:, 2],
+            "sigma_E": CS[:, 0],
+            "sigma_N": CS[:, 1],
+            "sigma_U": CS[:, 2],
+            "n_rays": [p.n_rays for p in cp],
+        },
+    )
+
+    summary = {
+        "sigma0": res.sigma0,
+        "redundancy": res.redundancy_total,
+        "unknowns": res.n_unknowns,
+        "iterations_last_adjustment": res.iterations,
+        "snooping_rounds": fb.snooping.rounds if fb.snooping else 0,
+        "termination": res.termination,
+        "time_s": fb.time_s,
+        "datum": res.datum,
+        "counts": fb.counts,
+        "resection_failed": {inv_img[i]: why for i, why in fb.resection.failed.items()},
+        "check_points": fb.check_points.statistics(),
+        "check_points_not_intersected": {inv_pt[p]: why for p, why in fb.check_points.not_intersected.items()},
+        "points_without_start": {inv_pt[p]: why for p, why in fb.points_without_start.items()},
+        "australis_max_fit_residual_px": {k: v["max_fit_residual_px"] for k, v in aus.items()},
+        "covariances": "all scaled by sigma0^2",
+    }
+    write_json(out / "summary.json", summary)
+    write_text(out / "summary.md", summary_markdown(summary, prec))
+    return summary
+
+
+def summary_markdown(s: dict, prec: dict) -> str:
+    c = s["counts"]
+    lines = [
+        "# Field bundle adjustment",
+        "",
+        f"- sigma0 (a posteriori, unit weight): **{s['sigma0']:.4f}**  (redundancy {s['redundancy']:.0f}, "
+        f"{s['unknowns']} unknowns, datum: {s['datum']})",
+        f"- iterations (last adjustment): {s['iterations_last_adjustment']}, snooping rounds: "
+        f"{s['snooping_rounds']}, time {s['time_s']:.2f} s, termination {s['termination']}",
+        "- covariances and sigmas are scaled by sigma0²",
+        "",
+        "## Counts",
+        "",
+        "| item | count |",
+        "|---|---|",
+    ]
+    lines += [f"| {k.replace('_', ' ')} | {v} |" for k, v in c.items()]
+    if s["resection_failed"]:
+        lines += ["", f"## Images without a start value ({len(s['resection_failed'])})", ""]
+        lines += [f"- {k}: {v}" for k, v in sorted(s["resection_failed"].items())]
+    lines += ["", "## Cameras (value ± sigma)", ""]
+    for name, p in prec.items():
+        lines += [f"### {name}", "", "| parameter | value | sigma |", "|---|---|---|"]
+        lines += [f"| {k} | {v['value']:.6g} | {v['sigma']:.3g} |" for k, v in p["parameters"].items()]
+        lines += [f"- Australis fit: largest residual {s['australis_max_fit_residual_px'][name]:.3f} px", ""]
+    if s["check_points"]:
+        lines += [
+            "## Check points (intersected − surveyed, m)",
+            "",
+            "| | E | N | U | 2D | 3D |",
+            "|---|---|---|---|---|---|",
+        ]
+        for stat in ("AVG", "STD", "RMS"):
+            lines.append(
+                f"| {stat} | "
+                + " | ".join(f"{s['check_points'][k][stat]:.4f}" for k in ("E", "N", "U", "2D", "3D"))
+                + " |"
+            )
+    return "\n".join(lines) + "\n"
