@@ -356,10 +356,13 @@ class NormalStats:
     point_pad: dict[int, int]
     n_rows: int
     n_unknowns: int
+    support: list[np.ndarray]  # per point: camera-side columns its Y row block can be non-zero in
 
     def point_cov(self, point_id: int) -> np.ndarray:
         p = self.point_pad[point_id]
-        return self.Ainv[p] + self.Y[p] @ self.Qcc @ self.Y[p].T
+        s = self.support[p]
+        Ys = self.Y[p][:, s]
+        return self.Ainv[p] + Ys @ self.Qcc[np.ix_(s, s)] @ Ys.T
 
 
 def normal_stats(ba: BAProblem, chunk: int = 4096) -> NormalStats:
@@ -429,10 +432,26 @@ def normal_stats(ba: BAProblem, chunk: int = 4096) -> NormalStats:
     Jp3 = np.zeros((n_rows, 3))
     Jp3[Jp_coo.row, Jp_coo.col % 3] = Jp_coo.data
     h = np.einsum("ri,rij,rj->r", Jp3, Ainv[np.maximum(row_pt, 0)], Jp3)
-    for s0 in range(0, n_rows, chunk):
-        s1 = min(n_rows, s0 + chunk)
-        g = np.einsum("ri,rim->rm", Jp3[s0:s1], Y[np.maximum(row_pt[s0:s1], 0)]) - Jc[s0:s1].toarray()
-        h[s0:s1] += np.sum((g @ Qcc) * g, axis=1)
+    # Per point only the camera-side columns it touches (its images and their cameras) are non-zero
+    # in g: work on that support, so the cost is Σ_p rows_p·|supp_p|² instead of rows·m².
+    Jc_csr = Jc.tocsr()
+    order = np.argsort(row_pt, kind="stable")
+    bounds = np.searchsorted(row_pt[order], np.arange(-1, npts + 1))
+    free_rows = order[bounds[0] : bounds[1]]  # rows that touch no variable point
+    for s0 in range(0, len(free_rows), chunk):
+        rr = free_rows[s0 : s0 + chunk]
+        g = Jc_csr[rr].toarray()
+        h[rr] += np.sum((g @ Qcc) * g, axis=1)
+    support: list[np.ndarray] = [np.zeros(0, dtype=np.int64)] * npts
+    for p in range(npts):
+        rr = order[bounds[p + 1] : bounds[p + 2]]
+        if len(rr) == 0:
+            continue
+        Jr = Jc_csr[rr]
+        supp = np.union1d(np.flatnonzero(np.any(B[p] != 0, axis=0)), np.unique(Jr.indices))
+        support[p] = supp
+        g = Jp3[rr] @ Y[p][:, supp] - Jr[:, supp].toarray()
+        h[rr] += np.sum((g @ Qcc[np.ix_(supp, supp)]) * g, axis=1)
     n_unknowns = npc + m
     return NormalStats(
         Qcc,
@@ -444,6 +463,7 @@ def normal_stats(ba: BAProblem, chunk: int = 4096) -> NormalStats:
         {pid: i for i, pid in enumerate(ba.point_ids)},
         n_rows,
         n_unknowns,
+        support,
     )
 
 
