@@ -22,6 +22,11 @@ def register(app: typer.Typer) -> None:
         alpha: float = typer.Option(0.001, help="significance level of the w-test (3.29 for 0.001)"),
         pixel_size_mm: float = typer.Option(0.00345, help="pixel size for the Australis parameters (mm)"),
         threads: int = typer.Option(1, help="Ceres threads"),
+        australis: Path = typer.Option(
+            None,
+            help="start intrinsics from Australis parameters (JSON as written "
+            "to cameras_australis.json), converted to FULL_OPENCV",
+        ),
     ) -> None:
         """Adjust a calibration field: resection start values, weighted bundle adjustment with
         self-calibration and data snooping, check points; writes eop.csv, cameras.json, reports.
@@ -45,6 +50,15 @@ def register(app: typer.Typer) -> None:
             )
             proj = load_project(project)
             data, ids, start = field_data_from_project(proj)
+            if australis is not None:
+                from mmsba.ba.australis import camera_from_australis, read_australis
+
+                for name, a in read_australis(australis).items():
+                    if name not in ids.camera:
+                        raise ValueError(f"{australis}: camera '{name}' is not in the project")
+                    cam, fit = camera_from_australis(a, "FULL_OPENCV", ids.camera[name])
+                    data.cameras[ids.camera[name]] = cam
+                    console.print(f"{name}: Australis → FULL_OPENCV, largest fit residual {fit:.3f} px")
             with console.status("field bundle adjustment") as status:
                 opts = FieldBAOptions(
                     adjust=AdjustOptions(

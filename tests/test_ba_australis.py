@@ -60,3 +60,13 @@ def test_shear_is_reported_as_fit_residual():
     a = AustralisCamera(c=4.4, xp=0.0, yp=0.0, B2=1e-3, pixel_size_mm=PS, width=2448, height=2048)
     _, res = camera_from_australis(a)
     assert res > 0.3  # B2 shears by ~1e-3 × 1000 px: not representable in OpenCV models
+
+
+def test_read_write_round_trip(tmp_path):
+    from mmsba.ba.australis import read_australis, write_australis
+
+    a, fit = australis_from_camera(_cam(scale=0.2), PS)
+    write_australis(tmp_path / "aus.json", {"cam1": a}, {"cam1": fit})
+    b = read_australis(tmp_path / "aus.json")["cam1"]
+    np.testing.assert_array_equal(a.vector(), b.vector())
+    assert (b.width, b.height, b.pixel_size_mm) == (2448, 2048, PS)

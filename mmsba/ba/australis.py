@@ -133,3 +133,39 @@ def camera_from_australis(
     cam.params = p
     r = sol.fun.reshape(-1, 2)
     return cam, float(np.max(np.linalg.norm(r, axis=1)))
+
+
+def write_australis(path, cameras: dict[str, AustralisCamera], fit_px: dict[str, float] | None = None) -> None:
+    """Write Australis parameters per camera id as JSON (mm units, see module docstring)."""
+    from mmsba.io.atomic import write_json
+
+    fit_px = fit_px or {}
+    write_json(
+        path,
+        {k: {**a.to_dict(), **({"max_fit_residual_px": fit_px[k]} if k in fit_px else {})} for k, a in cameras.items()},
+    )
+
+
+def read_australis(path) -> dict[str, AustralisCamera]:
+    """Read the JSON written by :func:`write_australis` (extra keys are ignored)."""
+    import json
+    from pathlib import Path
+
+    from mmsba.io.errors import InputError
+
+    path = Path(path)
+    if not path.is_file():
+        raise InputError(path, "file not found")
+    data = json.loads(path.read_text(encoding="utf-8"))
+    out = {}
+    for cid, d in data.items():
+        missing = [k for k in (*NAMES, "pixel_size_mm", "width", "height") if k not in d]
+        if missing:
+            raise InputError(path, f"camera '{cid}': missing {', '.join(missing)}", column=cid)
+        out[cid] = AustralisCamera(
+            *(float(d[k]) for k in NAMES),
+            pixel_size_mm=float(d["pixel_size_mm"]),
+            width=int(d["width"]),
+            height=int(d["height"]),
+        )
+    return out

@@ -11,7 +11,7 @@ from pathlib import Path
 
 import numpy as np
 
-from mmsba.ba.australis import australis_from_camera
+from mmsba.ba.australis import australis_from_camera, write_australis
 from mmsba.ba.pipeline import FieldBAResult
 from mmsba.ba.problem import FieldData
 from mmsba.ba.project import IdMaps
@@ -49,11 +49,12 @@ def write_field_ba(
     write_eop(out / "eop.csv", EOPTable([inv_img[i] for i in iids], eop[:, :3], eop[:, 3:], sig))
 
     # cameras.json, Australis, precision
-    cams, aus, prec = {}, {}, {}
+    cams, aus, prec, aus_cams = {}, {}, {}, {}
     for cid, cam in res.cameras.items():
         name = inv_cam[cid]
         cams[name] = CameraModel(name, cam.model_name, cam.width, cam.height, np.array(cam.params))
         a, fit = australis_from_camera(cam, pixel_size_mm)
+        aus_cams[name] = a
         aus[name] = {
             **a.to_dict(),
             "max_fit_residual_px": fit,
@@ -73,7 +74,7 @@ def write_field_ba(
             "correlation": (cov / np.outer(d, d)).tolist() if len(idx) else [],
         }
     write_cameras(out / "cameras.json", cams)
-    write_json(out / "cameras_australis.json", aus)
+    write_australis(out / "cameras_australis.json", aus_cams, {k: v["max_fit_residual_px"] for k, v in aus.items()})
     write_json(out / "camera_precision.json", prec)
 
     # points.csv (adjusted control and tie points)
