@@ -14,7 +14,10 @@ def register(app: typer.Typer) -> None:
     def field_ba(
         project: Path = typer.Argument(..., help="project folder (project.toml, cameras.json, images.csv, ...)"),
         out: Path = typer.Option(..., help="output folder"),
-        datum: str = typer.Option("control", help="control (weighted control points) | free (minimal datum)"),
+        datum: str = typer.Option(
+            "control",
+            help="control (weighted control points) | free (minimal datum) | inner (free network, inner constraints)",
+        ),
         fix: str = typer.Option(
             "", help="comma list of intrinsic groups held fixed: focal,principal_point,radial,decentering"
         ),

@@ -142,3 +142,54 @@ def test_free_network_minimal_datum():
     assert abs(res.sigma0 - 1.0) < 5 * np.sqrt(2.0 / res.redundancy_total) + 0.05
     assert ba.fixed_image_ids and ba.datum_point is not None
     assert np.all(res.eop_cov[ba.image_ids[0]] == 0)
+
+
+def test_inner_constraints_match_bordered_normal_equations():
+    """Free network with inner constraints over the points: covariances equal the top-left block of
+    the bordered normal matrix [[N, WE], [EᵀW, 0]]⁻¹ built densely from the datum-free Jacobian."""
+    from mmsba.ba.adjust import build_problem
+    from mmsba.geometry.rotations import skew
+
+    sc = make_scene(seed=9, n_stations=3, n_points=50, n_control=0, n_check=0)
+    sc.data.cameras[1].params[:] = sc.true_camera.params
+    poses = dict(sc.true_cam_from_world)
+    pts0 = {p: x + 0.01 for p, x in sc.true_points.items()}
+    opts = AdjustOptions(datum="inner", intrinsics=IntrinsicsGroups.fixed())
+    res, _ = adjust(sc.data, poses, pts0, opts)
+    # The solution satisfies the linearised inner constraints w.r.t. the start values.
+    pids = sorted(res.points)
+    dX = np.array([res.points[p] - pts0[p] for p in pids])
+    X0 = np.array([pts0[p] for p in pids])
+    assert np.abs(dX.sum(axis=0)).max() < 1e-6
+    assert np.abs(np.cross(X0, dX).sum(axis=0)).max() < 1e-5
+    # Dense reference at the adjusted values, no datum at all.
+    ba = build_problem(
+        sc.data, res.cam_from_world, res.points, AdjustOptions(datum="none", intrinsics=IntrinsicsGroups.fixed())
+    )
+    pblocks = [ba.point_block(p) for p in ba.point_ids]
+    cblocks = [ba.pose_block(i) for i in ba.image_ids]
+    eo = pyceres.EvaluateOptions()
+    eo.set_parameter_blocks(pblocks + cblocks)
+    eo.set_residual_blocks(ba.obs_blocks)
+    crs = ba.problem.evaluate_jacobian(eo)
+    r, c, v = crs.to_tuple()
+    J = np.zeros((crs.num_rows, crs.num_cols))
+    np.add.at(J, (np.asarray(r), np.asarray(c)), np.asarray(v))
+    n3 = 3 * len(pblocks)
+    E = np.zeros((crs.num_cols, 7))
+    for k, p in enumerate(ba.point_ids):
+        X = res.points[p]
+        E[3 * k : 3 * k + 3] = np.hstack([np.eye(3), -skew(X), X[:, None]])
+    W = np.zeros(crs.num_cols)
+    W[:n3] = 1.0
+    N = J.T @ J
+    Bord = np.block([[N, (W[:, None] * E)], [(W[:, None] * E).T, np.zeros((7, 7))]])
+    Q = np.linalg.inv(Bord)[: crs.num_cols, : crs.num_cols] * res.sigma0**2
+    k = 5
+    np.testing.assert_allclose(
+        res.point_cov[ba.point_ids[k]], Q[3 * k : 3 * k + 3, 3 * k : 3 * k + 3], rtol=1e-4, atol=1e-12
+    )
+    iid = ba.image_ids[0]  # the image held fixed by the minimal datum gets its inner-datum covariance
+    sl = slice(n3, n3 + 6)
+    Je = eop_jacobian(np.array(ba.pose_block(iid)))
+    np.testing.assert_allclose(res.eop_cov[iid], Je @ Q[sl, sl] @ Je.T, rtol=1e-4, atol=1e-14)

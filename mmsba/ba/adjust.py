@@ -74,7 +74,9 @@ class AdjustOptions:
     intrinsics: groups per camera id (a single value applies to all cameras).
     datum: ``"control"`` (weighted control points), ``"free"`` (minimal datum: first image's pose
     fixed and the scale by one coordinate of the point farthest from it; covariances then refer to
-    that datum) or ``"none"`` (gauge left to the damping, as a plain pycolmap BA; :func:`solve_only`).
+    that datum), ``"inner"`` (free network solved with the minimal datum, then solution and
+    covariances S-transformed to inner constraints over all object points) or ``"none"`` (gauge left to
+    the damping, as a plain pycolmap BA; only :func:`solve_only`).
     """
 
     intrinsics: IntrinsicsGroups | dict[int, IntrinsicsGroups] = field(default_factory=IntrinsicsGroups)
@@ -288,7 +290,7 @@ def build_problem(
         free_camera_idx,
         single_ray=single_ray,
     )
-    if options.datum == "free":
+    if options.datum in ("free", "inner"):
         _minimal_datum(result)
     elif options.datum == "none":
         pass  # gauge left to Levenberg–Marquardt's damping (BAL comparison); no statistics
@@ -418,6 +420,8 @@ def normal_stats(ba: BAProblem, chunk: int = 4096) -> NormalStats:
     unused = np.flatnonzero(~used)
     Ab[unused // 3, unused % 3, unused % 3] = 1.0
     Ainv = np.linalg.inv(Ab)
+    Ainv[unused // 3, unused % 3, :] = 0.0  # held coordinates (constant points, minimal datum): zero variance
+    Ainv[unused // 3, :, unused % 3] = 0.0
     B = np.asarray((Jp.T @ Jc).todense()).reshape(npts, 3, m)
     B[unused // 3, unused % 3, :] = 0.0
     Y = np.einsum("pij,pjm->pim", Ainv, B)
@@ -566,9 +570,18 @@ class AdjustmentResult:
 
 
 def collect_result(
-    ba: BAProblem, summary: pyceres.SolverSummary, data: FieldData, time_s: float, datum: str
+    ba: BAProblem,
+    summary: pyceres.SolverSummary,
+    data: FieldData,
+    time_s: float,
+    datum: str,
+    start_xyz: dict[int, np.ndarray] | None = None,
 ) -> AdjustmentResult:
-    """σ0, covariances (scaled by σ0²), residuals and w-tests of a solved problem."""
+    """σ0, covariances (scaled by σ0²), residuals and w-tests of a solved problem.
+
+    For ``datum == "inner"`` the minimal-datum solution and its covariances are transformed to the
+    inner constraints of the object points relative to their start values ``start_xyz``.
+    """
     stats = normal_stats(ba)
     e = ba.whitened_residuals()
     n_rows = len(e)
@@ -581,15 +594,22 @@ def collect_result(
     sig = data.observations.sigma[ba.obs_index]
     res_px = e[: 2 * M].reshape(M, 2) * sig[:, None]
 
+    pose_params = {iid: np.array(ba.pose_block(iid)) for iid in ba.image_ids}
+    points = {pid: np.array(ba.point_block(pid)) for pid in ba.point_ids}
+    pose_tcov = {iid: stats.Qcc[sl, sl] for iid, sl in stats.pose_cols.items()}
+    point_tcov = {pid: stats.point_cov(pid) for pid in ba.point_ids}
+    if datum == "inner":
+        pose_params, points, pose_tcov, point_tcov = _to_inner_constraints(
+            ba, stats, pose_params, points, start_xyz or {}
+        )
     eop, eop_cov, cfw = {}, {}, {}
     for iid in ba.image_ids:
-        params = np.array(ba.pose_block(iid))
+        params = pose_params[iid]
         eop[iid] = eop_of_pose_params(params)
-        cfw[iid] = ba.cam_from_world(iid)
-        if iid in stats.pose_cols:
-            sl = stats.pose_cols[iid]
+        cfw[iid] = Rigid3.from_quat_xyzw(params[:4], params[4:])
+        if iid in pose_tcov:
             Je = eop_jacobian(params)
-            eop_cov[iid] = s2 * Je @ stats.Qcc[sl, sl] @ Je.T
+            eop_cov[iid] = s2 * Je @ pose_tcov[iid] @ Je.T
         else:
             eop_cov[iid] = np.zeros((6, 6))
     cameras, camera_cov = {}, {}
@@ -600,8 +620,7 @@ def collect_result(
             camera_cov[cid] = (ba.free_camera_idx[cid], s2 * stats.Qcc[sl, sl])
         else:
             camera_cov[cid] = ([], np.zeros((0, 0)))
-    points = {pid: np.array(ba.point_block(pid)) for pid in ba.point_ids}
-    point_cov = {pid: s2 * stats.point_cov(pid) for pid in ba.point_ids}
+    point_cov = {pid: s2 * point_tcov[pid] for pid in ba.point_ids}
     pmap = data.point_map()
     ctrl_res = np.array([points[p] - pmap[p].xyz for p in ba.control_ids]).reshape(-1, 3)
     return AdjustmentResult(
@@ -627,7 +646,7 @@ def collect_result(
         control_ids=list(ba.control_ids),
         control_residuals=ctrl_res,
         control_w=w[2 * M :].reshape(-1, 3),
-        fixed_image_ids=set(ba.fixed_image_ids),
+        fixed_image_ids=set() if datum == "inner" else set(ba.fixed_image_ids),
         datum=datum,
         single_ray=ba.single_ray.copy(),
     )
@@ -646,7 +665,7 @@ def adjust(
     ba = build_problem(data, cam_from_world, point_xyz, options, obs_mask)
     summary = solve(ba, options)
     t1 = time.perf_counter()
-    return collect_result(ba, summary, data, t1 - t0, options.datum), ba
+    return collect_result(ba, summary, data, t1 - t0, options.datum, point_xyz), ba
 
 
 def solve_only(
@@ -661,3 +680,86 @@ def solve_only(
     ba = build_problem(data, cam_from_world, point_xyz, options)
     summary = solve(ba, options)
     return ba, summary, time.perf_counter() - t0
+
+
+def _umeyama(src: np.ndarray, dst: np.ndarray) -> tuple[float, np.ndarray, np.ndarray]:
+    """Similarity (s, R, t) minimising Σ|s R src + t − dst|² (Umeyama 1991)."""
+    ms, md = src.mean(axis=0), dst.mean(axis=0)
+    a, b = src - ms, dst - md
+    U, D, Vt = np.linalg.svd(b.T @ a / len(src))
+    S = np.eye(3)
+    if np.linalg.det(U) * np.linalg.det(Vt) < 0:
+        S[2, 2] = -1
+    R = U @ S @ Vt
+    s = float(np.trace(np.diag(D) @ S) / np.mean(np.sum(a * a, axis=1)))
+    return s, R, md - s * R @ ms
+
+
+def _to_inner_constraints(ba: BAProblem, stats: NormalStats, pose_params: dict, points: dict, start: dict):
+    """S-transformation of a minimal-datum solution to inner constraints over the object points.
+
+    Covariances (tangent space, unit variance): Q' = S Q Sᵀ with S = I − E (EᵀWE)⁻¹ EᵀW, E the
+    7 similarity directions (translation, rotation, scale) and W selecting the points. For a pose
+    (cam_from_world R, t; tangent δ = half rotation vector, left) E = [[0, −R/2, 0], [−R, 0, t]]; for
+    a point X, E = [I, −[X]×, X]. The coordinates are then moved by the similarity that fits the
+    adjusted points to their start values (the linearised inner constraints).
+    """
+    from mmsba.geometry.rotations import skew
+
+    pids = ba.point_ids
+    npts = len(pids)
+    # 1. Move the coordinates: the similarity fitting the adjusted points to their start values.
+    Xa = np.array([points[p] for p in pids])
+    X0 = np.array([start.get(p, points[p]) for p in pids])
+    s, R, t = _umeyama(Xa, X0)
+    pts = {p: s * R @ points[p] + t for p in pids}
+    poses = {}
+    for iid, p in pose_params.items():
+        w = Rigid3.from_quat_xyzw(p[:4], p[4:]).inverse()  # world_from_cam
+        c = Rigid3(R @ w.R, s * R @ w.t + t).inverse()
+        poses[iid] = np.r_[c.quat_xyzw, c.t]
+    # 2. The minimal-datum covariance in the moved frame: points dX' = sR dX, pose δt' = s δt.
+    m = stats.Qcc.shape[0]
+    dc = np.ones(m)
+    for sl in stats.pose_cols.values():
+        dc[sl.start + 3 : sl.stop] = s
+    Qcc = stats.Qcc * np.outer(dc, dc)
+    Ainv = s * s * np.einsum("ij,pjk,lk->pil", R, stats.Ainv, R)
+    Y = s * np.einsum("ij,pjm->pim", R, stats.Y) / dc
+
+    def qpp(k: int) -> np.ndarray:
+        return Ainv[k] + Y[k] @ Qcc @ Y[k].T
+
+    # 3. S-transformation with E at the moved values.
+    X = np.array([pts[p] for p in pids])
+    Ep = np.zeros((npts, 3, 7))
+    Ep[:, :, :3] = np.eye(3)
+    Ep[:, :, 3:6] = -skew(X)
+    Ep[:, :, 6] = X
+    YE = np.einsum("pim,pik->mk", Y, Ep)  # Σ_p Y_pᵀ E_p  (m×7)
+    QYE = Qcc @ YE
+    QppE = np.einsum("pij,pjk->pik", Ainv, Ep) + np.einsum("pim,mk->pik", Y, QYE)
+    Uc = -QYE  # (EᵀW Q_pc)ᵀ, m×7
+    F = np.linalg.inv(np.einsum("pik,pil->kl", Ep, Ep))
+    G = F @ np.einsum("pik,pil->kl", Ep, QppE) @ F
+
+    def transformed(E_b: np.ndarray, Q_b: np.ndarray, U_b: np.ndarray) -> np.ndarray:
+        """Q'_bb of a block with E rows E_b (k×7), Q_bb, and U_b = (EᵀWQ)[:, b]ᵀ (k×7)."""
+        K = E_b @ F @ U_b.T
+        return Q_b - K - K.T + E_b @ G @ E_b.T
+
+    pose_cov = {}
+    for iid, p in poses.items():
+        T = Rigid3.from_quat_xyzw(p[:4], p[4:])
+        E_b = np.zeros((6, 7))
+        E_b[:3, 3:6] = -T.R / 2
+        E_b[3:, :3] = -T.R
+        E_b[3:, 6] = T.t
+        if iid in stats.pose_cols:
+            sl = stats.pose_cols[iid]
+            Q_b, U_b = Qcc[sl, sl], Uc[sl]
+        else:  # the image held by the minimal datum
+            Q_b, U_b = np.zeros((6, 6)), np.zeros((6, 7))
+        pose_cov[iid] = transformed(E_b, Q_b, U_b)
+    point_cov = {pid: transformed(Ep[k], qpp(k), QppE[k]) for k, pid in enumerate(pids)}
+    return poses, pts, pose_cov, point_cov
