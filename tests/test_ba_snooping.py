@@ -59,3 +59,19 @@ def test_check_point_statistics():
     # Differences are consistent with the intersection covariance plus the 2 mm survey noise.
     z2 = [p.diff @ np.linalg.solve(p.cov * res.sigma0**2 + np.eye(3) * 0.002**2, p.diff) for p in chk.points]
     assert np.mean(z2) < 3 * 2.0  # χ²₃ has mean 3; loose because EOP errors are shared
+
+
+def test_control_point_blunder_is_demoted():
+    sc = make_scene(seed=11, n_stations=5)
+    pm = sc.data.point_map()
+    obs_count = np.bincount(sc.data.observations.point_id)
+    ctrl = [p for p in sc.data.points if p.role == "control"]
+    bad = max(ctrl, key=lambda p: obs_count[p.point_id])
+    pm[bad.point_id].xyz = pm[bad.point_id].xyz + np.array([0.0, 0.0, 0.03])  # 15 sigma in U
+    rep = resect_images(sc.data)
+    pts, _ = start_points(sc.data, rep.cam_from_world)
+    res, _, sn = data_snooping(sc.data, rep.cam_from_world, pts)
+    assert sn.demoted_control == [bad.point_id]
+    f = [f for f in sn.flagged if f.kind == "control"][0]
+    assert f.w > critical_value(0.001) and abs(f.residual[2]) > 0.01
+    assert bad.point_id in res.points and bad.point_id not in res.control_ids  # kept as a tie point
