@@ -193,3 +193,26 @@ def test_inner_constraints_match_bordered_normal_equations():
     sl = slice(n3, n3 + 6)
     Je = eop_jacobian(np.array(ba.pose_block(iid)))
     np.testing.assert_allclose(res.eop_cov[iid], Je @ Q[sl, sl] @ Je.T, rtol=1e-4, atol=1e-14)
+
+
+def test_left_out_measurements_are_counted():
+    """A tie point with a single ray and an image with two measurements are left out, not dropped silently."""
+    from mmsba.ba.pipeline import run_field_ba
+    from mmsba.ba.problem import Observations
+
+    sc = make_scene(seed=12, n_stations=4, n_points=150, n_control=40, n_check=5)
+    d = sc.data
+    obs = d.observations
+    tie = next(p.point_id for p in d.points if p.role == "tie")
+    keep = (obs.point_id != tie) | (np.cumsum(obs.point_id == tie) == 1)  # one ray left of that tie point
+    two = np.flatnonzero(obs.image_id == 2)[:2]
+    keep &= (obs.image_id != 2) | np.isin(np.arange(len(obs)), two)
+    d.observations = Observations(obs.image_id[keep], obs.point_id[keep], obs.xy[keep], obs.sigma[keep])
+    start = {2: sc.true_cam_from_world[2]}  # a start value alone does not orient an image
+    fb = run_field_ba(d, start_poses=start)
+    c = fb.counts
+    assert c["observations_accounted"] == c["observations"] and c["observations_other"] == 0
+    assert c["observations_in_images_with_fewer_than_3"] + c["observations_in_unoriented_images"] >= 1
+    assert c["observations_point_without_start"] + c["observations_single_ray"] >= 1
+    assert tie in fb.points_without_start
+    assert 2 not in fb.result.eop

@@ -37,6 +37,7 @@ def test_calibration_field_precision_is_honest():
         res = fb.result
         assert abs(res.sigma0 - 1.0) < 0.1
         assert fb.counts["observations_accounted"] == fb.counts["observations"]
+        assert fb.counts["observations_other"] == 0
         nse.append(_eop_nse(sim, ids, res))
         for name, cam in sim.rig.cameras.items():
             cid = ids.camera[name]

@@ -43,8 +43,11 @@ def errors(sim, cal):
     for cid, c in cal.cameras.items():
         truth = sim.rig.body_from_cam[cid]
         d_opk = calibration_from_body_from_cam(c.body_from_cam)[1] - calibration_from_body_from_cam(truth)[1]
-        out[cid] = (c.lever_arm - truth.t, (d_opk + np.pi) % (2 * np.pi) - np.pi,
-                    angle_between(c.body_from_cam.R, truth.R))
+        out[cid] = (
+            c.lever_arm - truth.t,
+            (d_opk + np.pi) % (2 * np.pi) - np.pi,
+            angle_between(c.body_from_cam.R, truth.R),
+        )
     return out
 
 

@@ -17,8 +17,11 @@ def test_reconstruction_round_trip(tmp_path):
     del xyz[sim.truth_points.ids[0]]  # a point without coordinates
     rec, ids = to_reconstruction(p.cameras, p.images, p.observations, eop5, xyz)
     n_skip_img = sum(o in set(eop.image_ids[:5]) for o in p.observations.image_ids)
-    n_skip_pt = sum(1 for i, q in zip(p.observations.image_ids, p.observations.point_ids, strict=True)
-                    if q == sim.truth_points.ids[0] and i in set(keep))
+    n_skip_pt = sum(
+        1
+        for i, q in zip(p.observations.image_ids, p.observations.point_ids, strict=True)
+        if q == sim.truth_points.ids[0] and i in set(keep)
+    )
     assert ids.skipped_images == eop.image_ids[:5]
     assert ids.skipped_observations == n_skip_img + n_skip_pt
     assert rec.num_reg_images() == len(keep)

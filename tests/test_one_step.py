@@ -33,8 +33,15 @@ def start_values(sim):
 
 def test_one_step_recovers_truth(sim):
     p = sim.project
-    r = one_step(p.cameras, p.images, p.observations, p.sigma_px(), p.control_points, Trajectory(p.trajectory, ORIGIN),
-                 start_values(sim))
+    r = one_step(
+        p.cameras,
+        p.images,
+        p.observations,
+        p.sigma_px(),
+        p.control_points,
+        Trajectory(p.trajectory, ORIGIN),
+        start_values(sim),
+    )
     # sigma0 of a correctly weighted adjustment: 1 within a few 1/sqrt(2 dof)
     assert abs(r.sigma0 - 1) < 0.05
     assert r.counts["measurements_used"] + r.counts["measurements_not_control"] == len(p.observations)

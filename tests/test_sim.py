@@ -29,8 +29,10 @@ def test_reprojection_from_written_files_matches_noise(calib):
     bl = read_csv(truth / "blunders.csv", ["image_id", "point_id", "dx", "dy"])
     res = reprojection_residuals(proj, truth)
     obs = load_project(proj).observations
-    is_bl = np.isin(np.char.add(np.asarray(obs.image_ids), np.asarray(obs.point_ids)),
-                    np.char.add(np.asarray(bl.rows["image_id"]), np.asarray(bl.rows["point_id"])))
+    is_bl = np.isin(
+        np.char.add(np.asarray(obs.image_ids), np.asarray(obs.point_ids)),
+        np.char.add(np.asarray(bl.rows["image_id"]), np.asarray(bl.rows["point_id"])),
+    )
     clean = res[~is_bl]
     n = clean.size
     rms = np.sqrt(np.mean(clean**2))
@@ -125,7 +127,7 @@ def test_trajectory_is_smooth_and_consistent():
 
 def test_survey_route_and_outage():
     m = survey_mission()
-    (t0, t1), = m.outages
+    ((t0, t1),) = m.outages
     assert t1 - t0 == pytest.approx(600.0, abs=1.0)
     p_in = m.trajectory.position(np.linspace(t0 + 30, t1 - 30, 200))
     assert (p_in[:, 0] > -1).all()  # inside the building (east of the door)
@@ -141,8 +143,12 @@ def test_survey_object_distances_are_about_seven_metres():
     obs = sim.project.observations
     centers = {i: p.t for i, p in zip(sim.project.images.ids, sim.true_world_from_cam, strict=True)}
     idx = sim.truth_points.index()
-    d = np.array([np.linalg.norm(sim.truth_points.xyz[idx[p]] - centers[i])
-                  for i, p in zip(obs.image_ids, obs.point_ids, strict=True)])
+    d = np.array(
+        [
+            np.linalg.norm(sim.truth_points.xyz[idx[p]] - centers[i])
+            for i, p in zip(obs.image_ids, obs.point_ids, strict=True)
+        ]
+    )
     assert 5 < np.median(d) < 10, np.median(d)
     assert sim.mission.outages == []
 
@@ -151,10 +157,14 @@ def test_pos_error_sigmas_are_honest():
     """Errors divided by the stated sigmas are N(0, 1): checked on samples far apart in time
     (several correlation lengths) over several seeds, in open sky and inside an outage."""
     m = survey_mission(indoor_minutes=10.0)
-    (o0, o1), = m.outages
+    ((o0, o1),) = m.outages
     model = PosErrorModel()
-    t_open = np.concatenate([np.arange(m.trajectory.t_start, o0, 4 * model.tau_att),
-                             np.arange(o1 + 5, m.trajectory.t_end, 4 * model.tau_att)])
+    t_open = np.concatenate(
+        [
+            np.arange(m.trajectory.t_start, o0, 4 * model.tau_att),
+            np.arange(o1 + 5, m.trajectory.t_end, 4 * model.tau_att),
+        ]
+    )
     t_mid = (o0 + o1) / 2
     times = np.sort(np.append(t_open, t_mid))
     mid = np.searchsorted(times, t_mid)

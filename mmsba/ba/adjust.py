@@ -113,6 +113,7 @@ class BAProblem:
     fixed_image_ids: set[int] = field(default_factory=set)
     datum_point: tuple[int, int] | None = None  # (point id, fixed axis) of a minimal datum
     single_ray: np.ndarray = field(default_factory=lambda: np.zeros(0, dtype=np.int64))  # left out: 1 ray
+    weak_image: np.ndarray = field(default_factory=lambda: np.zeros(0, dtype=np.int64))  # left out: image < 3
 
     def pose_block(self, image_id: int) -> np.ndarray:
         return self.reconstruction.frames[image_id].rig_from_world.params
@@ -167,6 +168,11 @@ def build_problem(
     weak = use & ~is_prior & np.array([n_rays.get(int(p), 0) < 2 for p in obs.point_id], dtype=bool)
     single_ray = np.flatnonzero(weak)
     use &= ~weak
+    # An image needs three measurements to have a pose (a start value alone does not orient it).
+    ids_u, n_img = np.unique(obs.image_id[use], return_counts=True)
+    few = set(ids_u[n_img < 3].tolist())
+    weak_image = use & np.isin(obs.image_id, list(few))
+    use &= ~weak_image
     obs_index = np.flatnonzero(use)
     image_ids = sorted({int(i) for i in obs.image_id[use]})
     point_ids = sorted({int(p) for p in obs.point_id[use]})
@@ -289,6 +295,7 @@ def build_problem(
         camera_ids,
         free_camera_idx,
         single_ray=single_ray,
+        weak_image=np.flatnonzero(weak_image),
     )
     if options.datum in ("free", "inner"):
         _minimal_datum(result)
@@ -552,6 +559,7 @@ class AdjustmentResult:
     fixed_image_ids: set[int]
     datum: str
     single_ray: np.ndarray  # observation indices left out: their point had a single ray
+    weak_image: np.ndarray  # observation indices left out: their image had fewer than 3 measurements
 
     def eop_sigma(self, image_id: int) -> np.ndarray:
         return np.sqrt(np.diag(self.eop_cov[image_id]))
@@ -649,6 +657,7 @@ def collect_result(
         fixed_image_ids=set() if datum == "inner" else set(ba.fixed_image_ids),
         datum=datum,
         single_ray=ba.single_ray.copy(),
+        weak_image=ba.weak_image.copy(),
     )
 
 

@@ -47,21 +47,39 @@ def _counts(
     no_start: dict[int, str],
 ) -> dict[str, int]:
     obs = data.observations
+    n = len(obs)
     pmap = data.point_map()
-    is_check = np.array([pmap.get(int(p)) is not None and pmap[int(p)].role == ROLE_CHECK for p in obs.point_id])
-    in_img = np.array([int(i) in res.cam_from_world for i in obs.image_id])
-    n_flag = sum(f.kind == "image" for f in sn.flagged) if sn else 0
+    is_check = np.array(
+        [pmap.get(int(p)) is not None and pmap[int(p)].role == ROLE_CHECK for p in obs.point_id], dtype=bool
+    )
+    in_img = np.array([int(i) in res.cam_from_world for i in obs.image_id], dtype=bool)
+
+    def mask(idx) -> np.ndarray:
+        m = np.zeros(n, dtype=bool)
+        m[np.asarray(list(idx), dtype=np.int64)] = True
+        return m
+
+    # A partition of the measurements, by priority: each one is counted exactly once.
+    left = np.ones(n, dtype=bool)
+    parts = {}
+    for name, m in (
+        ("observations_used", mask(res.obs_index)),
+        ("observations_flagged", mask(f.obs_index for f in (sn.flagged if sn else []) if f.kind == "image")),
+        ("observations_of_check_points", is_check & in_img),
+        ("observations_single_ray", mask(res.single_ray)),
+        ("observations_in_images_with_fewer_than_3", mask(res.weak_image)),
+        ("observations_point_without_start", in_img & np.isin(obs.point_id, list(no_start))),
+        ("observations_in_unoriented_images", ~in_img),
+    ):
+        parts[name] = int((left & m).sum())
+        left &= ~m
+    parts["observations_other"] = int(left.sum())  # 0 unless a category is missing
     c = {
         "images": len(data.images),
         "images_adjusted": len(res.eop),
         "images_failed_resection": len(rs.failed),
-        "observations": len(obs),
-        "observations_used": len(res.obs_index),
-        "observations_flagged": n_flag,
-        "observations_of_check_points": int((is_check & in_img).sum()),
-        "observations_in_unoriented_images": int((~in_img).sum()),
-        "observations_single_ray": int(len(res.single_ray)),
-        "observations_point_without_start": int(np.sum(in_img & ~is_check & np.isin(obs.point_id, list(no_start)))),
+        "observations": n,
+        **parts,
         "check_point_rays_flagged": len(chk.flagged_obs),
         "control_points_used": len(res.control_ids),
         "control_points_demoted": len(sn.demoted_control) if sn else 0,
@@ -70,15 +88,7 @@ def _counts(
         "check_points_not_intersected": len(chk.not_intersected),
         "cameras_adjusted": len(res.cameras),
     }
-    # Every measurement is accounted for exactly once.
-    c["observations_accounted"] = (
-        c["observations_used"]
-        + c["observations_flagged"]
-        + c["observations_of_check_points"]
-        + c["observations_in_unoriented_images"]
-        + c["observations_single_ray"]
-        + c["observations_point_without_start"]
-    )
+    c["observations_accounted"] = sum(parts.values())
     return c
 
 

@@ -68,6 +68,8 @@ class Observations:
         self.sigma = np.broadcast_to(np.asarray(self.sigma, dtype=float), (n,)).copy()
         if not (len(self.point_id) == len(self.xy) == n):
             raise ValueError("observation arrays differ in length")
+        if np.any(~(self.sigma > 0)):
+            raise ValueError("observation sigmas must be positive")
 
     def __len__(self) -> int:
         return len(self.image_id)
