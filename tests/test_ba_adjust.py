@@ -216,3 +216,24 @@ def test_left_out_measurements_are_counted():
     assert c["observations_point_without_start"] + c["observations_single_ray"] >= 1
     assert tie in fb.points_without_start
     assert 2 not in fb.result.eop
+
+
+@pytest.mark.parametrize("datum", ["control", "free"])
+def test_pose_and_point_elimination_agree(datum):
+    from mmsba.ba.adjust import block_stats
+
+    sc = make_scene(seed=3, n_stations=4, n_points=120, n_control=25, n_check=5)
+    rep = resect_images(sc.data)
+    pts, _ = start_points(sc.data, rep.cam_from_world)
+    _, ba = adjust(sc.data, rep.cam_from_world, pts, AdjustOptions(datum=datum))
+    a, b = block_stats(ba, "points"), block_stats(ba, "poses")
+    np.testing.assert_allclose(a.h, b.h, atol=1e-10)
+    assert a.n_unknowns == b.n_unknowns
+    for kind, key in [
+        ("pose", ba.image_ids[1]),
+        ("camera", 1),
+        ("point", ba.point_ids[0]),
+        ("point", ba.datum_point[0] if ba.datum_point else ba.point_ids[1]),
+    ]:
+        ca, cb = a.cov(kind, key), b.cov(kind, key)
+        np.testing.assert_allclose(ca, cb, rtol=1e-8, atol=1e-12 * np.abs(ca).max())

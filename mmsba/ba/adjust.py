@@ -478,6 +478,135 @@ def normal_stats(ba: BAProblem, chunk: int = 4096) -> NormalStats:
     )
 
 
+@dataclass
+class BlockStats:
+    """Hat-matrix diagonal and covariance blocks (tangent space, unit a-priori variance) from a Schur
+    complement that eliminates either the points or the poses (each residual row touches at most
+    one block of the eliminated kind), whichever leaves the smaller reduced system."""
+
+    h: np.ndarray
+    n_unknowns: int
+    eliminated: str
+    Qkk: np.ndarray
+    kept: dict[tuple[str, int], slice]
+    elim: dict[tuple[str, int], int]
+    elim_size: dict[tuple[str, int], int]
+    Ainv: np.ndarray
+    Y: np.ndarray
+    support: list[np.ndarray]
+
+    def cov(self, kind: str, key: int) -> np.ndarray | None:
+        """Covariance of block (kind in point/pose/camera, id); None for blocks held constant."""
+        if (kind, key) in self.kept:
+            sl = self.kept[(kind, key)]
+            return self.Qkk[sl, sl]
+        if (kind, key) in self.elim:
+            e = self.elim[(kind, key)]
+            sup = self.support[e]
+            Ys = self.Y[e][:, sup]
+            n = self.elim_size[(kind, key)]
+            return (self.Ainv[e] + Ys @ self.Qkk[np.ix_(sup, sup)] @ Ys.T)[:n, :n]
+        return None
+
+
+def block_stats(ba: BAProblem, eliminate: str = "auto", chunk: int = 4096) -> BlockStats:
+    """Like :func:`normal_stats` but eliminating points or poses ("auto": the cheaper)."""
+    prob = ba.problem
+    blocks: list[tuple[str, int, np.ndarray]] = []
+    for pid in ba.point_ids:
+        b = ba.point_block(pid)
+        if not prob.is_parameter_block_constant(b):
+            blocks.append(("point", pid, b))
+    for iid in ba.image_ids:
+        if iid not in ba.fixed_image_ids:
+            blocks.append(("pose", iid, ba.pose_block(iid)))
+    for cid in ba.camera_ids:
+        if ba.free_camera_idx[cid]:
+            blocks.append(("camera", cid, ba.camera_block(cid)))
+    sizes = [prob.parameter_block_tangent_size(b) for _, _, b in blocks]
+    starts = np.concatenate([[0], np.cumsum(sizes)]).astype(np.int64)
+    n_cols = int(starts[-1])
+    dim_pts = sum(s for (k, _, _), s in zip(blocks, sizes, strict=True) if k == "point")
+    dim_pose = sum(s for (k, _, _), s in zip(blocks, sizes, strict=True) if k == "pose")
+    if eliminate == "auto":
+        eliminate = "points" if n_cols - dim_pts <= n_cols - dim_pose else "poses"
+    ekind = "point" if eliminate == "points" else "pose"
+    kmax = 3 if ekind == "point" else 6
+    eo = pyceres.EvaluateOptions()
+    eo.set_parameter_blocks([b for _, _, b in blocks])
+    eo.set_residual_blocks(ba.residual_blocks())
+    crs = prob.evaluate_jacobian(eo)
+    rows, cols, vals = (np.asarray(x) for x in crs.to_tuple())
+    n_rows = crs.num_rows
+    col_block = np.repeat(np.arange(len(blocks)), sizes)
+    col_off = np.arange(n_cols) - starts[col_block]
+    is_e_block = np.array([k == ekind for k, _, _ in blocks], dtype=bool)
+    e_index = np.cumsum(is_e_block) - 1  # block -> eliminated index
+    kept_cols = np.flatnonzero(~is_e_block[col_block])
+    k_of_col = np.full(n_cols, -1, dtype=np.int64)
+    k_of_col[kept_cols] = np.arange(len(kept_cols))
+    nK = len(kept_cols)
+    nE = int(is_e_block.sum())
+    in_e = is_e_block[col_block[cols]]
+    # Eliminated part: per row its block and (padded) values.
+    row_e = np.full(n_rows, -1, dtype=np.int64)
+    row_e[rows[in_e]] = e_index[col_block[cols[in_e]]]
+    JE = np.zeros((n_rows, kmax))
+    JE[rows[in_e], col_off[cols[in_e]]] = vals[in_e]
+    JK = sp.csr_matrix((vals[~in_e], (rows[~in_e], k_of_col[cols[~in_e]])), shape=(n_rows, nK))
+    has_e = row_e >= 0
+    A = np.zeros((nE, kmax, kmax))
+    np.add.at(A, row_e[has_e], JE[has_e, :, None] * JE[has_e, None, :])
+    e_sizes = np.array([s for (k, _, _), s in zip(blocks, sizes, strict=True) if k == ekind], dtype=np.int64)
+    pad = np.arange(kmax)[None, :] >= e_sizes[:, None]  # (nE, kmax) padded axes
+    A[pad, :] = 0.0
+    A[:, :, :][np.broadcast_to(pad[:, :, None], A.shape) & np.broadcast_to(pad[:, None, :], A.shape)] = 0.0
+    ii, jj = np.nonzero(pad)
+    A[ii, jj, jj] = 1.0
+    Ainv = np.linalg.inv(A) if nE else A
+    Ainv[ii, jj, :] = 0.0
+    Ainv[ii, :, jj] = 0.0
+    JEbig = sp.csr_matrix(
+        (
+            JE[has_e].ravel(),
+            (np.repeat(np.flatnonzero(has_e), kmax), (row_e[has_e][:, None] * kmax + np.arange(kmax)).ravel()),
+        ),
+        shape=(n_rows, nE * kmax),
+    )
+    B = np.asarray((JEbig.T @ JK).todense()).reshape(nE, kmax, nK)
+    Y = np.einsum("eij,ejm->eim", Ainv, B)
+    S = np.asarray((JK.T @ JK).todense()) - B.reshape(-1, nK).T @ Y.reshape(-1, nK)
+    S = 0.5 * (S + S.T)
+    Qkk = np.linalg.inv(S) if nK else np.zeros((0, 0))
+    h = np.einsum("ri,rij,rj->r", JE, Ainv[np.maximum(row_e, 0)], JE)
+    order = np.argsort(row_e, kind="stable")
+    bounds = np.searchsorted(row_e[order], np.arange(-1, nE + 1))
+    free_rows = order[bounds[0] : bounds[1]]
+    for s0 in range(0, len(free_rows), chunk):
+        rr = free_rows[s0 : s0 + chunk]
+        g = JK[rr].toarray()
+        h[rr] += np.sum((g @ Qkk) * g, axis=1)
+    support: list[np.ndarray] = [np.zeros(0, dtype=np.int64)] * nE
+    for e in range(nE):
+        rr = order[bounds[e + 1] : bounds[e + 2]]
+        if len(rr) == 0:
+            continue
+        Jr = JK[rr]
+        sup = np.union1d(np.flatnonzero(np.any(B[e] != 0, axis=0)), np.unique(Jr.indices))
+        support[e] = sup
+        g = JE[rr] @ Y[e][:, sup] - Jr[:, sup].toarray()
+        h[rr] += np.sum((g @ Qkk[np.ix_(sup, sup)]) * g, axis=1)
+    kept, elim, elim_size = {}, {}, {}
+    for b, ((kind, key, _), size) in enumerate(zip(blocks, sizes, strict=True)):
+        if is_e_block[b]:
+            elim[(kind, key)] = int(e_index[b])
+            elim_size[(kind, key)] = size
+        else:
+            k0 = int(k_of_col[starts[b]])
+            kept[(kind, key)] = slice(k0, k0 + size)
+    return BlockStats(h, n_cols, eliminate, Qkk, kept, elim, elim_size, Ainv, Y, support)
+
+
 # ---------------------------------------------------------------------------------------------
 # Conversions of covariances to the reported quantities
 
@@ -577,6 +706,20 @@ class AdjustmentResult:
         return cov / np.outer(d, d)
 
 
+def _point_cov_xyz(ba: BAProblem, stats: BlockStats, pid: int) -> np.ndarray:
+    """3×3 point covariance (m², unit variance); held coordinates get zero variance."""
+    c = stats.cov("point", pid)
+    if c is None:
+        return np.zeros((3, 3))
+    if c.shape == (3, 3):
+        return c
+    axis = ba.datum_point[1] if ba.datum_point else 2
+    free = [a for a in range(3) if a != axis]
+    out = np.zeros((3, 3))
+    out[np.ix_(free, free)] = c
+    return out
+
+
 def collect_result(
     ba: BAProblem,
     summary: pyceres.SolverSummary,
@@ -590,7 +733,7 @@ def collect_result(
     For ``datum == "inner"`` the minimal-datum solution and its covariances are transformed to the
     inner constraints of the object points relative to their start values ``start_xyz``.
     """
-    stats = normal_stats(ba)
+    stats = block_stats(ba)
     e = ba.whitened_residuals()
     n_rows = len(e)
     redundancy_total = n_rows - stats.n_unknowns  # control or minimal datum: full rank
@@ -604,11 +747,11 @@ def collect_result(
 
     pose_params = {iid: np.array(ba.pose_block(iid)) for iid in ba.image_ids}
     points = {pid: np.array(ba.point_block(pid)) for pid in ba.point_ids}
-    pose_tcov = {iid: stats.Qcc[sl, sl] for iid, sl in stats.pose_cols.items()}
-    point_tcov = {pid: stats.point_cov(pid) for pid in ba.point_ids}
+    pose_tcov = {iid: c for iid in ba.image_ids if (c := stats.cov("pose", iid)) is not None}
+    point_tcov = {pid: _point_cov_xyz(ba, stats, pid) for pid in ba.point_ids}
     if datum == "inner":
         pose_params, points, pose_tcov, point_tcov = _to_inner_constraints(
-            ba, stats, pose_params, points, start_xyz or {}
+            ba, normal_stats(ba), pose_params, points, start_xyz or {}
         )
     eop, eop_cov, cfw = {}, {}, {}
     for iid in ba.image_ids:
@@ -623,9 +766,9 @@ def collect_result(
     cameras, camera_cov = {}, {}
     for cid in ba.camera_ids:
         cameras[cid] = copy_camera(ba.reconstruction.cameras[cid])
-        if cid in stats.camera_cols:
-            sl = stats.camera_cols[cid]
-            camera_cov[cid] = (ba.free_camera_idx[cid], s2 * stats.Qcc[sl, sl])
+        c = stats.cov("camera", cid)
+        if c is not None:
+            camera_cov[cid] = (ba.free_camera_idx[cid], s2 * c)
         else:
             camera_cov[cid] = ([], np.zeros((0, 0)))
     point_cov = {pid: s2 * point_tcov[pid] for pid in ba.point_ids}
