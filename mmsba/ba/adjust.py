@@ -587,15 +587,19 @@ def block_stats(ba: BAProblem, eliminate: str = "auto", chunk: int = 4096) -> Bl
         g = JK[rr].toarray()
         h[rr] += np.sum((g @ Qkk) * g, axis=1)
     support: list[np.ndarray] = [np.zeros(0, dtype=np.int64)] * nE
+    JK_sorted = JK[order].tocsr()  # rows grouped by eliminated block: contiguous slices
+    JE_sorted = JE[order]
+    h_sorted = np.zeros(n_rows)
     for e in range(nE):
-        rr = order[bounds[e + 1] : bounds[e + 2]]
-        if len(rr) == 0:
+        b0, b1 = bounds[e + 1], bounds[e + 2]
+        if b1 == b0:
             continue
-        Jr = JK[rr]
-        sup = np.union1d(np.flatnonzero(np.any(B[e] != 0, axis=0)), np.unique(Jr.indices))
+        Jr = JK_sorted[b0:b1]
+        sup = np.union1d(np.flatnonzero(np.any(B[e] != 0, axis=0)), Jr.indices)
         support[e] = sup
-        g = JE[rr] @ Y[e][:, sup] - Jr[:, sup].toarray()
-        h[rr] += np.sum((g @ Qkk[np.ix_(sup, sup)]) * g, axis=1)
+        g = JE_sorted[b0:b1] @ Y[e][:, sup] - Jr.toarray()[:, sup]
+        h_sorted[b0:b1] = np.sum((g @ Qkk[np.ix_(sup, sup)]) * g, axis=1)
+    h[order[bounds[1] :]] += h_sorted[bounds[1] :]
     kept, elim, elim_size = {}, {}, {}
     for b, ((kind, key, _), size) in enumerate(zip(blocks, sizes, strict=True)):
         if is_e_block[b]:

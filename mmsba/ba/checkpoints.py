@@ -61,31 +61,39 @@ def _cam(result: AdjustmentResult, data: FieldData, cid: int) -> pycolmap.Camera
     return result.cameras.get(cid, data.cameras[cid])
 
 
-def _project(cam: pycolmap.Camera, eop: np.ndarray, X: np.ndarray) -> np.ndarray:
-    T = world_from_cam_from_eop(eop[:3], *eop[3:]).inverse()
+def _project(cam: pycolmap.Camera, T, X: np.ndarray) -> np.ndarray:
+    """Pixel of mapping-frame point X in an image with cam_from_world T."""
     return np.asarray(cam.img_from_cam(T.apply(X)[None]))[0]
 
 
+def _perturbed(eop: np.ndarray, h: float = 1e-7) -> list:
+    """cam_from_world of eop ± h along each of the 6 EOP components (for numerical Jacobians)."""
+    out = []
+    for k in range(6):
+        for sgn in (1.0, -1.0):
+            d = np.zeros(6)
+            d[k] = sgn * h
+            e = eop + d
+            out.append(world_from_cam_from_eop(e[:3], *e[3:]).inverse())
+    return out
+
+
 def _ray_covariance(
-    cam: pycolmap.Camera, eop: np.ndarray, eop_cov: np.ndarray, X: np.ndarray, sigma_px: float, h: float = 1e-7
+    cam: pycolmap.Camera, perturbed: list, eop_cov: np.ndarray, X: np.ndarray, sigma_px: float, h: float = 1e-7
 ) -> np.ndarray:
     """2×2 covariance (px²) of a ray's residual: measurement noise plus the adjusted EOP's covariance."""
     J = np.zeros((2, 6))
     for k in range(6):
-        d = np.zeros(6)
-        d[k] = h
-        J[:, k] = (_project(cam, eop + d, X) - _project(cam, eop - d, X)) / (2 * h)
+        J[:, k] = (_project(cam, perturbed[2 * k], X) - _project(cam, perturbed[2 * k + 1], X)) / (2 * h)
     return sigma_px**2 * np.eye(2) + J @ eop_cov @ J.T
 
 
-def _intersect(cams, eops, covs, xy, X0):
+def _intersect(cams, Ts, covs, xy, X0):
     """Weighted (full 2×2 per ray) intersection; returns X, its covariance, whitened residuals, Jacobian."""
     Linv = [np.linalg.inv(np.linalg.cholesky(c)) for c in covs]
 
     def f(X):
-        return np.concatenate(
-            [Li @ (_project(c, e, X) - uv) for c, e, Li, uv in zip(cams, eops, Linv, xy, strict=True)]
-        )
+        return np.concatenate([Li @ (_project(c, T, X) - uv) for c, T, Li, uv in zip(cams, Ts, Linv, xy, strict=True)])
 
     sol = least_squares(f, X0, method="lm", xtol=1e-14, ftol=1e-14)
     J = sol.jac
@@ -107,6 +115,7 @@ def evaluate_check_points(
     rep = CheckPointReport()
     ids = point_ids if point_ids is not None else [p.point_id for p in data.points if p.role == ROLE_CHECK]
     pmap = data.point_map()
+    perturbed: dict[int, list] = {}
     for pid in ids:
         sel = [int(j) for j in np.flatnonzero(obs.point_id == pid) if int(obs.image_id[j]) in result.cam_from_world]
         while True:
@@ -117,13 +126,15 @@ def evaluate_check_points(
             cams = [_cam(result, data, imap[i].camera_id) for i in iids]
             Ts = [result.cam_from_world[i] for i in iids]
             X0, _ = intersect_point(cams, Ts, obs.xy[sel], obs.sigma[sel], refine=False)
-            eops = [result.eop[i] for i in iids]
+            for i in iids:
+                if i not in perturbed:
+                    perturbed[i] = _perturbed(result.eop[i])
             covs = [
-                _ray_covariance(c, e, result.eop_cov[i], X0, obs.sigma[j])
-                for c, e, i, j in zip(cams, eops, iids, sel, strict=True)
+                _ray_covariance(c, perturbed[i], result.eop_cov[i], X0, obs.sigma[j])
+                for c, i, j in zip(cams, iids, sel, strict=True)
             ]
             try:
-                X, cov, e, J = _intersect(cams, eops, covs, obs.xy[sel], X0)
+                X, cov, e, J = _intersect(cams, Ts, covs, obs.xy[sel], X0)
             except np.linalg.LinAlgError:
                 rep.not_intersected[pid] = "degenerate intersection"
                 break
