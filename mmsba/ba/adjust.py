@@ -630,10 +630,22 @@ def _quat_left_plus(q: np.ndarray, d: np.ndarray) -> np.ndarray:
     )
 
 
+def _quat_matrix(q: np.ndarray) -> np.ndarray:
+    """Rotation matrix of a quaternion [qx, qy, qz, qw] (normalised first)."""
+    x, y, z, w = q / np.linalg.norm(q)
+    return np.array(
+        [
+            [1 - 2 * (y * y + z * z), 2 * (x * y - z * w), 2 * (x * z + y * w)],
+            [2 * (x * y + z * w), 1 - 2 * (x * x + z * z), 2 * (y * z - x * w)],
+            [2 * (x * z - y * w), 2 * (y * z + x * w), 1 - 2 * (x * x + y * y)],
+        ]
+    )
+
+
 def eop_of_pose_params(params: np.ndarray) -> np.ndarray:
     """Pose block [qx qy qz qw tx ty tz] of cam_from_world to EOP [X Y Z (m) omega phi kappa (rad)]."""
-    cw = Rigid3.from_quat_xyzw(params[:4], params[4:])
-    c, opk = eop_from_world_from_cam(cw.inverse())
+    R_cw = _quat_matrix(np.asarray(params[:4], dtype=float))
+    c, opk = eop_from_world_from_cam(Rigid3(R_cw.T, -R_cw.T @ np.asarray(params[4:], dtype=float)))
     return np.r_[c, opk]
 
 
