@@ -152,20 +152,15 @@ def build_problem(
     imap = data.image_map()
     if obs_mask is None:
         obs_mask = np.ones(len(obs), dtype=bool)
-    role_ok = np.array([pmap[int(p)].role != ROLE_CHECK if int(p) in pmap else True for p in obs.point_id])
-    known = np.array(
-        [int(i) in cam_from_world and int(p) in point_xyz for i, p in zip(obs.image_id, obs.point_id, strict=True)],
-        dtype=bool,
-    )
+    check_ids = [p.point_id for p in data.points if p.role == ROLE_CHECK]
+    prior_ids = [p.point_id for p in data.points if p.role == ROLE_CONTROL] if options.datum == "control" else []
+    role_ok = ~np.isin(obs.point_id, check_ids)
+    known = np.isin(obs.image_id, list(cam_from_world)) & np.isin(obs.point_id, list(point_xyz))
     use = obs_mask & role_ok & known
     # Points that only observations fix (tie points; every point in a free network) need two rays.
-    is_prior = np.array(
-        [int(p) in pmap and pmap[int(p)].role == ROLE_CONTROL and options.datum == "control" for p in obs.point_id],
-        dtype=bool,
-    )
-    counts = np.bincount(np.unique(obs.point_id[use], return_inverse=True)[1]) if use.any() else np.zeros(0)
-    n_rays = dict(zip(np.unique(obs.point_id[use]).tolist(), counts.tolist(), strict=True))
-    weak = use & ~is_prior & np.array([n_rays.get(int(p), 0) < 2 for p in obs.point_id], dtype=bool)
+    is_prior = np.isin(obs.point_id, prior_ids)
+    ids_p, n_p = np.unique(obs.point_id[use], return_counts=True)
+    weak = use & ~is_prior & ~np.isin(obs.point_id, ids_p[n_p >= 2])
     single_ray = np.flatnonzero(weak)
     use &= ~weak
     # An image needs three measurements to have a pose (a start value alone does not orient it).
