@@ -1,0 +1,151 @@
+"""Check points: intersected from the adjusted images, compared with their surveyed coordinates.
+
+Differences are intersected − surveyed in the mapping frame (E, N, U in metres); 2D is the
+horizontal length, 3D the spatial length. Each intersection is itself snooped: a ray whose
+w-statistic (a-priori sigma) exceeds the critical value is removed and the point re-intersected.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass, field
+
+import numpy as np
+import pycolmap
+from scipy.optimize import least_squares
+
+from mmsba.ba.adjust import AdjustmentResult
+from mmsba.ba.problem import ROLE_CHECK, FieldData
+from mmsba.ba.resection import intersect_point
+from mmsba.ba.snooping import critical_value
+from mmsba.geometry.rigid import world_from_cam_from_eop
+
+
+@dataclass
+class CheckPointResult:
+    point_id: int
+    xyz: np.ndarray  # intersected, m
+    cov: np.ndarray  # 3×3, m² (image sigmas and the adjusted EOPs' covariance)
+    diff: np.ndarray  # intersected − surveyed, E N U m
+    n_rays: int
+
+
+@dataclass
+class CheckPointReport:
+    points: list[CheckPointResult] = field(default_factory=list)
+    not_intersected: dict[int, str] = field(default_factory=dict)
+    flagged_obs: list[tuple[int, float]] = field(default_factory=list)  # (observation index, |w|)
+
+    def statistics(self) -> dict[str, dict[str, float]]:
+        """AVG, STD (sample, n−1), RMS of E, N, U, 2D and 3D differences (m)."""
+        if not self.points:
+            return {}
+        d = np.array([p.diff for p in self.points])
+        cols = {
+            "E": d[:, 0],
+            "N": d[:, 1],
+            "U": d[:, 2],
+            "2D": np.hypot(d[:, 0], d[:, 1]),
+            "3D": np.linalg.norm(d, axis=1),
+        }
+        out = {}
+        for k, v in cols.items():
+            out[k] = {
+                "AVG": float(v.mean()),
+                "STD": float(v.std(ddof=1)) if len(v) > 1 else 0.0,
+                "RMS": float(np.sqrt(np.mean(v**2))),
+            }
+        return out
+
+
+def _cam(result: AdjustmentResult, data: FieldData, cid: int) -> pycolmap.Camera:
+    return result.cameras.get(cid, data.cameras[cid])
+
+
+def _project(cam: pycolmap.Camera, T, X: np.ndarray) -> np.ndarray:
+    """Pixel of mapping-frame point X in an image with cam_from_world T."""
+    return np.asarray(cam.img_from_cam(T.apply(X)[None]))[0]
+
+
+def _perturbed(eop: np.ndarray, h: float = 1e-7) -> list:
+    """cam_from_world of eop ± h along each of the 6 EOP components (for numerical Jacobians)."""
+    out = []
+    for k in range(6):
+        for sgn in (1.0, -1.0):
+            d = np.zeros(6)
+            d[k] = sgn * h
+            e = eop + d
+            out.append(world_from_cam_from_eop(e[:3], *e[3:]).inverse())
+    return out
+
+
+def _ray_covariance(
+    cam: pycolmap.Camera, perturbed: list, eop_cov: np.ndarray, X: np.ndarray, sigma_px: float, h: float = 1e-7
+) -> np.ndarray:
+    """2×2 covariance (px²) of a ray's residual: measurement noise plus the adjusted EOP's covariance."""
+    J = np.zeros((2, 6))
+    for k in range(6):
+        J[:, k] = (_project(cam, perturbed[2 * k], X) - _project(cam, perturbed[2 * k + 1], X)) / (2 * h)
+    return sigma_px**2 * np.eye(2) + J @ eop_cov @ J.T
+
+
+def _intersect(cams, Ts, covs, xy, X0):
+    """Weighted (full 2×2 per ray) intersection; returns X, its covariance, whitened residuals, Jacobian."""
+    Linv = [np.linalg.inv(np.linalg.cholesky(c)) for c in covs]
+
+    def f(X):
+        return np.concatenate([Li @ (_project(c, T, X) - uv) for c, T, Li, uv in zip(cams, Ts, Linv, xy, strict=True)])
+
+    sol = least_squares(f, X0, method="lm", xtol=1e-14, ftol=1e-14)
+    J = sol.jac
+    return sol.x, np.linalg.inv(J.T @ J), sol.fun, J
+
+
+def evaluate_check_points(
+    data: FieldData, result: AdjustmentResult, alpha: float = 0.001, point_ids: list[int] | None = None
+) -> CheckPointReport:
+    """Intersect every check point seen in ≥2 adjusted images and compare with its survey.
+
+    Each ray is weighted by its measurement sigma plus the propagated covariance of its image's
+    adjusted EOP (intrinsics' covariance is not propagated). With ≥3 rays the worst ray is removed
+    while its w-statistic exceeds the critical value of ``alpha``.
+    """
+    obs = data.observations
+    imap = data.image_map()
+    k = critical_value(alpha)
+    rep = CheckPointReport()
+    ids = point_ids if point_ids is not None else [p.point_id for p in data.points if p.role == ROLE_CHECK]
+    pmap = data.point_map()
+    perturbed: dict[int, list] = {}
+    for pid in ids:
+        sel = [int(j) for j in np.flatnonzero(obs.point_id == pid) if int(obs.image_id[j]) in result.cam_from_world]
+        while True:
+            if len(sel) < 2:
+                rep.not_intersected[pid] = f"{len(sel)} rays in adjusted images (< 2)"
+                break
+            iids = [int(obs.image_id[j]) for j in sel]
+            cams = [_cam(result, data, imap[i].camera_id) for i in iids]
+            Ts = [result.cam_from_world[i] for i in iids]
+            X0, _ = intersect_point(cams, Ts, obs.xy[sel], obs.sigma[sel], refine=False)
+            for i in iids:
+                if i not in perturbed:
+                    perturbed[i] = _perturbed(result.eop[i])
+            covs = [
+                _ray_covariance(c, perturbed[i], result.eop_cov[i], X0, obs.sigma[j])
+                for c, i, j in zip(cams, iids, sel, strict=True)
+            ]
+            try:
+                X, cov, e, J = _intersect(cams, Ts, covs, obs.xy[sel], X0)
+            except np.linalg.LinAlgError:
+                rep.not_intersected[pid] = "degenerate intersection"
+                break
+            if len(sel) >= 3:
+                r = np.clip(1.0 - np.einsum("ij,jk,ik->i", J, cov, J), 1e-12, None)
+                w = np.abs(e / np.sqrt(r)).reshape(-1, 2).max(axis=1)
+                worst = int(np.argmax(w))
+                if w[worst] > k:
+                    rep.flagged_obs.append((sel[worst], float(w[worst])))
+                    sel.pop(worst)
+                    continue
+            rep.points.append(CheckPointResult(pid, X, cov, X - pmap[pid].xyz, len(sel)))
+            break
+    return rep
