@@ -17,6 +17,7 @@ def register(app: typer.Typer) -> None:
         method: str = typer.Option("two-step", help="two-step (the paper's Eq. 2/3) | one-step (rig adjustment)"),
         pose: str = typer.Option("prior", help="one-step: INS/GNSS poses as weighted priors (prior) or fixed"),
         eop: Path = typer.Option(None, help="eop.csv with sigmas (default: the project's eop file)"),
+        cameras: Path = typer.Option(None, help="one-step: cameras.json (default: the project one)"),
         distance: float = typer.Option(20.0, help="object distance (m) for the predicted DG error"),
         tau_pos: float = typer.Option(30.0, help="correlation time (s) of the trajectory's position errors"),
         tau_att: float = typer.Option(60.0, help="correlation time (s) of the trajectory's attitude errors"),
@@ -27,13 +28,14 @@ def register(app: typer.Typer) -> None:
         and per_image.csv. One-step refines the two-step result by a rig bundle adjustment and sets
         both side by side.
 
-        Example: mmsba boresight field-ba-out/project --method two-step --out calib
+        Example: mmsba boresight sim/project --eop ba/eop.csv --cameras ba/cameras.json --method one-step --out calib
         """
         from mmsba.calibration.run import run_boresight
 
         with fail_cleanly():
             with console.status(f"{method} calibration"):
                 summary = run_boresight(project, out, eop_path=eop, distance_m=distance, method=method, pose=pose,
+                                        cameras_path=cameras,
                                         tau_pos_s=tau_pos, tau_att_s=tau_att, max_gap_s=max_gap)
             for cid, c in summary["cameras"].items():
                 lv = ", ".join(f"{v:.3f}" for v in c["lever_arm_m"])

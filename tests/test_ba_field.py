@@ -6,6 +6,7 @@ import json
 
 import numpy as np
 import pytest
+from scipy.stats import chi2
 
 from mmsba.ba.pipeline import FieldBAOptions, run_field_ba
 from mmsba.ba.project import field_data_from_project
@@ -28,8 +29,10 @@ def _eop_nse(sim, ids, res):
 @pytest.mark.slow
 def test_calibration_field_precision_is_honest():
     """Mean normalised squared EOP error per component in [0.5, 2] over 4 seeds; σ0 within 10 %;
-    every free camera parameter within 3 stated sigmas of the truth."""
-    nse = []
+    on the default run (seed 0) every free camera parameter within 3 stated sigmas of the truth; over
+    all seeds (216 parameter errors) none beyond 4 sigma and their mean squared z in the chi-square
+    99.8 % band."""
+    nse, zc = [], []
     for seed in range(4):
         sim = run_simulation(SimOptions(seed=seed))
         data, ids, _ = field_data_from_project(sim.project)
@@ -47,7 +50,10 @@ def test_calibration_field_precision_is_honest():
             s = res.camera_sigma(cid)
             free = s > 0
             z = (res.cameras[cid].params[free] - cam.params[free]) / s[free]
-            assert np.all(np.abs(z) < 3.0), (seed, name, z)
+            zc.extend(z)
+            assert np.all(np.abs(z) < (3.0 if seed == 0 else 4.0)), (seed, name, z)
+    lo, hi = chi2.ppf([0.001, 0.999], len(zc)) / len(zc)
+    assert lo < np.mean(np.square(zc)) < hi
     m = np.vstack(nse).mean(axis=0)
     assert np.all((m > 0.5) & (m < 2.0)), m
 

@@ -24,8 +24,14 @@ class ResectionReport:
     failed: dict[int, str] = field(default_factory=dict)
 
 
-def resect_images(data: FieldData, max_error_px: float = 12.0, min_points: int = 4, seed: int = 0) -> ResectionReport:
-    """RANSAC resection (P3P + LO + refinement, pycolmap) of every image on its control points."""
+def resect_images(data: FieldData, max_error_px: float = 12.0, min_points: int = 4, seed: int = 0,
+                  min_spread_ratio: float = 0.1, min_inlier_ratio: float = 0.5) -> ResectionReport:
+    """RANSAC resection (P3P + LO + refinement, pycolmap) of every image on its control points.
+
+    A pose is refused (and the image reported) when its inlier control points are nearly collinear in
+    space (second over first singular value of their centred coordinates below ``min_spread_ratio``:
+    a row of targets along one facade leaves the pose ambiguous) or when fewer than
+    ``min_inlier_ratio`` of the image's control points agree with it."""
     pmap = data.point_map()
     obs = data.observations
     cams = data.cameras
@@ -49,9 +55,18 @@ def resect_images(data: FieldData, max_error_px: float = 12.0, min_points: int =
         if ans is None:
             out.failed[im.image_id] = "RANSAC found no pose"
             continue
-        n_in = int(np.sum(ans["inlier_mask"]))
+        mask = np.asarray(ans["inlier_mask"], bool)
+        n_in = int(mask.sum())
         if n_in < min_points:
             out.failed[im.image_id] = f"{n_in} inliers (< {min_points})"
+            continue
+        if n_in < min_inlier_ratio * len(sel):
+            out.failed[im.image_id] = (f"{n_in} of {len(sel)} control points agree with the pose "
+                                       f"(< {min_inlier_ratio:.0%})")
+            continue
+        sv = np.linalg.svd(xyz[mask] - xyz[mask].mean(axis=0), compute_uv=False)
+        if sv[1] < min_spread_ratio * sv[0]:
+            out.failed[im.image_id] = f"control points nearly collinear (spread ratio {sv[1] / sv[0]:.3f})"
             continue
         out.cam_from_world[im.image_id] = Rigid3.from_pycolmap(ans["cam_from_world"])
         out.inliers[im.image_id] = n_in

@@ -21,6 +21,7 @@ import pyceres
 import pycolmap
 import pycolmap.cost_functions  # noqa: F401  (registers the C++ cost functions)
 
+from mmsba.ba.adjust import IntrinsicsGroups
 from mmsba.geometry.rigid import Rigid3, calibration_from_body_from_cam
 from mmsba.geometry.rotations import ENU_FROM_NED, exp_so3, matrix_to_rpy, quat_xyzw_to_matrix
 from mmsba.io.calibration import CameraCalibration, SystemCalibration
@@ -33,6 +34,10 @@ from mmsba.trajectory import Trajectory
 @dataclass
 class OneStepOptions:
     pose: str = "prior"  # "prior": INS/GNSS poses weighted by their sigmas; "fixed": held constant
+    #: self-calibration groups estimated with the rig (focal, principal_point, radial, decentering); the
+    #: principal point and the boresight are nearly interchangeable, so estimating both is what keeps the
+    #: boresight sigma honest
+    self_calibration: tuple = ("focal", "principal_point", "radial", "decentering")
     tau_pos_s: float = 30.0
     tau_att_s: float = 60.0
     max_gap_s: float = 1.0
@@ -47,6 +52,7 @@ class OneStepResult:
     seconds: float
     counts: dict = field(default_factory=dict)
     final_cost: float = 0.0
+    cameras: dict = field(default_factory=dict)  # camera id → CameraModel with the adjusted intrinsics
 
 
 def _body_pose(params: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
@@ -190,7 +196,20 @@ def one_step(cameras: dict[str, CameraModel], images: Images, observations: Obse
             cost = pycolmap.cost_functions.RigReprojErrorCost(cam.model, np.eye(2) * s * s, p2.xy)
             problem.add_residual_block(cost, None, [rec.point3D(p2.point3D_id).xyz, sensor_block[cid],
                                                     frame.rig_from_world.params, cam.params])
-        problem.set_parameter_block_constant(cam.params)
+    free_idx = {}
+    for cid, k in cnum.items():
+        cam = rec.camera(k)
+        groups = IntrinsicsGroups(*(g in opts.self_calibration for g in
+                                    ("focal", "principal_point", "radial", "decentering")))
+        free = groups.free_indices(cam.model_name) if opts.self_calibration else []
+        free_idx[cid] = free
+        if not free:
+            problem.set_parameter_block_constant(cam.params)
+            continue
+        problem.set_parameter_block_variable(cam.params)
+        held = sorted(set(range(len(cam.params))) - set(free))
+        if held:
+            problem.set_manifold(cam.params, pyceres.SubsetManifold(len(cam.params), held))
     for pid, p3 in point_of.items():
         i = cpi[pid]
         problem.add_residual_block(pyceres.factors.NormalPrior(control.xyz[i].copy(), np.diag(control.sigma[i] ** 2)),
@@ -216,7 +235,8 @@ def one_step(cameras: dict[str, CameraModel], images: Images, observations: Obse
     solver = ba_opts.ceres.create_solver_options(cfg, problem)
     solver.minimizer_progress_to_stdout = False
     pyceres.solve(solver, problem, summary)
-    dof = problem.num_residuals() - _num_unknowns(sensor_block, len(times), opts, point_of)
+    dof = problem.num_residuals() - _num_unknowns(sensor_block, len(times), opts, point_of) - sum(
+        len(v) for v in free_idx.values())
     sigma0 = float(np.sqrt(2 * summary.final_cost / dof))
     cov_opts = pyceres.CovarianceOptions()
     covariance = pyceres.Covariance(cov_opts)
@@ -230,9 +250,11 @@ def one_step(cameras: dict[str, CameraModel], images: Images, observations: Obse
         bfc = cfb.inverse()
         cals[cid] = CameraCalibration(bfc, _tangent_to_calibration(cfb) @ C_tan @ _tangent_to_calibration(cfb).T)
     counts["control_points"] = len(point_of)
+    adjusted = {cid: CameraModel(cid, cameras[cid].model, cameras[cid].width, cameras[cid].height,
+                                 np.array(rec.camera(k).params)) for cid, k in cnum.items()}
     return OneStepResult(SystemCalibration(cals, "one-step", {"options": opts.__dict__}), sigma0,
                          summary.num_successful_steps + summary.num_unsuccessful_steps,
-                         time.perf_counter() - t_start, counts, summary.final_cost)
+                         time.perf_counter() - t_start, counts, summary.final_cost, adjusted)
 
 
 def _num_unknowns(sensor_block, n_frames: int, opts: OneStepOptions, point_of) -> int:

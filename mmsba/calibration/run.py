@@ -8,6 +8,7 @@ from mmsba.calibration.one_step import OneStepOptions, one_step
 from mmsba.calibration.report import write_report
 from mmsba.calibration.two_step import TwoStepOptions, two_step
 from mmsba.io.calibration import write_calibration
+from mmsba.io.cameras import read_cameras
 from mmsba.io.eop import read_eop
 from mmsba.io.errors import InputError
 from mmsba.io.project import load_project
@@ -16,11 +17,13 @@ from mmsba.trajectory import Trajectory
 
 
 def run_boresight(project_dir: str | Path, out: str | Path, eop_path: str | Path | None = None,
-                  distance_m: float = 20.0, method: str = "two-step", pose: str = "prior", **options) -> dict:
+                  distance_m: float = 20.0, method: str = "two-step", pose: str = "prior",
+                  cameras_path: str | Path | None = None, **options) -> dict:
     """Calibrate a project folder; returns the summary written to out/summary.json.
 
     ``method="two-step"``: the paper's Eq. (2)/(3) from the EOPs. ``method="one-step"``: the rig bundle
-    adjustment, started from the two-step result, with both set side by side in the report.
+    adjustment, started from the two-step result, with both set side by side in the report; it uses
+    the intrinsics of ``cameras_path`` (e.g. the field adjustment's cameras.json), else the project's.
     """
     if method not in ("two-step", "one-step"):
         raise ValueError(f"unknown method '{method}' (two-step | one-step)")
@@ -38,13 +41,15 @@ def run_boresight(project_dir: str | Path, out: str | Path, eop_path: str | Path
                          f"e.g. '{unknown[0]}'", column="image_id")
     opts = TwoStepOptions(**{k: v for k, v in options.items() if v is not None})
     traj = Trajectory(project.trajectory, project.field.frame, max_gap_s=opts.max_gap_s)
-    cal, results = two_step(eop, project.images, traj, opts=opts)
+    common = _principal_point_common(Path(eop_path).parent / "camera_precision.json") if eop_path else None
+    cal, results = two_step(eop, project.images, traj, opts=opts, common_rotation_cov=common)
     out = Path(out)
     if method == "two-step":
         write_calibration(out / "calibration.json", cal)
         summary = write_report(out, results, distance_m)
     else:
-        one = one_step(project.cameras, project.images, project.observations, project.sigma_px(),
+        cameras = read_cameras(cameras_path) if cameras_path is not None else project.cameras
+        one = one_step(cameras, project.images, project.observations, project.sigma_px(),
                        project.control_points, traj, {c: k.body_from_cam for c, k in cal.cameras.items()},
                        OneStepOptions(pose=pose, tau_pos_s=opts.tau_pos_s, tau_att_s=opts.tau_att_s,
                                       max_gap_s=opts.max_gap_s))
@@ -52,5 +57,34 @@ def run_boresight(project_dir: str | Path, out: str | Path, eop_path: str | Path
         write_calibration(out / "calibration_two_step.json", cal)
         summary = write_report(out, results, distance_m, one_step=one)
     record_run(out, "boresight", {"project": str(project_dir), "eop": str(eop_path), "method": method,
+                                  "cameras": str(cameras_path),
                                   "pose": pose, "distance_m": distance_m, **options})
     return summary
+
+
+def _principal_point_common(path: Path) -> dict | None:
+    """Per camera, the rotation covariance of its principal-point uncertainty, from the field
+    adjustment's camera_precision.json (beside its eop.csv), or None when there is none."""
+    import json
+
+    import numpy as np
+
+    from mmsba.calibration.two_step import principal_point_rotation_cov
+
+    if not path.is_file():
+        return None
+    out = {}
+    for cid, d in json.loads(path.read_text()).items():
+        p = d["parameters"]
+        if not {"cx", "cy"} <= set(p):
+            continue
+        order = d.get("correlation_order", [])
+        rho = 0.0
+        if "cx" in order and "cy" in order:
+            rho = d["correlation"][order.index("cx")][order.index("cy")]
+        sx, sy = p["cx"]["sigma"], p["cy"]["sigma"]
+        fx = p.get("fx", p.get("f", {})).get("value")
+        fy = p.get("fy", p.get("f", {})).get("value")
+        cov = np.array([[sx * sx, rho * sx * sy], [rho * sx * sy, sy * sy]])
+        out[cid] = principal_point_rotation_cov(fx, fy, cov)
+    return out

@@ -117,8 +117,20 @@ def _joint_cov(items: list[ImageCalibration], R_ref: np.ndarray, opts: TwoStepOp
     return C
 
 
-def calibrate_camera(items: list[ImageCalibration], opts: TwoStepOptions) -> CameraResult:
-    """GLS mean of one camera's per-image body_from_cam, with outlier rejection."""
+def principal_point_rotation_cov(fx: float, fy: float, cov_cxcy: np.ndarray) -> np.ndarray:
+    """Rotation-vector covariance (camera frame, rad²) equivalent to a principal-point covariance (px²):
+    a shift of (cx, cy) turns every ray of the camera by (dcy / fy about x, -dcx / fx about y). It is
+    common to all images of the camera, so the per-image EOPs do not average it out."""
+    J = np.array([[0.0, 1.0 / fy], [-1.0 / fx, 0.0], [0.0, 0.0]])
+    return J @ np.asarray(cov_cxcy, float) @ J.T
+
+
+def calibrate_camera(items: list[ImageCalibration], opts: TwoStepOptions,
+                     common_rotation_cov: np.ndarray | None = None) -> CameraResult:
+    """GLS mean of one camera's per-image body_from_cam, with outlier rejection.
+
+    ``common_rotation_cov`` (3x3, camera-frame rotation vector, rad²): an error shared by all images of
+    the camera (e.g. from its principal point, :func:`principal_point_rotation_cov`), added to the mean."""
     used = np.ones(len(items), bool)
     outliers: list[tuple[str, float]] = []
     while True:
@@ -154,6 +166,8 @@ def calibrate_camera(items: list[ImageCalibration], opts: TwoStepOptions) -> Cam
     R_mean = R_ref @ exp_so3(mean[3:])
     bfc = Rigid3(R_mean, mean[:3])
     cov_vec = cov_mean * max(vf, 1.0)
+    if common_rotation_cov is not None:
+        cov_vec[3:, 3:] += common_rotation_cov
     # (lever, rotvec) → (lever, body_from_photo omega, phi, kappa)
     J = np.eye(6)
     opk0 = calibration_from_body_from_cam(bfc)[1]
@@ -171,11 +185,14 @@ def calibrate_camera(items: list[ImageCalibration], opts: TwoStepOptions) -> Cam
 
 
 def two_step(eop: EOPTable, images: Images, traj: Trajectory, eop_cov: np.ndarray | None = None,
-             opts: TwoStepOptions | None = None) -> tuple[SystemCalibration, dict[str, CameraResult]]:
+             opts: TwoStepOptions | None = None, common_rotation_cov: dict[str, np.ndarray] | None = None,
+             ) -> tuple[SystemCalibration, dict[str, CameraResult]]:
     """Two-step lever-arm/boresight calibration of every camera with images in ``eop``.
 
     ``eop_cov`` (N, 6, 6) over X, Y, Z (m), omega, phi, kappa (rad); default: diagonal from
-    ``eop.sigma`` (an error if neither is given).
+    ``eop.sigma`` (an error if neither is given). ``common_rotation_cov``: per camera id, the rotation
+    error all its images share (see :func:`principal_point_rotation_cov`); without it the boresight
+    sigmas leave out the self-calibration's principal-point uncertainty.
     """
     opts = opts or TwoStepOptions()
     if eop_cov is None:
@@ -185,7 +202,8 @@ def two_step(eop: EOPTable, images: Images, traj: Trajectory, eop_cov: np.ndarra
     items = per_image(eop, eop_cov, images, traj)
     results = {}
     for cam in sorted({it.camera_id for it in items}):
-        results[cam] = calibrate_camera([it for it in items if it.camera_id == cam], opts)
+        results[cam] = calibrate_camera([it for it in items if it.camera_id == cam], opts,
+                                        (common_rotation_cov or {}).get(cam))
     cal = SystemCalibration({c: r.calibration for c, r in results.items()}, "two-step",
                             {"options": opts.__dict__})
     return cal, results

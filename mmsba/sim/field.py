@@ -52,7 +52,7 @@ def make_calibration_field(seed: int = FIELD_SEED, sigma_m: float = SURVEY_SIGMA
     for k, w in enumerate(walls):
         length = np.linalg.norm(w.b - w.a)
         count = int(round(length))  # one target per metre of facade, and a row under the eaves
-        upper = int(round(length / 1.5))  # for the up-looking camera
+        upper = int(round(length / 0.75))  # for the up-looking camera
         xyz = np.vstack([targets_on_wall(rng, w, count, (0.4, 8.5)), targets_on_wall(rng, w, upper, (9.0, 11.8))])
         count += upper
         role = np.where(rng.uniform(size=count) < 0.2, "check", "control")
