@@ -36,56 +36,15 @@ def register(app: typer.Typer) -> None:
 
         Example: mmsba field-ba sim1/project --out sim1/ba
         """
-        from mmsba.ba.adjust import AdjustOptions, IntrinsicsGroups
-        from mmsba.ba.pipeline import FieldBAOptions, run_field_ba
-        from mmsba.ba.project import field_data_from_project
-        from mmsba.ba.report import write_field_ba
-        from mmsba.io.project import load_project
-        from mmsba.provenance import record_run
+        from mmsba.ba.job import field_ba_job
 
         with fail_cleanly():
-            fixed = {g.strip() for g in fix.split(",") if g.strip()}
-            bad = fixed - {"focal", "principal_point", "radial", "decentering"}
-            if bad:
-                raise ValueError(f"unknown intrinsic group(s): {', '.join(sorted(bad))}")
-            groups = IntrinsicsGroups(
-                **{g: g not in fixed for g in ("focal", "principal_point", "radial", "decentering")}
-            )
-            proj = load_project(project)
-            data, ids, start = field_data_from_project(proj)
-            if australis is not None:
-                from mmsba.ba.australis import camera_from_australis, read_australis
-
-                for name, a in read_australis(australis).items():
-                    if name not in ids.camera:
-                        raise ValueError(f"{australis}: camera '{name}' is not in the project")
-                    cam, fit = camera_from_australis(a, "FULL_OPENCV", ids.camera[name])
-                    data.cameras[ids.camera[name]] = cam
-                    console.print(f"{name}: Australis → FULL_OPENCV, largest fit residual {fit:.3f} px")
             with console.status("field bundle adjustment") as status:
-                opts = FieldBAOptions(
-                    adjust=AdjustOptions(
-                        intrinsics=groups,
-                        datum=datum,
-                        num_threads=threads,
-                        progress=lambda msg: status.update(f"field bundle adjustment: {msg}"),
-                    ),
-                    snooping=not no_snooping,
-                    alpha=alpha,
-                )
-                fb = run_field_ba(data, opts, start_poses=start)
-                summary = write_field_ba(out, data, fb, ids, pixel_size_mm=pixel_size_mm)
-            record_run(
-                out,
-                "field-ba",
-                {
-                    "project": str(project),
-                    "datum": datum,
-                    "fix": sorted(fixed),
-                    "snooping": not no_snooping,
-                    "alpha": alpha,
-                },
-            )
+                summary = field_ba_job(
+                    project, out, {g.strip() for g in fix.split(",") if g.strip()}, datum=datum,
+                    snooping=not no_snooping, alpha=alpha, australis=australis, pixel_size_mm=pixel_size_mm,
+                    threads=threads, progress=lambda msg: status.update(f"field bundle adjustment: {msg}"),
+                    log=console.print)
             c = summary["counts"]
             console.print(
                 f"sigma0 {summary['sigma0']:.3f}; {c['images_adjusted']}/{c['images']} images, "

@@ -4,12 +4,13 @@ Stages: simulate the calibration-field mission and the survey mission (10-minute
 outage), then check both against their truth (re-projection of every measurement from the written
 files; POS errors against the stated sigmas). Later stages append themselves to ``STAGES``.
 
-Direct georeferencing: simulate an open-sky survey, take the system calibration (a previous stage's
-``results["calibration_json"]`` when there is one, otherwise a stand-in: the true lever arms and
-boresights disturbed by 1 cm / 0.02 deg with those sigmas), georeference the open-sky and the outage
-survey (each point from its near images, at most 9 m, of one pass), and write the accuracy report of
-the open-sky run beside the outage run. Intrinsics: the true cameras.json until a stage calibrates
-them (``results["cameras_json"]``).
+Calibration: the field bundle adjustment of the calibration images (self-calibration, data
+snooping), then the lever-arm/boresight calibration (two-step, refined by the one-step rig adjustment).
+
+Direct georeferencing: simulate an open-sky survey, georeference it and the outage survey with the
+one-step calibration and its intrinsics (each point from its near images, at most 9 m, of one pass),
+and write the accuracy report of the open-sky run beside the outage run. Last, navigation: raw IMU
+and GNSS of the outage survey through the filter and smoother.
 """
 
 from __future__ import annotations
@@ -67,16 +68,48 @@ def _simulate_open_sky(ctx: DemoContext) -> None:
                                       "points": len(sim.project.control_points)}
 
 
-def _calibration(ctx: DemoContext) -> None:
-    if "calibration_json" in ctx.results:
-        return
-    from mmsba.georef.stand_in import write_stand_in_calibration
+def _field_ba(ctx: DemoContext) -> None:
+    """The calibration field's bundle adjustment (self-calibration, data snooping)."""
+    from mmsba.ba.job import field_ba_job
 
-    truth = Path(ctx.results["survey_open_sky"]["truth"])
-    path = write_stand_in_calibration(truth / "calibration.json", ctx.out / "calibration-stand-in.json",
-                                      sigma_lever_m=0.01, sigma_boresight_deg=0.02, seed=ctx.seed + 100)
-    ctx.results["calibration_json"] = str(path)
-    ctx.results["calibration_note"] = "stand-in: truth disturbed by 1 cm / 0.02 deg, with those sigmas"
+    out = ctx.out / "field-ba"
+    s = field_ba_job(ctx.results["calibration"]["project"], out)
+    c = s["counts"]
+    ctx.results["field_ba"] = {"folder": str(out), "sigma0": s["sigma0"], "images_adjusted": c["images_adjusted"],
+                               "images": c["images"], "measurements_used": c["observations_used"],
+                               "flagged": c["observations_flagged"]}
+
+
+def _calibration(ctx: DemoContext) -> None:
+    """Lever arm and boresight: the paper's two-step from the adjusted EOPs, refined by the one-step
+    rig adjustment; DG then uses the one-step calibration and its intrinsics."""
+    from mmsba.calibration.run import run_boresight
+
+    fb = Path(ctx.results["field_ba"]["folder"])
+    out = ctx.out / "calibration"
+    s = run_boresight(ctx.results["calibration"]["project"], out, eop_path=fb / "eop.csv",
+                      cameras_path=fb / "cameras.json", method="one-step")
+    ctx.results["calibration_json"] = str(out / "calibration.json")
+    ctx.results["cameras_json"] = str(out / "cameras.json")
+    truth = _truth_calibration(Path(ctx.results["calibration"]["truth"]) / "calibration.json")
+    rows = {}
+    for method, cams in (("two-step", s["cameras"]), ("one-step", s["one_step"]["cameras"])):
+        for cid, c in cams.items():
+            t_lever, t_R = truth[cid]
+            from mmsba.geometry.rigid import body_from_cam_from_calibration
+            from mmsba.geometry.rotations import angle_between
+
+            R = body_from_cam_from_calibration(c["lever_arm_m"], *np.radians(c["boresight_opk_deg"])).R
+            rows.setdefault(cid, {})[method] = {
+                "lever_error_m": float(np.linalg.norm(np.asarray(c["lever_arm_m"]) - t_lever)),
+                "boresight_error_deg": float(np.degrees(angle_between(R, t_R)))}
+    ctx.results["calibration_errors"] = rows
+
+
+def _truth_calibration(path: Path) -> dict:
+    from mmsba.io.calibration import read_calibration
+
+    return {c: (k.lever_arm, k.body_from_cam.R) for c, k in read_calibration(path).cameras.items()}
 
 
 def _dg(ctx: DemoContext, key: str, name: str) -> None:
@@ -120,10 +153,11 @@ def _report(ctx: DemoContext) -> None:
 STAGES: list[tuple[str, Callable[[DemoContext], None]]] = [
     ("simulate calibration mission", lambda c: _simulate(c, "calibration")),
     ("check calibration data against truth", lambda c: _check(c, "calibration")),
+    ("field bundle adjustment of the calibration images", _field_ba),
+    ("lever-arm and boresight calibration (two-step and one-step)", _calibration),
     ("simulate survey mission (10 min indoors)", lambda c: _simulate(c, "survey")),
     ("check survey data against truth", lambda c: _check(c, "survey")),
     ("simulate open-sky survey", _simulate_open_sky),
-    ("system calibration for DG", _calibration),
     ("direct georeferencing, open-sky survey", lambda c: _dg(c, "survey_open_sky", "dg-open-sky")),
     ("direct georeferencing, 10-min outage survey", lambda c: _dg(c, "survey", "dg-outage")),
     ("accuracy report", _report),
@@ -141,6 +175,19 @@ def summary_markdown(results: dict) -> str:
         lines.append(f"| {name} | {r['images']} | {r['measurements']} | {r['points']} | "
                      f"{r['reprojection_rms_px']:.3f} | {' / '.join(f'{v:.3f}' for v in r['pos_error_rms_m'])} | "
                      f"{' / '.join(f'{v:.2f}' for v in r['pos_normalized_rms'])} |")
+    fb = results.get("field_ba")
+    if fb:
+        lines += ["", f"Field bundle adjustment: sigma0 {fb['sigma0']:.3f}, {fb['images_adjusted']}/{fb['images']} "
+                  f"images, {fb['measurements_used']} measurements used, {fb['flagged']} flagged."]
+    ce = results.get("calibration_errors")
+    if ce:
+        lines += ["", "Lever-arm / boresight calibration against the simulated truth:", "",
+                  "| camera | two-step lever error (m) | two-step boresight error (deg) | one-step lever error (m) | "
+                  "one-step boresight error (deg) |", "|---|---|---|---|---|"]
+        for cid, r in ce.items():
+            two, one = r["two-step"], r["one-step"]
+            lines.append(f"| {cid} | {two['lever_error_m']:.4f} | {two['boresight_error_deg']:.4f} | "
+                         f"{one['lever_error_m']:.4f} | {one['boresight_error_deg']:.4f} |")
     dg = [(label, results[k]["dg"]) for k, label in (("survey_open_sky", "open sky"), ("survey", "10-min outage"))
           if k in results and "dg" in results[k]]
     if dg:

@@ -8,7 +8,7 @@ from mmsba.calibration.one_step import OneStepOptions, one_step
 from mmsba.calibration.report import write_report
 from mmsba.calibration.two_step import TwoStepOptions, two_step
 from mmsba.io.calibration import write_calibration
-from mmsba.io.cameras import read_cameras
+from mmsba.io.cameras import read_cameras, write_cameras
 from mmsba.io.eop import read_eop
 from mmsba.io.errors import InputError
 from mmsba.io.project import load_project
@@ -22,8 +22,9 @@ def run_boresight(project_dir: str | Path, out: str | Path, eop_path: str | Path
     """Calibrate a project folder; returns the summary written to out/summary.json.
 
     ``method="two-step"``: the paper's Eq. (2)/(3) from the EOPs. ``method="one-step"``: the rig bundle
-    adjustment, started from the two-step result, with both set side by side in the report; it uses
-    the intrinsics of ``cameras_path`` (e.g. the field adjustment's cameras.json), else the project's.
+    adjustment, started from the two-step result, with both set side by side in the report; it starts
+    from the intrinsics of ``cameras_path`` (e.g. the field adjustment's cameras.json), else the
+    project's, self-calibrates them with the rig and writes them to out/cameras.json.
     """
     if method not in ("two-step", "one-step"):
         raise ValueError(f"unknown method '{method}' (two-step | one-step)")
@@ -54,6 +55,7 @@ def run_boresight(project_dir: str | Path, out: str | Path, eop_path: str | Path
                        OneStepOptions(pose=pose, tau_pos_s=opts.tau_pos_s, tau_att_s=opts.tau_att_s,
                                       max_gap_s=opts.max_gap_s))
         write_calibration(out / "calibration.json", one.calibration)
+        write_cameras(out / "cameras.json", one.cameras)
         write_calibration(out / "calibration_two_step.json", cal)
         summary = write_report(out, results, distance_m, one_step=one)
     record_run(out, "boresight", {"project": str(project_dir), "eop": str(eop_path), "method": method,

@@ -1,0 +1,48 @@
+"""The `field-ba` job: a project folder in, the adjustment's output folder out (used by the CLI and
+the demo)."""
+
+from __future__ import annotations
+
+from collections.abc import Callable
+from pathlib import Path
+
+from mmsba.ba.adjust import AdjustOptions, IntrinsicsGroups
+from mmsba.ba.pipeline import FieldBAOptions, run_field_ba
+from mmsba.ba.project import field_data_from_project
+from mmsba.ba.report import write_field_ba
+from mmsba.io.project import load_project
+from mmsba.provenance import record_run
+
+GROUPS = ("focal", "principal_point", "radial", "decentering")
+
+
+def field_ba_job(project_dir: str | Path, out: str | Path, fixed_groups: set[str] | None = None,
+                 datum: str = "control", snooping: bool = True, alpha: float = 0.001,
+                 australis: str | Path | None = None, pixel_size_mm: float = 0.00345, threads: int | None = None,
+                 progress: Callable[[str], None] | None = None, log: Callable[[str], None] | None = None) -> dict:
+    """Adjust a project's calibration field and write eop.csv, cameras.json, reports and summary;
+    returns the summary. ``fixed_groups``: self-calibration groups held at their values."""
+    fixed = set(fixed_groups or ())
+    bad = fixed - set(GROUPS)
+    if bad:
+        raise ValueError(f"unknown intrinsic group(s): {', '.join(sorted(bad))}")
+    groups = IntrinsicsGroups(**{g: g not in fixed for g in GROUPS})
+    proj = load_project(project_dir)
+    data, ids, start = field_data_from_project(proj)
+    if australis is not None:
+        from mmsba.ba.australis import camera_from_australis, read_australis
+
+        for name, a in read_australis(australis).items():
+            if name not in ids.camera:
+                raise ValueError(f"{australis}: camera '{name}' is not in the project")
+            cam, fit = camera_from_australis(a, "FULL_OPENCV", ids.camera[name])
+            data.cameras[ids.camera[name]] = cam
+            if log:
+                log(f"{name}: Australis → FULL_OPENCV, largest fit residual {fit:.3f} px")
+    opts = FieldBAOptions(adjust=AdjustOptions(intrinsics=groups, datum=datum, num_threads=threads, progress=progress),
+                          snooping=snooping, alpha=alpha)
+    fb = run_field_ba(data, opts, start_poses=start)
+    summary = write_field_ba(out, data, fb, ids, pixel_size_mm=pixel_size_mm)
+    record_run(out, "field-ba", {"project": str(project_dir), "datum": datum, "fix": sorted(fixed),
+                                 "snooping": snooping, "alpha": alpha, "australis": str(australis)})
+    return summary

@@ -1,0 +1,36 @@
+"""Issue 4 end to end on the simulated calibration mission (defaults): field adjustment of the
+calibration images → two-step (Eq. 2/3) and one-step (rig adjustment) lever arm and boresight."""
+
+import numpy as np
+import pytest
+
+from mmsba.ba.job import field_ba_job
+from mmsba.calibration.run import run_boresight
+from mmsba.geometry.rigid import calibration_from_body_from_cam
+from mmsba.geometry.rotations import angle_between
+from mmsba.io.calibration import read_calibration
+from mmsba.sim.scenario import simulate
+
+
+@pytest.mark.slow
+def test_field_ba_then_two_step_and_one_step(tmp_path):
+    _, project, truth = simulate("calibration", 0, tmp_path / "sim")
+    field_ba_job(project, tmp_path / "ba")
+    run_boresight(project, tmp_path / "cal", eop_path=tmp_path / "ba" / "eop.csv",
+                  cameras_path=tmp_path / "ba" / "cameras.json", method="one-step")
+    true = read_calibration(truth / "calibration.json").cameras
+    worst = {}
+    for name in ("calibration_two_step.json", "calibration.json"):
+        cal = read_calibration(tmp_path / "cal" / name)
+        assert set(cal.cameras) == set(true)  # every camera, the up-looking one included
+        for cid, c in cal.cameras.items():
+            t = true[cid].body_from_cam
+            dl = c.lever_arm - t.t
+            d_opk = calibration_from_body_from_cam(c.body_from_cam)[1] - calibration_from_body_from_cam(t)[1]
+            z = np.concatenate([dl, (d_opk + np.pi) % (2 * np.pi) - np.pi]) / c.sigma
+            assert np.all(np.abs(dl) < 0.02), (name, cid, dl)
+            # 72 normalized errors over both methods: 4 sigma keeps a correct estimator's false alarms < 0.5 %
+            assert np.all(np.abs(z) < 4), (name, cid, z)
+            worst[name] = max(worst.get(name, 0.0), np.degrees(angle_between(c.body_from_cam.R, t.R)))
+    # boresight: the principal point's uncertainty (~0.25 px of 1275 px, 0.01 deg) bounds both methods
+    assert worst["calibration.json"] < 0.025 and worst["calibration_two_step.json"] < 0.025, worst
