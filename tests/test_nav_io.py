@@ -10,7 +10,7 @@ from typer.testing import CliRunner
 
 from cli.nav import register
 from mmsba.nav.config import NavConfig
-from mmsba.nav.output import HEADER, trajectory_table, write_trajectory_csv, write_trajectory_csv_local
+from mmsba.nav.output import HEADER, trajectory_table, write_trajectory_csv
 from mmsba.nav.pipeline import load_imu
 from mmsba.nav.readers import (
     NavInputError,
@@ -99,10 +99,9 @@ def test_trajectory_csv_header_and_values(tmp_path):
                       R @ m.traj.world_from_body(t), np.tile(np.eye(3) * 0.01**2, (50, 1, 1)),
                       np.tile(np.eye(3) * np.radians(0.01) ** 2, (50, 1, 1)))
     table = trajectory_table(sol)
-    for i, writer in enumerate((write_trajectory_csv, write_trajectory_csv_local)):  # mmsba.io or fallback
-        out = tmp_path / f"trajectory{i}.csv"
-        writer(out, table)
-        _check_trajectory_csv(out, m, t)
+    out = tmp_path / "trajectory.csv"
+    write_trajectory_csv(out, table)
+    _check_trajectory_csv(out, m, t)
 
 
 def _check_trajectory_csv(out, m, t):
