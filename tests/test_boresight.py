@@ -114,3 +114,20 @@ def test_needs_precision_of_inputs():
     eop.sigma = None
     with pytest.raises(ValueError, match="no sigmas"):
         two_step(eop, sim.project.images, Trajectory(sim.project.trajectory, ORIGIN))
+
+
+def test_principal_point_term_read_with_fixed_focal(tmp_path):
+    """camera_precision.json of a field adjustment that held the focal length fixed."""
+    import json
+
+    from mmsba.calibration.run import _principal_point_common
+    from mmsba.calibration.two_step import principal_point_rotation_cov
+
+    d = {"cam1": {"parameters": {"cx": {"value": 1224.0, "sigma": 0.3}, "cy": {"value": 1024.0, "sigma": 0.2}},
+                  "fixed": {"fx": 1275.0, "fy": 1276.0}, "correlation_order": ["cx", "cy"],
+                  "correlation": [[1.0, 0.5], [0.5, 1.0]]}}
+    (tmp_path / "camera_precision.json").write_text(json.dumps(d))
+    got = _principal_point_common(tmp_path / "camera_precision.json")["cam1"]
+    want = principal_point_rotation_cov(1275.0, 1276.0, [[0.09, 0.03], [0.03, 0.04]])
+    np.testing.assert_allclose(got, want)
+    assert got[0, 0] == pytest.approx((0.2 / 1276.0) ** 2) and got[1, 1] == pytest.approx((0.3 / 1275.0) ** 2)

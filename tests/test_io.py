@@ -239,3 +239,10 @@ def test_project_cross_references(tmp_path):
     with pytest.raises(InputError) as e:
         load_project(folder)
     assert e.value.line == 4 and e.value.column == "image_id" and "observations.csv" in str(e.value)
+
+
+def test_eop_sigmas_may_be_zero_for_a_datum_image_but_not_negative(tmp_path):
+    head = "image_id,X,Y,Z,omega,phi,kappa,sigma_X,sigma_Y,sigma_Z,sigma_omega,sigma_phi,sigma_kappa\n"
+    p = write(tmp_path, "eop.csv", head + "a,1,2,3,4,5,6,0,0,0,0,0,0\nb,1,2,3,4,5,6,0.1,0.1,0.1,0.1,0.1,0.1\n")
+    assert np.all(read_eop(p).sigma[0] == 0)
+    expect(read_eop, write(tmp_path, "eop.csv", head + "a,1,2,3,4,5,6,0,-1,0,0,0,0\n"), 2, "sigma_Y", "negative")

@@ -42,7 +42,8 @@ def run_boresight(project_dir: str | Path, out: str | Path, eop_path: str | Path
                          f"e.g. '{unknown[0]}'", column="image_id")
     opts = TwoStepOptions(**{k: v for k, v in options.items() if v is not None})
     traj = Trajectory(project.trajectory, project.field.frame, max_gap_s=opts.max_gap_s)
-    common = _principal_point_common(Path(eop_path).parent / "camera_precision.json") if eop_path else None
+    eop_file = Path(eop_path) if eop_path is not None else Path(project_dir) / project.meta["files"]["eop"]
+    common = _principal_point_common(eop_file.parent / "camera_precision.json")
     cal, results = two_step(eop, project.images, traj, opts=opts, common_rotation_cov=common)
     out = Path(out)
     if method == "two-step":
@@ -74,6 +75,9 @@ def _principal_point_common(path: Path) -> dict | None:
     from mmsba.calibration.two_step import principal_point_rotation_cov
 
     if not path.is_file():
+        import warnings
+
+        warnings.warn(f"no {path}: the boresight sigmas leave out the principal-point uncertainty", stacklevel=2)
         return None
     out = {}
     for cid, d in json.loads(path.read_text()).items():
@@ -85,8 +89,12 @@ def _principal_point_common(path: Path) -> dict | None:
         if "cx" in order and "cy" in order:
             rho = d["correlation"][order.index("cx")][order.index("cy")]
         sx, sy = p["cx"]["sigma"], p["cy"]["sigma"]
-        fx = p.get("fx", p.get("f", {})).get("value")
-        fy = p.get("fy", p.get("f", {})).get("value")
+
+        def value(name: str, d=d, p=p):
+            return p[name]["value"] if name in p else d.get("fixed", {}).get(name)
+
+        fx = value("fx") if value("fx") is not None else value("f")
+        fy = value("fy") if value("fy") is not None else value("f")
         cov = np.array([[sx * sx, rho * sx * sy], [rho * sx * sy, sy * sy]])
         out[cid] = principal_point_rotation_cov(fx, fy, cov)
     return out

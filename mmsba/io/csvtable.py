@@ -54,7 +54,8 @@ class CsvTable:
             seen[v] = line
         return values
 
-    def number(self, column: str, positive: bool = False, default: float | None = None) -> np.ndarray:
+    def number(self, column: str, positive: bool = False, default: float | None = None,
+               nonnegative: bool = False) -> np.ndarray:
         """A column of finite numbers; empty cells take ``default`` when one is given."""
         values = self.rows.get(column)
         if values is None:
@@ -74,12 +75,14 @@ class CsvTable:
                 raise InputError(self.path, f"'{v}' is not a finite number", line, column)
             if positive and x <= 0:
                 raise InputError(self.path, f"{v} must be positive", line, column)
+            if nonnegative and x < 0:
+                raise InputError(self.path, f"{v} must not be negative", line, column)
             out[i] = x
         return out
 
-    def numbers(self, columns: Sequence[str], positive: bool = False) -> np.ndarray:
-        return np.stack([self.number(c, positive) for c in columns], axis=-1) if len(self) else (
-            np.empty((0, len(columns))))
+    def numbers(self, columns: Sequence[str], positive: bool = False, nonnegative: bool = False) -> np.ndarray:
+        return np.stack([self.number(c, positive, nonnegative=nonnegative) for c in columns], axis=-1) if len(
+            self) else np.empty((0, len(columns)))
 
     def line_of(self, index: int) -> int:
         return self.lines[index]

@@ -1,5 +1,6 @@
 """Exterior orientation (`eop.csv`): ``image_id,X,Y,Z,omega,phi,kappa`` plus optional
-``sigma_X,sigma_Y,sigma_Z,sigma_omega,sigma_phi,sigma_kappa``.
+``sigma_X,sigma_Y,sigma_Z,sigma_omega,sigma_phi,sigma_kappa`` (all six or none; 0 for an image held
+fixed by a minimal datum).
 
 X, Y, Z: camera projection centre in the mapping frame (m). omega, phi, kappa: degrees, with
 ``world_from_photo = Rx(omega) Ry(phi) Rz(kappa)`` (docs/conventions.md). Inside, radians.
@@ -57,7 +58,7 @@ def read_eop(path: str | Path) -> EOPTable:
         missing = [c for c in SIGMAS if not t.has(c)]
         if missing:
             raise InputError(t.path, f"sigma columns come as a set; missing {', '.join(missing)}", 1)
-        sigma = t.numbers(SIGMAS, positive=True)
+        sigma = t.numbers(SIGMAS, nonnegative=True)  # 0: held fixed by the datum (free network)
         sigma[:, 3:] = np.radians(sigma[:, 3:])
     return EOPTable(t.ids("image_id"), t.numbers(["X", "Y", "Z"]),
                     np.radians(t.numbers(["omega", "phi", "kappa"])), sigma, t.lines)

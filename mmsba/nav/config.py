@@ -50,7 +50,7 @@ class NavConfig:
     body_from_imu_rpy_deg: list = field(default_factory=list)
     #: added to IMU time tags, s (the real drive's upstream processing uses -0.125).
     imu_time_offset_s: float = 0.0
-    #: GNSS: receiver sigmas are multiplied by this and floored at the minimum, m.
+    #: GNSS: receiver sigmas are multiplied by this, and the minimum is added in quadrature, m.
     gnss_sigma_scale: float = 1.0
     gnss_sigma_min_m: float = 0.005
     #: RTKLIB quality flags accepted (1 fix, 2 float, 5 single).
