@@ -23,6 +23,9 @@ def test_field_ba_then_two_step_and_one_step(tmp_path):
     for name in ("calibration_two_step.json", "calibration.json"):
         cal = read_calibration(tmp_path / "cal" / name)
         assert set(cal.cameras) == set(true)  # every camera, the up-looking one included
+        # the cameras share the trajectory's height error: their lever arms are correlated, and say so
+        a, b = cal.cameras["cam1"].sigma[2], cal.cameras["cam4"].sigma[2]
+        assert cal.cross_covariance("cam1", "cam4")[2, 2] / (a * b) > 0.9
         for cid, c in cal.cameras.items():
             t = true[cid].body_from_cam
             dl = c.lever_arm - t.t

@@ -246,3 +246,18 @@ def test_eop_sigmas_may_be_zero_for_a_datum_image_but_not_negative(tmp_path):
     p = write(tmp_path, "eop.csv", head + "a,1,2,3,4,5,6,0,0,0,0,0,0\nb,1,2,3,4,5,6,0.1,0.1,0.1,0.1,0.1,0.1\n")
     assert np.all(read_eop(p).sigma[0] == 0)
     expect(read_eop, write(tmp_path, "eop.csv", head + "a,1,2,3,4,5,6,0,-1,0,0,0,0\n"), 2, "sigma_Y", "negative")
+
+
+def test_calibration_json_round_trip_with_cross_covariances(tmp_path):
+    from mmsba.geometry.rigid import body_from_cam_from_calibration
+    from mmsba.io.calibration import CameraCalibration, SystemCalibration, read_calibration, write_calibration
+
+    cov = np.diag([1e-4, 2e-4, 3e-4, 1e-8, 2e-8, 3e-8])
+    cams = {c: CameraCalibration(body_from_cam_from_calibration([0.1, k, -0.9], 0.1, -0.2, k), cov)
+            for k, c in enumerate(("a", "b"))}
+    cross = {("a", "b"): cov * 0.5 + np.eye(6) * 1e-12}
+    write_calibration(tmp_path / "calibration.json", SystemCalibration(cams, "two-step", {}, cross))
+    back = read_calibration(tmp_path / "calibration.json")
+    np.testing.assert_allclose(back.cross_covariance("b", "a"), cross[("a", "b")].T)
+    np.testing.assert_allclose(back.cameras["b"].covariance, cov)
+    np.testing.assert_allclose(back.cameras["b"].boresight_opk, [0.1, -0.2, 1.0], atol=1e-12)

@@ -241,18 +241,26 @@ def one_step(cameras: dict[str, CameraModel], images: Images, observations: Obse
     cov_opts = pyceres.CovarianceOptions()
     covariance = pyceres.Covariance(cov_opts)
     blocks = list(sensor_block.values())
-    if not covariance.compute([(b, b) for b in blocks], problem):
+    pairs = [(blocks[i], blocks[j]) for i in range(len(blocks)) for j in range(i, len(blocks))]
+    if not covariance.compute(pairs, problem):
         raise RuntimeError("one-step: covariance computation failed (rank-deficient rig adjustment)")
-    cals = {}
+    cals, to_cal = {}, {}
     for cid, blk in sensor_block.items():
         C_tan = np.asarray(covariance.get_covariance_block_tangent_space(blk, blk, problem)) * sigma0**2
         cfb = Rigid3.from_quat_xyzw(blk[:4], blk[4:])
-        bfc = cfb.inverse()
-        cals[cid] = CameraCalibration(bfc, _tangent_to_calibration(cfb) @ C_tan @ _tangent_to_calibration(cfb).T)
+        to_cal[cid] = _tangent_to_calibration(cfb)
+        cals[cid] = CameraCalibration(cfb.inverse(), to_cal[cid] @ C_tan @ to_cal[cid].T)
+    ids = list(sensor_block)
+    cross = {}
+    for i, a in enumerate(ids):
+        for b in ids[i + 1:]:
+            C_ab = np.asarray(covariance.get_covariance_block_tangent_space(sensor_block[a], sensor_block[b],
+                                                                            problem)) * sigma0**2
+            cross[(a, b)] = to_cal[a] @ C_ab @ to_cal[b].T
     counts["control_points"] = len(point_of)
     adjusted = {cid: CameraModel(cid, cameras[cid].model, cameras[cid].width, cameras[cid].height,
                                  np.array(rec.camera(k).params)) for cid, k in cnum.items()}
-    return OneStepResult(SystemCalibration(cals, "one-step", {"options": opts.__dict__}), sigma0,
+    return OneStepResult(SystemCalibration(cals, "one-step", {"options": opts.__dict__}, cross), sigma0,
                          summary.num_successful_steps + summary.num_unsuccessful_steps,
                          time.perf_counter() - t_start, counts, summary.final_cost, adjusted)
 

@@ -61,6 +61,9 @@ class CameraResult:
     outliers: list[tuple[str, float]] = field(default_factory=list)  # (image id, test statistic)
     per_image: list[ImageCalibration] = field(default_factory=list)
     used: np.ndarray | None = None
+    gain: np.ndarray | None = None  # (6, 6n): the mean's linear map from the used images' vectors
+    scale: float = 1.0  # variance factor applied to the mean's covariance
+    to_opk: np.ndarray | None = None  # (6, 6): (lever, rotvec) → (lever, omega, phi, kappa)
 
 
 def _body_from_cam(x: np.ndarray, traj: Trajectory) -> tuple[np.ndarray, np.ndarray]:
@@ -100,18 +103,25 @@ def _vec(p: Rigid3, R_ref: np.ndarray) -> np.ndarray:
     return np.concatenate([p.t, log_so3(R_ref.T @ p.R)])
 
 
-def _joint_cov(items: list[ImageCalibration], R_ref: np.ndarray, opts: TwoStepOptions) -> np.ndarray:
-    """Covariance (6n, 6n) of the stacked per-image (lever, rotvec about R_ref) vectors."""
-    n = len(items)
-    t = np.array([it.time for it in items])
-    dt = np.abs(t[:, None] - t[None, :])
-    rho = np.empty((n, n, 6))
+def _traj_cov(a: list[ImageCalibration], b: list[ImageCalibration], opts: TwoStepOptions) -> np.ndarray:
+    """Trajectory-error covariance (6n_a, 6n_b) between the (lever, rotvec) vectors of two image sets:
+    J_i diag(sigma_i) rho(t_i - t_j) diag(sigma_j) J_j^T, rho = exp(-|dt| / tau)."""
+    ta, tb = np.array([it.time for it in a]), np.array([it.time for it in b])
+    dt = np.abs(ta[:, None] - tb[None, :])
+    rho = np.empty((len(a), len(b), 6))
     rho[..., :3] = np.exp(-dt / opts.tau_pos_s)[..., None]
     rho[..., 3:] = np.exp(-dt / opts.tau_att_s)[..., None]
-    # each image's Jacobians are about its own rotation; the per-image rotations differ from R_ref by
-    # hundredths of a degree, so using them about R_ref is exact to first order
-    JS = np.stack([it.jac_traj * it.traj_sigma for it in items])  # (n, 6, 6): J diag(sigma)
-    C = np.einsum("iak,ijk,jbk->iajb", JS, rho, JS).reshape(6 * n, 6 * n)
+    JSa = np.stack([it.jac_traj * it.traj_sigma for it in a])  # (n, 6, 6): J diag(sigma)
+    JSb = np.stack([it.jac_traj * it.traj_sigma for it in b])
+    return np.einsum("iak,ijk,jbk->iajb", JSa, rho, JSb).reshape(6 * len(a), 6 * len(b))
+
+
+def _joint_cov(items: list[ImageCalibration], R_ref: np.ndarray, opts: TwoStepOptions) -> np.ndarray:
+    """Covariance (6n, 6n) of the stacked per-image (lever, rotvec about R_ref) vectors.
+
+    Each image's Jacobians are about its own rotation; the per-image rotations differ from R_ref by
+    hundredths of a degree, so using them about R_ref is exact to first order."""
+    C = _traj_cov(items, items, opts)
     for i, a in enumerate(items):
         C[6 * i:6 * i + 6, 6 * i:6 * i + 6] += a.cov_eop
     return C
@@ -181,7 +191,8 @@ def calibrate_camera(items: list[ImageCalibration], opts: TwoStepOptions,
     opks = np.array([calibration_from_body_from_cam(it.body_from_cam)[1] for it in sel])
     d_opk = (opks - opk0 + np.pi) % (2 * np.pi) - np.pi
     return CameraResult(items[0].camera_id, CameraCalibration(bfc, cov), n, levers.std(axis=0, ddof=1),
-                        np.sqrt(np.mean(d_opk**2, axis=0) * n / (n - 1)), vf, outliers, items, used)
+                        np.sqrt(np.mean(d_opk**2, axis=0) * n / (n - 1)), vf, outliers, items, used,
+                        cov_mean @ A.T @ Ci, max(vf, 1.0), J)
 
 
 def two_step(eop: EOPTable, images: Images, traj: Trajectory, eop_cov: np.ndarray | None = None,
@@ -205,8 +216,24 @@ def two_step(eop: EOPTable, images: Images, traj: Trajectory, eop_cov: np.ndarra
         results[cam] = calibrate_camera([it for it in items if it.camera_id == cam], opts,
                                         (common_rotation_cov or {}).get(cam))
     cal = SystemCalibration({c: r.calibration for c, r in results.items()}, "two-step",
-                            {"options": opts.__dict__})
+                            {"options": opts.__dict__}, _cross_covariances(results, opts))
     return cal, results
+
+
+def _cross_covariances(results: dict[str, CameraResult], opts: TwoStepOptions) -> dict:
+    """Cov(camera a, camera b) of the calibrations: their images share the trajectory's errors
+    (EOP errors are independent between images, the principal point is each camera's own)."""
+    cams = list(results)
+    out = {}
+    for i, a in enumerate(cams):
+        ra = results[a]
+        ia = [it for it, u in zip(ra.per_image, ra.used, strict=True) if u]
+        for b in cams[i + 1:]:
+            rb = results[b]
+            ib = [it for it, u in zip(rb.per_image, rb.used, strict=True) if u]
+            cov_vec = np.sqrt(ra.scale * rb.scale) * ra.gain @ _traj_cov(ia, ib, opts) @ rb.gain.T
+            out[(a, b)] = ra.to_opk @ cov_vec @ rb.to_opk.T
+    return out
 
 
 def predicted_dg_error(cal: CameraCalibration, distance_m: float) -> float:

@@ -216,7 +216,8 @@ def pose_parameter_covariance(poses: ImagePoses, images: np.ndarray, use_traj: b
 
     Returns ``traj_col`` (n, ) first column of each image's trajectory block (or -1), ``cal_col`` (n,)
     of its calibration block (or -1), and the joint covariance ``Sigma_p`` (m, rad; exposures
-    correlated by :func:`mmsba.georef.poses.trajectory_covariance`, cameras independent).
+    correlated by :func:`mmsba.georef.poses.trajectory_covariance`; cameras correlated where the
+    calibration gives cross-covariances, else independent).
     """
     blocks: list[np.ndarray] = []
     ncol = 0
@@ -230,8 +231,10 @@ def pose_parameter_covariance(poses: ImagePoses, images: np.ndarray, use_traj: b
     if use_cal:
         cams = np.asarray(poses.camera_ids, dtype=object)[images]
         with_cov = sorted({c for c in cams if poses.cal_cov.get(c) is not None})
+        cal_start = {}
         for c in with_cov:
             cal_col[cams == c] = ncol
+            cal_start[c] = ncol
             blocks.append(np.asarray(poses.cal_cov[c], float))
             ncol += 6
     S = np.zeros((ncol, ncol))
@@ -239,6 +242,12 @@ def pose_parameter_covariance(poses: ImagePoses, images: np.ndarray, use_traj: b
     for b in blocks:
         S[k:k + len(b), k:k + len(b)] = b
         k += len(b)
+    if use_cal:
+        for (a, b), cov in poses.cal_cross.items():
+            if a in cal_start and b in cal_start:
+                i, j = cal_start[a], cal_start[b]
+                S[i:i + 6, j:j + 6] = cov
+                S[j:j + 6, i:i + 6] = np.asarray(cov).T
     return traj_col, cal_col, S
 
 

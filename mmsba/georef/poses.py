@@ -18,6 +18,7 @@ calibration parameters: :class:`ImagePoses` records both groupings so that propa
 from __future__ import annotations
 
 from dataclasses import dataclass
+from dataclasses import field as dataclass_field
 
 import numpy as np
 
@@ -53,6 +54,8 @@ class ImagePoses:
     G: np.ndarray
     cal_cov: dict[str, np.ndarray | None]
     body_position: np.ndarray
+    #: Cov(calibration of a, calibration of b) for camera pairs, from one trajectory's shared errors
+    cal_cross: dict = dataclass_field(default_factory=dict)
 
     def __len__(self) -> int:
         return len(self.image_ids)
@@ -137,7 +140,8 @@ def image_poses(images: Images, trajectory: Trajectory, calibration: SystemCalib
         G[i, :3, 6:] = wfb.R @ cal_J[cid][:3]
         G[i, 3:, 6:] = wfb.R @ cal_J[cid][3:]
     return ImagePoses(list(images.ids), list(images.camera_ids), R, C, exposure, etime, sample.sigma, G,
-                      {c: cal.covariance for c, cal in calibration.cameras.items()}, sample.position)
+                      {c: cal.covariance for c, cal in calibration.cameras.items()}, sample.position,
+                      dict(calibration.cross))
 
 
 def trajectory_covariance(times: np.ndarray, sigma: np.ndarray, tau_pos_s: float = np.inf,

@@ -10,7 +10,8 @@
         "boresight_sigma_deg": [so, sp, sk],
         "body_from_cam_quat_xyzw": [qx, qy, qz, qw],
         "covariance": 6x6 over (x, y, z [m], omega, phi, kappa [rad])   # optional
-     }}}
+     }},
+     "cross_covariance": [{"cameras": ["cam1", "cam2"], "covariance": 6x6}, ...]}   # optional
 
 Inside: ``CameraCalibration.body_from_cam`` (Rigid3) and the covariance in m and rad.
 """
@@ -55,9 +56,22 @@ class CameraCalibration:
 
 @dataclass
 class SystemCalibration:
+    """Every camera's calibration; ``cross`` holds the 6x6 covariances between two cameras' parameter
+    vectors (``(a, b)`` with a before b in ``cameras``' order): calibrations from one trajectory share its
+    errors, so they are not independent."""
+
     cameras: dict[str, CameraCalibration]
     method: str = ""
     meta: dict = field(default_factory=dict)
+    cross: dict[tuple[str, str], np.ndarray] = field(default_factory=dict)
+
+    def cross_covariance(self, a: str, b: str) -> np.ndarray | None:
+        """Cov(x_a, x_b) (6x6, m and rad) or None when unknown."""
+        if (a, b) in self.cross:
+            return self.cross[(a, b)]
+        if (b, a) in self.cross:
+            return self.cross[(b, a)].T
+        return None
 
 
 def write_calibration(path: str | Path, cal: SystemCalibration) -> None:
@@ -72,7 +86,11 @@ def write_calibration(path: str | Path, cal: SystemCalibration) -> None:
             d["boresight_sigma_deg"] = np.degrees(s[3:]).tolist()
             d["covariance"] = np.asarray(c.covariance).tolist()
         cams[cid] = d
-    write_json(path, {"method": cal.method, "frame": FRAME_NOTE, **cal.meta, "cameras": cams})
+    data = {"method": cal.method, "frame": FRAME_NOTE, **cal.meta, "cameras": cams}
+    if cal.cross:
+        data["cross_covariance"] = [{"cameras": [a, b], "covariance": np.asarray(c).tolist()}
+                                    for (a, b), c in cal.cross.items()]
+    write_json(path, data)
 
 
 def _vec(path, cid, d, key, n=3):
@@ -109,5 +127,12 @@ def read_calibration(path: str | Path) -> SystemCalibration:
                                 np.radians(_vec(path, cid, d, "boresight_sigma_deg"))])
             cov = np.diag(s**2)
         cams[cid] = CameraCalibration(body_from_cam_from_calibration(lever, *opk), cov)
-    meta = {k: v for k, v in data.items() if k not in ("cameras", "method", "frame")}
-    return SystemCalibration(cams, str(data.get("method", "")), meta)
+    cross = {}
+    for k, item in enumerate(data.get("cross_covariance", [])):
+        pair, cov = item.get("cameras"), np.asarray(item.get("covariance"), float)
+        if not (isinstance(pair, list) and len(pair) == 2 and all(c in cams for c in pair)) or cov.shape != (6, 6):
+            raise InputError(path, f"cross_covariance[{k}]: needs two known cameras and a 6x6 covariance",
+                             None, "cross_covariance")
+        cross[(pair[0], pair[1])] = cov
+    meta = {k: v for k, v in data.items() if k not in ("cameras", "method", "frame", "cross_covariance")}
+    return SystemCalibration(cams, str(data.get("method", "")), meta, cross)
