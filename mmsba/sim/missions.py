@@ -32,7 +32,7 @@ class Mission:
     scene: Scene | None = None
 
 
-def calibration_mission(seed: int = 0, stations=None, headings_deg=(0.0, 90.0, 180.0, 270.0), rounds: int = 2,
+def calibration_mission(seed: int = 0, stations=None, headings_deg=(0.0, 90.0, 180.0, 270.0), rounds: int = 3,
                         settle_s: float = 2.0, t0: float = T0) -> Mission:
     """Static exposures at ``stations`` (plan E, N in m) for each heading (deg, NED).
 
