@@ -18,7 +18,6 @@ Inside: ``CameraCalibration.body_from_cam`` (Rigid3) and the covariance in m and
 
 from __future__ import annotations
 
-import json
 from dataclasses import dataclass, field
 from pathlib import Path
 
@@ -26,7 +25,7 @@ import numpy as np
 
 from mmsba.geometry.rigid import Rigid3, body_from_cam_from_calibration, calibration_from_body_from_cam
 from mmsba.io.atomic import write_json
-from mmsba.io.errors import InputError
+from mmsba.io.errors import InputError, load_json
 
 FRAME_NOTE = ("lever arm: camera projection centre in the IMU body frame (x forward, y right, z down), m; "
               "boresight: body_from_photo = Rx(omega) Ry(phi) Rz(kappa), deg; quaternion of body_from_cam")
@@ -102,12 +101,7 @@ def _vec(path, cid, d, key, n=3):
 
 def read_calibration(path: str | Path) -> SystemCalibration:
     path = Path(path)
-    if not path.is_file():
-        raise InputError(path, "file not found")
-    try:
-        data = json.loads(path.read_text(encoding="utf-8"))
-    except json.JSONDecodeError as e:
-        raise InputError(path, f"not valid JSON: {e.msg}", e.lineno) from None
+    data = load_json(path)
     cams_in = data.get("cameras") if isinstance(data, dict) else None
     if not isinstance(cams_in, dict) or not cams_in:
         raise InputError(path, "expected an object with a non-empty 'cameras' object", 1, "cameras")

@@ -34,3 +34,16 @@ def load_toml(path: str | Path) -> dict:
     except tomllib.TOMLDecodeError as e:
         m = re.search(r"line (\d+)", str(e))
         raise InputError(path, f"not valid TOML: {e}", int(m.group(1)) if m else None) from None
+
+
+def load_json(path: str | Path, missing: str = "file not found"):
+    """Parse a JSON file; a missing file or a syntax error becomes an InputError (with its line)."""
+    import json
+
+    path = Path(path)
+    if not path.is_file():
+        raise InputError(path, missing)
+    try:
+        return json.loads(path.read_text(encoding="utf-8"))
+    except json.JSONDecodeError as e:
+        raise InputError(path, f"not valid JSON: {e.msg}", e.lineno) from None

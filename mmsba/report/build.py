@@ -9,14 +9,13 @@ works, and with ``compare`` the other run's Table 3 and the paper's Table 6 (``t
 
 from __future__ import annotations
 
-import json
 from pathlib import Path
 
 import numpy as np
 
 from mmsba.io.atomic import write_json, write_text
 from mmsba.io.csvtable import read_csv, write_csv
-from mmsba.io.errors import InputError
+from mmsba.io.errors import load_json
 from mmsba.report import html as hp
 from mmsba.report.accuracy import COLUMNS, ROWS, table3_csv_columns, table3_markdown
 from mmsba.report.compare import table6, table6_markdown
@@ -29,13 +28,7 @@ CHECK_COLUMNS = ["point_id", "dE", "dN", "dH", "d2D", "d3D", "object_distance_m"
 def load_run(run_dir: str | Path) -> dict:
     """A DG run folder's summary (dg.json) and tables, as arrays (mapping-frame m)."""
     run_dir = Path(run_dir)
-    path = run_dir / "dg.json"
-    if not path.is_file():
-        raise InputError(path, "file not found (not a DG run folder: run `mmsba dg` first)")
-    try:
-        summary = json.loads(path.read_text(encoding="utf-8"))
-    except json.JSONDecodeError as e:
-        raise InputError(path, f"not valid JSON: {e.msg}", e.lineno) from None
+    summary = load_json(run_dir / "dg.json", "file not found (not a DG run folder: run `mmsba dg` first)")
     ck = read_csv(run_dir / "checkpoints.csv", CHECK_COLUMNS)
     pts = read_csv(run_dir / "points.csv", ["point_id", "E", "N", "U", "flag"])
     tr = read_csv(run_dir / "trajectory.csv", ["E", "N", "U"])
