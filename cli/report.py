@@ -34,5 +34,5 @@ def register(app: typer.Typer) -> None:
             console.print(f"check points: {r['table3']['number']}, RMS 3D {t['3D']:.3f} m "
                           f"(predicted {r['predicted_rms_3d_m']:.3f} m), mean NEES {r['nees']['mean_nees']:.2f}")
             if not r["overview_rendered"]:
-                console.print(f"no 3D overview: {r['overview_note']}")
+                console.print(f"3D overview skipped: {r['overview_note']}", markup=False, soft_wrap=True)
             console.print(f"report in {out}/report.html (and report.md, report.json, table3.csv)")

@@ -12,7 +12,7 @@ from typing import Any
 from mmsba.io.atomic import write_json
 
 PACKAGES = ("mmsba", "numpy", "scipy", "pycolmap", "pyceres", "opencv-contrib-python-headless", "pymap3d",
-            "pyproj", "open3d-cpu", "open3d")
+            "pyproj", "plyfile", "open3d-cpu", "open3d")
 
 
 def versions() -> dict[str, str]:

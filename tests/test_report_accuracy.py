@@ -89,11 +89,15 @@ def test_dg_run_folder(runs):
     assert s["table3"]["number"] == s["counts"]["check_points"] - s["counts"]["check_points_flagged"] > 10
     assert 0.5 < s["nees"]["mean_nees"] < 2.0
     assert json.loads((run / "run.json").read_text())["command"] == "dg"
-    import open3d as o3d
+    from plyfile import PlyData
 
-    pc = o3d.io.read_point_cloud(str(run / "points.ply"))
-    assert len(pc.points) == s["counts"]["intersected"] and pc.has_colors()
-    assert len(o3d.io.read_line_set(str(run / "trajectory.ply")).lines) > 100
+    pc = PlyData.read(run / "points.ply")["vertex"]
+    assert pc.count == s["counts"]["intersected"] and {"red", "green", "blue"} <= {p.name for p in pc.properties}
+    pts = np.column_stack([pc["x"], pc["y"], pc["z"]]) + s["ply_origin_enu_m"]
+    xyz = np.genfromtxt(run / "points.csv", delimiter=",", names=True)
+    ok = np.isfinite(xyz["E"])
+    np.testing.assert_allclose(pts, np.column_stack([xyz["E"], xyz["N"], xyz["U"]])[ok], atol=1e-6)
+    assert PlyData.read(run / "trajectory.ply")["edge"].count > 100
 
 
 def test_report_files_and_comparison(runs):
@@ -130,7 +134,7 @@ def test_html_report_in_a_headless_browser(runs):
     from mmsba.report.build import build_report
 
     r = build_report(out["open"], rep)
-    assert r["overview_rendered"] or "unavailable" in r["overview_note"] or "did not finish" in r["overview_note"]
+    assert r["overview_rendered"] or "open3d" in r["overview_note"]
     png = rep / "screenshot.png"
     flags = ["--headless", "--no-sandbox", "--disable-gpu", "--disable-background-networking",
              "--disable-component-update", "--disable-sync", "--no-first-run"]
@@ -187,4 +191,4 @@ def test_render_unavailable_is_reported_not_raised(tmp_path):
     from mmsba.report.ply import render_overview
 
     ok, why = render_overview(tmp_path, tmp_path / "overview.png", timeout_s=60)
-    assert not ok and "unavailable" in why and not (tmp_path / "overview.png").exists()
+    assert not ok and "open3d" in why and "apt-get install" in why and not (tmp_path / "overview.png").exists()
