@@ -10,6 +10,8 @@ from collections.abc import Iterator
 from pathlib import Path
 from typing import IO, Any
 
+from mmsba.io.run_folder import public_paths, public_text
+
 
 @contextlib.contextmanager
 def atomic_open(path: str | Path, mode: str = "w", newline: str | None = "") -> Iterator[IO]:
@@ -38,14 +40,16 @@ def _umask() -> int:
 
 
 def write_text(path: str | Path, text: str) -> None:
-    """Write ``text`` atomically."""
+    """Write ``text`` atomically; paths into a staged run folder are written as their final place
+    (:func:`mmsba.io.run_folder.public_text`)."""
     with atomic_open(path, newline=None) as f:
-        f.write(text)
+        f.write(public_text(text))
 
 
 def write_json(path: str | Path, data: Any) -> None:
-    """Write ``data`` as indented JSON atomically (numpy scalars and arrays converted)."""
-    write_text(path, json.dumps(data, indent=2, default=_json_default) + "\n")
+    """Write ``data`` as indented JSON atomically (numpy scalars and arrays converted; paths into a
+    staged run folder written as their final place)."""
+    write_text(path, json.dumps(public_paths(data), indent=2, default=_json_default) + "\n")
 
 
 def _json_default(o: Any) -> Any:
