@@ -36,4 +36,7 @@ def register(app: typer.Typer) -> None:
         from rich.console import Console
 
         Console().print(Markdown(summary_markdown(results)))
+        rep = results.get("report", {})
+        if rep and not rep["overview_rendered"]:
+            console.print(f"3D overview skipped: {rep['overview_note']}", markup=False, soft_wrap=True)
         console.print(f"results in {out}/ (summary.md, summary.json, run.json)")

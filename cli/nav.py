@@ -8,6 +8,8 @@ from typing import Annotated
 
 import typer
 
+from cli.common import fail_cleanly
+
 ImuOpt = Annotated[Path, typer.Option("--imu", exists=True, dir_okay=False,
                                       help="IMU CSV: GPS-time CSV (gps_sow_s header) or raw CSV + .tag")]
 GnssOpt = Annotated[Path, typer.Option("--gnss", exists=True, dir_okay=False, help="RTKLIB .pos solution")]
@@ -40,7 +42,7 @@ def register(app: typer.Typer) -> None:
         from mmsba.nav.pipeline import navigate_files
 
         console = Console(stderr=True)
-        try:
+        with fail_cleanly():
             cfg = NavConfig.from_toml(config) if config else NavConfig()
             with Progress(console=console, transient=True) as bar:
                 tasks: dict[str, int] = {}
@@ -51,8 +53,5 @@ def register(app: typer.Typer) -> None:
                     bar.update(tasks[stage], completed=frac)
 
                 summary = navigate_files(imu, gnss, cfg, out, progress)
-        except (ValueError, OSError) as e:
-            console.print(f"[red]mmsba nav failed:[/red] {e}")
-            raise typer.Exit(code=1) from None
         console.print(f"wrote {summary['trajectory']} ({summary['epochs']} epochs, "
                       f"{summary['gnss_updates']} GNSS updates, {summary['wall_time_s']:.1f} s)")

@@ -25,7 +25,6 @@ def register(app: typer.Typer) -> None:
 
         Example: mmsba simulate --scenario calibration --seed 1 --out sim1
         """
-        from mmsba.provenance import record_run
         from mmsba.sim.scenario import simulate as run
 
         with fail_cleanly():
@@ -33,7 +32,6 @@ def register(app: typer.Typer) -> None:
                         exposure_interval_s=exposure_interval, exact_cameras=exact_cameras)
             with console.status(f"simulating {scenario} (seed {seed})"):
                 sim, proj, truth = run(scenario, seed, out, **opts)
-            record_run(out, "simulate", {"scenario": scenario, "seed": seed, **opts})
             console.print(f"{scenario}: {len(sim.project.images)} images, "
                           f"{len(sim.project.observations)} measurements, "
                           f"{len(sim.project.control_points)} surveyed points → {proj}  (truth: {truth})")

@@ -22,6 +22,7 @@ from pathlib import Path
 import numpy as np
 
 from mmsba.io.atomic import write_json, write_text
+from mmsba.io.run_folder import public_paths, staged_run_folder
 from mmsba.provenance import record_run
 
 
@@ -86,7 +87,7 @@ def _calibration(ctx: DemoContext) -> None:
     from mmsba.calibration.run import run_boresight
 
     fb = Path(ctx.results["field_ba"]["folder"])
-    out = ctx.out / "calibration"
+    out = ctx.out / "boresight"  # beside calibration/, the simulated calibration mission
     s = run_boresight(ctx.results["calibration"]["project"], out, eop_path=fb / "eop.csv",
                       cameras_path=fb / "cameras.json", method="one-step")
     ctx.results["calibration_json"] = str(out / "calibration.json")
@@ -135,9 +136,11 @@ def _navigation(ctx: DemoContext) -> None:
 
     nav = navigate_mission(survey_mission(seed=ctx.seed), ORIGIN, "navigation", seed=ctx.seed)
     out = ctx.out / "navigation"
-    write_trajectory(out / "trajectory.csv", nav.smoothed)
     summary = outage_summary(nav)
-    write_json(out / "summary.json", summary)
+    with staged_run_folder(out) as tmp:
+        write_trajectory(tmp / "trajectory.csv", nav.smoothed)
+        write_json(tmp / "summary.json", summary)
+        record_run(tmp, "demo navigation", {"seed": ctx.seed, "mission": "survey"})
     ctx.results["navigation"] = {"trajectory": str(out / "trajectory.csv"), **summary}
 
 
@@ -201,6 +204,8 @@ def summary_markdown(results: dict) -> str:
                          + f" | {d['predicted_rms_3d_m']:.3f} | {d['nees']:.2f} | {d['object_distance_m']:.1f} |")
         if "report" in results:
             lines += ["", f"Report: {results['report']['html']}"]
+            if not results["report"]["overview_rendered"]:
+                lines += ["", f"3D overview skipped: {results['report']['overview_note']}."]
     nav = results.get("navigation")
     if nav:
         lines += ["", "Navigation (navigation-grade IMU, ZUPT at stops, NHC) inside the GNSS outage:", "",
@@ -215,14 +220,16 @@ def summary_markdown(results: dict) -> str:
 
 
 def run_demo(out: str | Path, seed: int = 0, on_stage: Callable[[int, int, str], None] | None = None) -> dict:
-    """Run every stage into ``out``; ``on_stage(i, n, name)`` is called before each stage."""
-    ctx = DemoContext(Path(out), seed, {})
-    ctx.out.mkdir(parents=True, exist_ok=True)
-    for i, (name, stage) in enumerate(STAGES):
-        if on_stage:
-            on_stage(i, len(STAGES), name)
-        stage(ctx)
-    write_json(ctx.out / "summary.json", ctx.results)
-    write_text(ctx.out / "summary.md", summary_markdown(ctx.results))
-    record_run(ctx.out, "demo", {"seed": seed})
-    return ctx.results
+    """Run every stage into ``out`` (whole or not at all: :mod:`mmsba.io.run_folder`; each stage's
+    folder is a run folder too); ``on_stage(i, n, name)`` is called before each stage."""
+    with staged_run_folder(out) as tmp:
+        ctx = DemoContext(tmp, seed, {})
+        for i, (name, stage) in enumerate(STAGES):
+            if on_stage:
+                on_stage(i, len(STAGES), name)
+            stage(ctx)
+        write_json(ctx.out / "summary.json", ctx.results)
+        write_text(ctx.out / "summary.md", summary_markdown(ctx.results))
+        record_run(ctx.out, "demo", {"seed": seed})
+        results = public_paths(ctx.results)  # paths as they are after the rename
+    return results

@@ -11,6 +11,7 @@ from mmsba.ba.pipeline import FieldBAOptions, run_field_ba
 from mmsba.ba.project import field_data_from_project
 from mmsba.ba.report import write_field_ba
 from mmsba.io.project import load_project
+from mmsba.io.run_folder import staged_run_folder
 from mmsba.provenance import record_run
 
 GROUPS = ("focal", "principal_point", "radial", "decentering")
@@ -20,8 +21,16 @@ def field_ba_job(project_dir: str | Path, out: str | Path, fixed_groups: set[str
                  datum: str = "control", snooping: bool = True, alpha: float = 0.001,
                  australis: str | Path | None = None, pixel_size_mm: float = 0.00345, threads: int | None = None,
                  progress: Callable[[str], None] | None = None, log: Callable[[str], None] | None = None) -> dict:
-    """Adjust a project's calibration field and write eop.csv, cameras.json, reports and summary;
+    """Adjust a project's calibration field and write eop.csv, cameras.json, reports and summary into the
+    run folder ``out`` (whole or not at all, checked before the adjustment: :mod:`mmsba.io.run_folder`);
     returns the summary. ``fixed_groups``: self-calibration groups held at their values."""
+    with staged_run_folder(out, inputs=[project_dir, australis]) as tmp:
+        return _field_ba(project_dir, tmp, fixed_groups, datum, snooping, alpha, australis, pixel_size_mm,
+                         threads, progress, log)
+
+
+def _field_ba(project_dir, out: Path, fixed_groups, datum, snooping, alpha, australis, pixel_size_mm, threads,
+              progress, log) -> dict:
     fixed = set(fixed_groups or ())
     bad = fixed - set(GROUPS)
     if bad:

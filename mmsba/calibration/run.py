@@ -12,6 +12,7 @@ from mmsba.io.cameras import read_cameras, write_cameras
 from mmsba.io.eop import read_eop
 from mmsba.io.errors import InputError
 from mmsba.io.project import load_project
+from mmsba.io.run_folder import staged_run_folder
 from mmsba.provenance import record_run
 from mmsba.trajectory import Trajectory
 
@@ -24,8 +25,15 @@ def run_boresight(project_dir: str | Path, out: str | Path, eop_path: str | Path
     ``method="two-step"``: the paper's Eq. (2)/(3) from the EOPs. ``method="one-step"``: the rig bundle
     adjustment, started from the two-step result, with both set side by side in the report; it starts
     from the intrinsics of ``cameras_path`` (e.g. the field adjustment's cameras.json), else the
-    project's, self-calibrates them with the rig and writes them to out/cameras.json.
+    project's, self-calibrates them with the rig and writes them to out/cameras.json. ``out`` is written
+    whole or not at all (:mod:`mmsba.io.run_folder`); input files may lie in the previous ``out``.
     """
+    with staged_run_folder(out, inputs=[project_dir, eop_path, cameras_path]) as tmp:
+        return _boresight(project_dir, tmp, eop_path, distance_m, method, pose, cameras_path, **options)
+
+
+def _boresight(project_dir: str | Path, out: Path, eop_path: str | Path | None, distance_m: float, method: str,
+               pose: str, cameras_path: str | Path | None, **options) -> dict:
     if method not in ("two-step", "one-step"):
         raise ValueError(f"unknown method '{method}' (two-step | one-step)")
     project = load_project(project_dir)

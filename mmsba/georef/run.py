@@ -9,8 +9,8 @@ Outputs (``out/``)::
     table3.md/.csv    the paper's Table 3 for the check points
     dg.json           summary: inputs, options, counts, Table 3, NEES, CRS, the PLY origin
     trajectory.csv    body positions (E, N, U, m) every 0.5 s; images.csv: projection centres
-    points.ply, trajectory.ply, cameras.ply   (open3d; coordinates minus ``ply_origin``)
-    run.json          provenance
+    points.ply, trajectory.ply, cameras.ply   (plyfile; coordinates minus ``ply_origin``)
+    run.json          provenance and the manifest of the files written (mmsba.io.run_folder)
 """
 
 from __future__ import annotations
@@ -295,13 +295,17 @@ def write_dg(result: DGResult, out: str | Path, write_ply: bool = True) -> Path:
 def run_dg(project_dir: str | Path, calibration_path: str | Path, out: str | Path,
            cameras_path: str | Path | None = None, options: DGOptions | None = None,
            command: str = "dg") -> DGResult:
-    """Load a project, georeference it and write the run folder ``out`` with provenance."""
+    """Load a project, georeference it and write the run folder ``out`` with provenance (whole or not at
+    all: :mod:`mmsba.io.run_folder`)."""
+    from mmsba.io.run_folder import public_paths, staged_run_folder
     from mmsba.provenance import record_run
 
     opt = options or DGOptions(IntersectOptions())
-    result = georeference(load_project(project_dir), calibration_path, cameras_path, opt)
-    write_dg(result, out, opt.write_ply)
-    record_run(out, command, {"project": str(project_dir), "calibration": str(calibration_path),
-                              "cameras": str(cameras_path) if cameras_path else None,
-                              **result.summary["options"]})
+    with staged_run_folder(out, inputs=[project_dir, calibration_path, cameras_path]) as tmp:
+        result = georeference(load_project(project_dir), calibration_path, cameras_path, opt)
+        write_dg(result, tmp, opt.write_ply)
+        record_run(tmp, command, {"project": str(project_dir), "calibration": str(calibration_path),
+                                  "cameras": str(cameras_path) if cameras_path else None,
+                                  **result.summary["options"]})
+        result.summary = public_paths(result.summary)  # the PLY paths as they are after the rename
     return result

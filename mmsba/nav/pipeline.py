@@ -84,21 +84,36 @@ def load_imu(path, cfg: NavConfig) -> ImuData:
 def navigate_files(imu_path, gnss_path, cfg: NavConfig, out_path,
                    progress: Callable[[str, float], None] | None = None) -> dict:
     """Files in, ``trajectory.csv`` (smoothed) and ``<stem>_forward.csv`` plus ``<stem>.json`` summary
-    out. Returns the summary."""
+    out, as one set: written aside and moved into place together at the end, the summary (which lists
+    the set's files with sizes and sha256) last (:func:`mmsba.io.run_folder.staged_files`). Returns the
+    summary."""
     import time
     from pathlib import Path
 
-    from mmsba.nav.output import trajectory_table, write_json_summary, write_trajectory_csv
-    from mmsba.nav.readers import read_rtklib_pos
+    from mmsba.io.run_folder import staged_files
+    from mmsba.nav.output import write_json_summary
 
     t_wall = time.perf_counter()
     out_path = Path(out_path)
+    fwd_path = out_path.with_name(out_path.stem + "_forward.csv")
+    json_path = out_path.with_suffix(".json")
+    with staged_files(out_path, json_path) as tmp:  # the three files appear together, the summary last
+        summary = _navigate(imu_path, gnss_path, cfg, out_path, fwd_path, tmp, progress)
+        summary["wall_time_s"] = time.perf_counter() - t_wall
+        write_json_summary(tmp / json_path.name, summary)
+    return summary
+
+
+def _navigate(imu_path, gnss_path, cfg: NavConfig, out_path, fwd_path, tmp, progress) -> dict:
+    """Navigate and write both trajectories into the staging folder ``tmp``; returns the summary."""
+    from mmsba.nav.output import trajectory_table, write_trajectory_csv
+    from mmsba.nav.readers import read_rtklib_pos
+
     imu = load_imu(imu_path, cfg)
     pos = read_rtklib_pos(gnss_path)
     res = run_navigation(imu, pos.fixes, cfg, progress=progress)
-    write_trajectory_csv(out_path, trajectory_table(res.smoothed))
-    fwd_path = out_path.with_name(out_path.stem + "_forward.csv")
-    write_trajectory_csv(fwd_path, trajectory_table(res.forward))
+    write_trajectory_csv(tmp / out_path.name, trajectory_table(res.smoothed))
+    write_trajectory_csv(tmp / fwd_path.name, trajectory_table(res.forward))
     _, _, _, _, sig_p, sig_a = res.smoothed.local_level()
     summary = {
         "imu": str(imu_path), "gnss": str(gnss_path), "trajectory": str(out_path),
@@ -110,7 +125,6 @@ def navigate_files(imu_path, gnss_path, cfg: NavConfig, out_path,
         "alignment_rpy_deg": np.degrees(res.alignment_rpy).tolist(),
         "smoothed_sigma_enu_m_max": sig_p.max(0).tolist(),
         "smoothed_sigma_rpy_deg_max": np.degrees(sig_a.max(0)).tolist(),
-        "config": cfg.to_dict(), "wall_time_s": time.perf_counter() - t_wall,
+        "config": cfg.to_dict(),
     }
-    write_json_summary(out_path.with_suffix(".json"), summary)
     return summary

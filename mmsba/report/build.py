@@ -16,6 +16,7 @@ import numpy as np
 from mmsba.io.atomic import write_json, write_text
 from mmsba.io.csvtable import read_csv, write_csv
 from mmsba.io.errors import load_json
+from mmsba.io.run_folder import staged_run_folder
 from mmsba.report import html as hp
 from mmsba.report.accuracy import COLUMNS, ROWS, table3_csv_columns, table3_markdown
 from mmsba.report.compare import table6, table6_markdown
@@ -62,7 +63,14 @@ def _fmt(v, d=3) -> str:
 
 def build_report(run_dir: str | Path, out: str | Path, compare: str | Path | None = None,
                  render: bool = True, label: str | None = None, compare_label: str | None = None) -> dict:
-    """Write the report of ``run_dir`` into ``out`` (see module docstring); returns report.json's content."""
+    """Write the report of ``run_dir`` into the run folder ``out`` (see module docstring; whole or not at
+    all: :mod:`mmsba.io.run_folder`); returns report.json's content."""
+    with staged_run_folder(out, inputs=[run_dir, compare]) as tmp:
+        return _write_report(run_dir, tmp, compare, render, label, compare_label)
+
+
+def _write_report(run_dir: str | Path, out: Path, compare: str | Path | None, render: bool, label: str | None,
+                  compare_label: str | None) -> dict:
     from mmsba.provenance import record_run
 
     out = Path(out)

@@ -152,10 +152,17 @@ def write_simulation(sim: Simulation, out: str | Path) -> tuple[Path, Path]:
 
 
 def simulate(scenario: str, seed: int, out: str | Path, **options) -> tuple[Simulation, Path, Path]:
-    """Simulate a scenario and write it; returns (simulation, project folder, truth folder)."""
-    sim = run_simulation(SimOptions(scenario=scenario, seed=seed, **options))
-    proj, truth = write_simulation(sim, out)
-    return sim, proj, truth
+    """Simulate a scenario and write it as the run folder ``out`` (project/, truth/, run.json; whole or
+    not at all: :mod:`mmsba.io.run_folder`); returns (simulation, project folder, truth folder)."""
+    from mmsba.io.run_folder import staged_run_folder
+    from mmsba.provenance import record_run
+
+    out = Path(out)
+    with staged_run_folder(out) as tmp:
+        sim = run_simulation(SimOptions(scenario=scenario, seed=seed, **options))
+        proj, truth = write_simulation(sim, tmp)
+        record_run(tmp, "simulate", {"scenario": scenario, "seed": seed, **options})
+    return sim, out / proj.relative_to(tmp), out / truth.relative_to(tmp)
 
 
 def load_truth_summary(truth: str | Path) -> dict:
