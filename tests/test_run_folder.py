@@ -341,6 +341,31 @@ def test_interrupted_nav_keeps_the_previous_files(nav_inputs, tmp_path, monkeypa
     assert snapshot(tmp_path) == before
 
 
+def test_real_ctrl_c_during_the_demo_keeps_the_previous_result(tmp_path):
+    """SIGINT to a running `mmsba demo` once its first stage has written files into the staging folder."""
+    import signal
+    import time
+
+    out = tmp_path / "demo"
+    before = previous_run(out)
+    p = subprocess.Popen([sys.executable, "-m", "cli.main", "demo", "--out", str(out)], cwd=ROOT,
+                         env={**os.environ, "PYTHONPATH": str(ROOT), "COLUMNS": "200"},
+                         stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
+    try:
+        deadline = time.monotonic() + 240
+        while not list(tmp_path.glob(".demo.partial-*/calibration/project/project.toml")):
+            assert p.poll() is None and time.monotonic() < deadline, "the demo ended or stalled before its first stage"
+            time.sleep(0.2)
+        p.send_signal(signal.SIGINT)
+        _, err = p.communicate(timeout=120)
+    finally:
+        p.kill()
+    assert p.returncode == 130, err
+    assert err.strip().splitlines()[-1] == f"interrupted (Ctrl-C): {out} left as it was (previous run kept)"
+    assert "Traceback" not in err
+    assert_untouched(out, before)
+
+
 ALL = ["simulate", "field-ba", "boresight", "dg", "report", "demo"]
 
 
