@@ -230,8 +230,13 @@ def _interrupt_at_the_end(monkeypatch):
     def interrupted(*args, **kwargs):
         raise KeyboardInterrupt
 
-    for module in ("mmsba.provenance", "mmsba.ba.job", "mmsba.calibration.run", "mmsba.demo"):
-        monkeypatch.setattr(f"{module}.record_run", interrupted)
+    import importlib
+
+    # import them all first: one imported while mmsba.provenance is patched would keep the patch for good
+    modules = [importlib.import_module(m) for m in ("mmsba.provenance", "mmsba.ba.job", "mmsba.calibration.run",
+                                                    "mmsba.demo")]
+    for module in modules:
+        monkeypatch.setattr(module, "record_run", interrupted)
 
 
 def _eop_with_sigmas(sim_truth: Path, out: Path) -> Path:
@@ -379,7 +384,7 @@ def test_out_with_other_files_is_refused_and_kept(tmp_path, command):
          "truth": tmp_path / "no-truth"}
     r = runner.invoke(app, _args(command, s, out))
     assert r.exit_code == 2, r.output
-    assert any(line.startswith(f"error: {out}: holds 1 file(s) (e.g. notes.txt) but no run.json")
+    assert any(line.startswith(f"error: {out}: holds files (e.g. notes.txt) but no run.json")
                for line in r.output.splitlines()), r.output
     assert snapshot(out) == {"notes.txt": b"mine"} and leftovers(out) == []
 

@@ -87,9 +87,17 @@ def _is_ours(rel: str) -> bool:
     return name.startswith(".") and (PARTIAL in name or OLD in name)
 
 
+def _iter_files(folder: Path) -> Iterator[str]:
+    """Every file below ``folder`` as a relative POSIX path (symbolic links to folders not followed)."""
+    for root, dirs, files in os.walk(folder):
+        rel = Path(root).relative_to(folder)
+        for name in files + [d for d in dirs if os.path.islink(os.path.join(root, d))]:
+            yield (rel / name).as_posix()
+
+
 def _files(folder: Path) -> list[str]:
     """Every file below ``folder`` as a relative POSIX path, sorted."""
-    return sorted(p.relative_to(folder).as_posix() for p in folder.rglob("*") if not p.is_dir())
+    return sorted(_iter_files(folder))
 
 
 def check_out_folder(out: str | Path, inputs: Iterable[str | Path | None] = ()) -> Path:
@@ -116,17 +124,17 @@ def check_out_folder(out: str | Path, inputs: Iterable[str | Path | None] = ()) 
                                            "choose another --out")
     if not out.is_dir():
         return out
-    present = [f for f in _files(out) if not _is_ours(f)]
-    if not present:
-        return out
     manifest = read_manifest(out)
-    if manifest is None:
-        raise OutputFolderError(given, f"holds {len(present)} file(s) (e.g. {present[0]}) but no {MANIFEST}: "
-                                       "not an mmsba run folder, so it is not replaced; choose another --out")
+    if manifest is None:  # the first file found is enough (an --out of a big folder is not walked whole)
+        first = next((f for f in _iter_files(out) if not _is_ours(f)), None)
+        if first is None:
+            return out
+        raise OutputFolderError(given, f"holds files (e.g. {first}) but no {MANIFEST}: not an mmsba run "
+                                       "folder, so it is not replaced; choose another --out")
     listed = manifest.get("files")
     if isinstance(listed, list):
         known = {f.get("path") for f in listed if isinstance(f, dict)} | {MANIFEST}
-        other = [f for f in present if f not in known]
+        other = [f for f in _files(out) if not _is_ours(f) and f not in known]
         if other:
             raise OutputFolderError(given, f"holds {len(other)} file(s) its {MANIFEST} does not list (e.g. "
                                            f"{other[0]}), which replacing it would delete: move them or "
@@ -269,8 +277,8 @@ def staged_run_folder(out: str | Path, inputs: Iterable[str | Path | None] = ())
     """Yield a staging folder for the run that becomes ``out`` on success (see the module docstring).
 
     Raises :class:`OutputFolderError` before yielding when ``out`` cannot be used (see
-    :func:`check_out_folder`) or its parent cannot be written. ``inputs``: paths the run reads, which
-    must not lie inside ``out``.
+    :func:`check_out_folder`) or its parent cannot be written. ``inputs``: paths the run reads (input
+    folders must not lie inside ``out``; input files may).
     """
     given = Path(out)
     out = check_out_folder(given, list(inputs))
