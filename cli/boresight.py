@@ -37,8 +37,11 @@ def register(app: typer.Typer) -> None:
                 summary = run_boresight(project, out, eop_path=eop, distance_m=distance, method=method, pose=pose,
                                         cameras_path=cameras,
                                         tau_pos_s=tau_pos, tau_att_s=tau_att, max_gap_s=max_gap)
-            for cid, c in summary["cameras"].items():
+            for cid, c in summary.get("one_step", summary)["cameras"].items():
                 lv = ", ".join(f"{v:.3f}" for v in c["lever_arm_m"])
-                console.print(f"{cid}: lever arm [{lv}] m, {c['images']} images, "
-                              f"{len(c['outliers'])} outlier(s)")
+                two = summary["cameras"][cid]
+                console.print(f"{cid}: lever arm [{lv}] m, {two['images']} images, "
+                              f"{len(two['outliers'])} outlier(s)")
+            for cid, why in summary.get("cameras_left_out", {}).items():
+                console.print(f"[bold yellow]{cid} left out:[/] {why}")
             console.print(f"results in {out}/ (calibration.json, report.md, summary.json, per_image.csv)")

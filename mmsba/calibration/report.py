@@ -73,10 +73,11 @@ def side_by_side_markdown(two: dict[str, CameraCalibration], one: dict[str, Came
 
 
 def write_report(out: str | Path, results: dict[str, CameraResult], distance_m: float = 20.0,
-                 title: str | None = None, one_step=None) -> dict:
+                 title: str | None = None, one_step=None, left_out: dict[str, str] | None = None) -> dict:
     """Write report.md, summary.json and per_image.csv into ``out``; returns the summary.
 
-    ``one_step`` (a OneStepResult) adds the rig adjustment beside the two-step result."""
+    ``one_step`` (a OneStepResult) adds the rig adjustment beside the two-step result; ``left_out``: the
+    project's cameras that were not calibrated, with the reason (reported, never silent)."""
     title = title or ("Lever-arm and boresight calibration (" + ("one-step" if one_step else "two-step") + ")")
     out = Path(out)
     cals = {c: r.calibration for c, r in results.items()}
@@ -111,6 +112,8 @@ def write_report(out: str | Path, results: dict[str, CameraResult], distance_m: 
                f"Rig adjustment: sigma0 = {one_step.sigma0:.3f}, {one_step.iterations} iterations, "
                f"{one_step.seconds:.1f} s; counts: {one_step.counts}", "",
                means_markdown(one_step.calibration.cameras, distance_m)]
+    if left_out:
+        md += ["## Cameras left out (not in calibration.json)", ""] + [f"- {c}: {why}" for c, why in left_out.items()]
     write_text(out / "report.md", "\n".join(md))
     summary = {
         "cameras": {c: {"lever_arm_m": r.calibration.lever_arm, "lever_arm_sigma_m": r.calibration.sigma[:3],
@@ -123,6 +126,7 @@ def write_report(out: str | Path, results: dict[str, CameraResult], distance_m: 
                         "spread_dg_error_m": spread_dg_error(r, distance_m)}
                     for c, r in results.items()},
         "distance_m": distance_m,
+        "cameras_left_out": dict(left_out or {}),
     }
     if one_step is not None:
         summary["one_step"] = {

@@ -45,12 +45,19 @@ def run_boresight(project_dir: str | Path, out: str | Path, eop_path: str | Path
     eop_file = Path(eop_path) if eop_path is not None else Path(project_dir) / project.meta["files"]["eop"]
     common = _principal_point_common(eop_file.parent / "camera_precision.json")
     cal, results = two_step(eop, project.images, traj, opts=opts, common_rotation_cov=common)
+    n_images = {c: project.images.camera_ids.count(c) for c in sorted(set(project.images.camera_ids))}
+    left_out = {c: f"no EOPs in {eop_file.name} for any of its {n} images (the field adjustment oriented none)"
+                for c, n in n_images.items() if c not in cal.cameras}
     out = Path(out)
     if method == "two-step":
         write_calibration(out / "calibration.json", cal)
-        summary = write_report(out, results, distance_m)
+        summary = write_report(out, results, distance_m, left_out=left_out)
     else:
         cameras = read_cameras(cameras_path) if cameras_path is not None else project.cameras
+        for c in cal.cameras:
+            if c not in cameras:
+                left_out[c] = (f"not in {Path(cameras_path).name if cameras_path else 'cameras.json'}: no intrinsics "
+                               "for the rig adjustment (its two-step result is in calibration_two_step.json)")
         one = one_step(cameras, project.images, project.observations, project.sigma_px(),
                        project.control_points, traj, {c: k.body_from_cam for c, k in cal.cameras.items()},
                        OneStepOptions(pose=pose, tau_pos_s=opts.tau_pos_s, tau_att_s=opts.tau_att_s,
@@ -58,7 +65,7 @@ def run_boresight(project_dir: str | Path, out: str | Path, eop_path: str | Path
         write_calibration(out / "calibration.json", one.calibration)
         write_cameras(out / "cameras.json", one.cameras)
         write_calibration(out / "calibration_two_step.json", cal)
-        summary = write_report(out, results, distance_m, one_step=one)
+        summary = write_report(out, results, distance_m, one_step=one, left_out=left_out)
     record_run(out, "boresight", {"project": str(project_dir), "eop": str(eop_path), "method": method,
                                   "cameras": str(cameras_path),
                                   "pose": pose, "distance_m": distance_m, **options})
@@ -68,11 +75,10 @@ def run_boresight(project_dir: str | Path, out: str | Path, eop_path: str | Path
 def _principal_point_common(path: Path) -> dict | None:
     """Per camera, the rotation covariance of its principal-point uncertainty, from the field
     adjustment's camera_precision.json (beside its eop.csv), or None when there is none."""
-    import json
-
     import numpy as np
 
     from mmsba.calibration.two_step import principal_point_rotation_cov
+    from mmsba.io.errors import load_json
 
     if not path.is_file():
         import warnings
@@ -80,21 +86,31 @@ def _principal_point_common(path: Path) -> dict | None:
         warnings.warn(f"no {path}: the boresight sigmas leave out the principal-point uncertainty", stacklevel=2)
         return None
     out = {}
-    for cid, d in json.loads(path.read_text()).items():
-        p = d["parameters"]
-        if not {"cx", "cy"} <= set(p):
-            continue
-        order = d.get("correlation_order", [])
-        rho = 0.0
-        if "cx" in order and "cy" in order:
-            rho = d["correlation"][order.index("cx")][order.index("cy")]
-        sx, sy = p["cx"]["sigma"], p["cy"]["sigma"]
+    data = load_json(path)
+    if not isinstance(data, dict):
+        raise InputError(path, "expected an object of camera_id: {parameters, ...}", 1)
+    for cid, d in data.items():
+        try:
+            p = d["parameters"]
+            if not {"cx", "cy"} <= set(p):
+                continue
+            order = d.get("correlation_order", [])
+            rho = 0.0
+            if "cx" in order and "cy" in order:
+                rho = float(d["correlation"][order.index("cx")][order.index("cy")])
+            sx, sy = float(p["cx"]["sigma"]), float(p["cy"]["sigma"])
 
-        def value(name: str, d=d, p=p):
-            return p[name]["value"] if name in p else d.get("fixed", {}).get(name)
+            def value(name: str, d=d, p=p):
+                return p[name]["value"] if name in p else d.get("fixed", {}).get(name)
 
-        fx = value("fx") if value("fx") is not None else value("f")
-        fy = value("fy") if value("fy") is not None else value("f")
+            fx = float(value("fx") if value("fx") is not None else value("f"))
+            fy = float(value("fy") if value("fy") is not None else value("f"))
+        except (KeyError, TypeError, IndexError, ValueError, AttributeError) as e:
+            raise InputError(path, f"camera '{cid}': no readable cx, cy sigmas, correlation and focal length ({e!r})",
+                             column=cid) from None
+        if not (np.isfinite([sx, sy, rho, fx, fy]).all() and sx >= 0 and sy >= 0 and abs(rho) <= 1 and fx > 0 < fy):
+            raise InputError(path, f"camera '{cid}': cx/cy sigmas {sx}, {sy}, correlation {rho} or focal length "
+                             f"{fx}, {fy} out of range", column=cid)
         cov = np.array([[sx * sx, rho * sx * sy], [rho * sx * sy, sy * sy]])
         out[cid] = principal_point_rotation_cov(fx, fy, cov)
     return out

@@ -28,6 +28,7 @@ from mmsba.io.atomic import write_json, write_text
 from mmsba.io.calibration import SystemCalibration, read_calibration
 from mmsba.io.cameras import CameraModel, read_cameras
 from mmsba.io.csvtable import write_csv
+from mmsba.io.errors import InputError
 from mmsba.io.project import Project, load_project
 from mmsba.report.accuracy import (
     CheckPointErrors,
@@ -78,7 +79,8 @@ def georeference(project: Project, calibration_path: str | Path | SystemCalibrat
     """
     opt = options or DGOptions(IntersectOptions())
     if project.trajectory is None:
-        raise ValueError(f"project {project.folder} has no trajectory.csv: direct georeferencing needs one")
+        raise InputError(Path(project.folder or ".") / "project.toml", "the project names no trajectory file: "
+                         "direct georeferencing needs one", column="files.trajectory")
     cal = (calibration_path if isinstance(calibration_path, SystemCalibration)
            else read_calibration(calibration_path))
     if cameras_path is None:
@@ -89,7 +91,9 @@ def georeference(project: Project, calibration_path: str | Path | SystemCalibrat
         cameras = read_cameras(cameras_path)
     missing = sorted(set(project.images.camera_ids) - set(cameras))
     if missing:
-        raise ValueError(f"cameras file has no intrinsics for camera(s) {', '.join(missing)}")
+        raise InputError(cameras_path if isinstance(cameras_path, (str, Path)) else "cameras",
+                         f"no intrinsics for camera(s) {', '.join(missing)} of images.csv")
+    _check_calibration_cameras(project, cal, calibration_path)
     traj = Trajectory(project.trajectory, project.field.frame)
     used = sorted(set(project.observations.image_ids))
     img_idx = project.images.index()
@@ -149,6 +153,7 @@ def georeference(project: Project, calibration_path: str | Path | SystemCalibrat
         "cameras": str(cameras_path) if isinstance(cameras_path, (str, Path)) else (
             "project cameras.json" if cameras_path is None else "(in memory)"),
         "calibration_method": cal.method,
+        "calibration_cameras_unused": sorted(set(cal.cameras) - set(project.images.camera_ids)),
         "options": {**asdict(opt.intersect), "check_roles": list(opt.check_roles),
                     "ground_height_m": opt.ground_height_m, "ground_sigma_m": opt.ground_sigma_m,
                     "pass_gap_s": opt.pass_gap_s, "max_range_m": opt.max_range_m},
@@ -182,6 +187,22 @@ def georeference(project: Project, calibration_path: str | Path | SystemCalibrat
                               for c, v in cal.cameras.items()},
     }
     return DGResult(project, poses, res, checks, summary)
+
+
+def _check_calibration_cameras(project: Project, cal: SystemCalibration, source) -> None:
+    """Every camera whose images measured points must have a calibration (else DG cannot place its rays)."""
+    idx = project.images.index()
+    used: dict[str, int] = {}
+    for img in set(project.observations.image_ids):
+        c = project.images.camera_ids[idx[img]]
+        used[c] = used.get(c, 0) + 1
+    missing = sorted(set(used) - set(cal.cameras))
+    if missing:
+        held = ", ".join(cal.cameras) or "none"
+        raise InputError(source if isinstance(source, (str, Path)) else "calibration",
+                         f"no lever arm/boresight for camera(s) {', '.join(f'{c} ({used[c]} images)' for c in missing)}"
+                         f" that measured points; the file calibrates {held}: calibrate every camera or leave "
+                         "those images out", column="cameras")
 
 
 def best_pass(point_ids: list[str], times: np.ndarray, gap_s: float) -> tuple[np.ndarray, dict[str, int]]:

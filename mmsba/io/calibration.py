@@ -18,6 +18,7 @@ Inside: ``CameraCalibration.body_from_cam`` (Rigid3) and the covariance in m and
 
 from __future__ import annotations
 
+import json
 from dataclasses import dataclass, field
 from pathlib import Path
 
@@ -25,7 +26,7 @@ import numpy as np
 
 from mmsba.geometry.rigid import Rigid3, body_from_cam_from_calibration, calibration_from_body_from_cam
 from mmsba.io.atomic import write_json
-from mmsba.io.errors import InputError, load_json
+from mmsba.io.errors import InputError
 
 FRAME_NOTE = ("lever arm: camera projection centre in the IMU body frame (x forward, y right, z down), m; "
               "boresight: body_from_photo = Rx(omega) Ry(phi) Rz(kappa), deg; quaternion of body_from_cam")
@@ -92,41 +93,154 @@ def write_calibration(path: str | Path, cal: SystemCalibration) -> None:
     write_json(path, data)
 
 
-def _vec(path, cid, d, key, n=3):
-    v = d.get(key)
-    if not isinstance(v, list) or len(v) != n or not all(isinstance(x, (int, float)) for x in v):
-        raise InputError(path, f"camera '{cid}': {key} must be {n} numbers", None, key)
-    return np.asarray(v, float)
+def covariance_problem(C: np.ndarray, rtol: float = 1e-6) -> str | None:
+    """Why ``C`` (square) is not a covariance matrix, or None: non-finite entries, a negative variance,
+    asymmetry, or a negative eigenvalue. Tolerances are relative to the variances (scaled to a
+    correlation matrix), so m² and rad² blocks are judged alike."""
+    C = np.asarray(C, float)
+    if not np.all(np.isfinite(C)):
+        return "has non-finite entries"
+    d = np.diag(C)
+    if np.any(d < 0):
+        k = int(np.argmin(d))
+        return f"has a negative variance {d[k]:.3g} at [{k}][{k}]"
+    s = np.sqrt(d)
+    scale = np.outer(s, s)
+    tiny = np.finfo(float).tiny
+    asym = np.abs(C - C.T)
+    if np.any(asym > rtol * scale + tiny):
+        i, j = np.unravel_index(np.argmax(asym - rtol * scale), C.shape)
+        return f"is not symmetric ([{i}][{j}] = {C[i, j]:.6g}, [{j}][{i}] = {C[j, i]:.6g})"
+    pos = d > 0
+    off = (C - np.diag(d))[~pos]
+    if np.any(np.abs(off) > tiny):
+        return "has a zero variance with non-zero covariances in its row"
+    R = C[np.ix_(pos, pos)] / scale[np.ix_(pos, pos)]
+    lam = np.linalg.eigvalsh(0.5 * (R + R.T)).min() if pos.any() else 0.0
+    if lam < -rtol * len(R):
+        return (f"is not positive semi-definite (smallest eigenvalue of its correlation matrix {lam:.3g}; "
+                "a correlation beyond ±1 or an inconsistent set)")
+    return None
+
+
+def _is_numbers(v, shape: tuple[int, ...]) -> bool:
+    """``v`` is a nested list of int/float (not bool) of exactly ``shape``."""
+    if not shape:
+        return isinstance(v, (int, float)) and not isinstance(v, bool)
+    return isinstance(v, list) and len(v) == shape[0] and all(_is_numbers(x, shape[1:]) for x in v)
+
+
+class _Reader:
+    """Field access of one calibration.json with file/line/field errors."""
+
+    def __init__(self, path: Path, text: str):
+        self.path, self.text = path, text
+        self.cams_at = max(text.find('"cameras"'), 0)
+
+    def line(self, cid: str | None = None, key: str | None = None) -> int | None:
+        from mmsba.io.errors import json_key_line
+
+        if cid is None:
+            return json_key_line(self.text, key) if key else None
+        at = self.text.find(f'"{cid}"', self.cams_at)
+        if key is None or at < 0:
+            return json_key_line(self.text, cid, self.cams_at)
+        return json_key_line(self.text, key, at)
+
+    def error(self, message: str, cid: str | None = None, key: str | None = None) -> InputError:
+        where = f"camera '{cid}': " if cid is not None else ""
+        return InputError(self.path, where + message, self.line(cid, key), key)
+
+    def array(self, d: dict, cid: str, key: str, shape: tuple[int, ...], finite: bool = True) -> np.ndarray:
+        v = d.get(key)
+        if not _is_numbers(v, shape):
+            what = " x ".join(map(str, shape))
+            raise self.error(f"{key} must be {what} numbers, got {json.dumps(v)[:60]}", cid, key)
+        a = np.asarray(v, float)
+        if finite and not np.all(np.isfinite(a)):
+            raise self.error(f"{key} must be finite numbers, got {json.dumps(v)[:60]}", cid, key)
+        return a
 
 
 def read_calibration(path: str | Path) -> SystemCalibration:
+    """Read calibration.json; every problem is an InputError naming the file, the camera's line and the
+    field: a camera given twice, values that are not finite, wrong shapes, negative sigmas, a covariance
+    that is not symmetric positive semi-definite, a quaternion that disagrees with the angles, cross
+    covariances of unknown cameras or twice."""
+    from mmsba.io.errors import parse_json, read_text
+
     path = Path(path)
-    data = load_json(path)
+    text = read_text(path)
+    data = parse_json(text, path)
+    rd = _Reader(path, text)
     cams_in = data.get("cameras") if isinstance(data, dict) else None
     if not isinstance(cams_in, dict) or not cams_in:
-        raise InputError(path, "expected an object with a non-empty 'cameras' object", 1, "cameras")
+        raise InputError(path, "expected an object with a non-empty 'cameras' object", rd.line(key="cameras"),
+                         "cameras")
     cams = {}
     for cid, d in cams_in.items():
         if not isinstance(d, dict):
-            raise InputError(path, f"camera '{cid}' must be an object", None, cid)
-        lever = _vec(path, cid, d, "lever_arm_m")
-        opk = np.radians(_vec(path, cid, d, "boresight_opk_deg"))
+            raise rd.error("must be an object", cid)
+        lever = rd.array(d, cid, "lever_arm_m", (3,))
+        opk = np.radians(rd.array(d, cid, "boresight_opk_deg", (3,)))
+        body_from_cam = body_from_cam_from_calibration(lever, *opk)
+        if "body_from_cam_quat_xyzw" in d:
+            q = rd.array(d, cid, "body_from_cam_quat_xyzw", (4,))
+            if abs(np.linalg.norm(q) - 1.0) > 1e-6:
+                raise rd.error(f"body_from_cam_quat_xyzw has norm {np.linalg.norm(q):.6g}, not 1", cid,
+                               "body_from_cam_quat_xyzw")
+            from mmsba.geometry.rotations import angle_between, quat_xyzw_to_matrix
+
+            off = float(np.degrees(angle_between(quat_xyzw_to_matrix(q), body_from_cam.R)))
+            if off > 1e-4:  # arccos resolves ~1e-6 deg; the file holds full precision
+                raise rd.error(f"body_from_cam_quat_xyzw and boresight_opk_deg disagree by {off:.4g} deg "
+                               "(edit both, or remove the quaternion)", cid, "body_from_cam_quat_xyzw")
+        sig = None
+        if "lever_arm_sigma_m" in d or "boresight_sigma_deg" in d:
+            sig = np.concatenate([rd.array(d, cid, "lever_arm_sigma_m", (3,)),
+                                  np.radians(rd.array(d, cid, "boresight_sigma_deg", (3,)))])
+            if np.any(sig < 0):
+                key = "lever_arm_sigma_m" if np.any(sig[:3] < 0) else "boresight_sigma_deg"
+                raise rd.error(f"{key} must not be negative", cid, key)
         cov = None
         if "covariance" in d:
-            cov = np.asarray(d["covariance"], float)
-            if cov.shape != (6, 6) or not np.all(np.isfinite(cov)):
-                raise InputError(path, f"camera '{cid}': covariance must be 6x6 finite numbers", None, "covariance")
-        elif "lever_arm_sigma_m" in d and "boresight_sigma_deg" in d:
-            s = np.concatenate([_vec(path, cid, d, "lever_arm_sigma_m"),
-                                np.radians(_vec(path, cid, d, "boresight_sigma_deg"))])
-            cov = np.diag(s**2)
-        cams[cid] = CameraCalibration(body_from_cam_from_calibration(lever, *opk), cov)
+            cov = rd.array(d, cid, "covariance", (6, 6))
+            problem = covariance_problem(cov)
+            if problem:
+                raise rd.error(f"covariance {problem}", cid, "covariance")
+            if sig is not None and not np.allclose(np.sqrt(np.diag(cov)), sig, rtol=1e-6, atol=1e-12):
+                raise rd.error("the sigmas disagree with the covariance's diagonal (edit both, or remove the "
+                               "sigmas)", cid, "covariance")
+        elif sig is not None:
+            cov = np.diag(sig**2)
+        cams[cid] = CameraCalibration(body_from_cam, cov)
     cross = {}
-    for k, item in enumerate(data.get("cross_covariance", [])):
-        pair, cov = item.get("cameras"), np.asarray(item.get("covariance"), float)
-        if not (isinstance(pair, list) and len(pair) == 2 and all(c in cams for c in pair)) or cov.shape != (6, 6):
-            raise InputError(path, f"cross_covariance[{k}]: needs two known cameras and a 6x6 covariance",
-                             None, "cross_covariance")
-        cross[(pair[0], pair[1])] = cov
+    items = data.get("cross_covariance", [])
+    if not isinstance(items, list):
+        raise InputError(path, "cross_covariance must be a list of {cameras: [a, b], covariance: 6x6}",
+                         rd.line(key="cross_covariance"), "cross_covariance")
+    for k, item in enumerate(items):
+        name = f"cross_covariance[{k}]"
+        pair = item.get("cameras") if isinstance(item, dict) else None
+        if not (isinstance(pair, list) and len(pair) == 2 and all(isinstance(c, str) and c in cams for c in pair)
+                and pair[0] != pair[1]):
+            raise InputError(path, f"{name}: 'cameras' must name two different cameras of 'cameras', got "
+                             f"{json.dumps(pair)[:60]}", rd.line(key="cross_covariance"), name)
+        a, b = pair
+        if (a, b) in cross or (b, a) in cross:
+            raise InputError(path, f"{name}: cameras {a}, {b} given twice", rd.line(key="cross_covariance"), name)
+        C = item.get("covariance")
+        if not _is_numbers(C, (6, 6)) or not np.all(np.isfinite(np.asarray(C, float))):
+            raise InputError(path, f"{name}: covariance must be 6 x 6 finite numbers",
+                             rd.line(key="cross_covariance"), name)
+        C = np.asarray(C, float)
+        if cams[a].covariance is None or cams[b].covariance is None:
+            raise InputError(path, f"{name}: cameras {a}, {b} need their own covariances first",
+                             rd.line(key="cross_covariance"), name)
+        problem = covariance_problem(np.block([[cams[a].covariance, C], [C.T, cams[b].covariance]]))
+        if problem:
+            raise InputError(path, f"{name}: the joint covariance of {a} and {b} {problem}",
+                             rd.line(key="cross_covariance"), name)
+        cross[(a, b)] = C
     meta = {k: v for k, v in data.items() if k not in ("cameras", "method", "frame", "cross_covariance")}
     return SystemCalibration(cams, str(data.get("method", "")), meta, cross)

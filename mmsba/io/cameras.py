@@ -9,14 +9,13 @@ Pixel coordinates follow COLMAP: the top-left pixel's centre is (0.5, 0.5).
 
 from __future__ import annotations
 
-import json
 from dataclasses import dataclass
 from pathlib import Path
 
 import numpy as np
 
 from mmsba.io.atomic import write_json
-from mmsba.io.errors import InputError
+from mmsba.io.errors import InputError, json_key_line, parse_json, read_text
 
 
 @dataclass
@@ -52,38 +51,32 @@ class CameraModel:
         return np.hstack([uv, np.ones((len(uv), 1))])
 
 
-def _line_of(text: str, key: str) -> int | None:
-    idx = text.find(f'"{key}"')
-    return None if idx < 0 else text.count("\n", 0, idx) + 1
-
-
 def read_cameras(path: str | Path) -> dict[str, CameraModel]:
-    """Read cameras.json; raises InputError naming the file, the line of the camera and the field."""
+    """Read cameras.json; raises InputError naming the file, the line of the camera and the field.
+
+    Refused: a camera id given twice, unknown models, a parameter count that does not fit the model,
+    non-finite parameters, a focal length that is not positive, a principal point outside the image."""
     import pycolmap
 
     path = Path(path)
-    if not path.is_file():
-        raise InputError(path, "file not found")
-    text = path.read_text(encoding="utf-8")
-    try:
-        data = json.loads(text)
-    except json.JSONDecodeError as e:
-        raise InputError(path, f"not valid JSON: {e.msg}", e.lineno) from None
+    text = read_text(path)
+    data = parse_json(text, path)
     if not isinstance(data, dict) or not data:
         raise InputError(path, "expected a non-empty object of camera_id: {model, width, height, params}", 1)
     cams = {}
     for cid, d in data.items():
-        line = _line_of(text, cid)
+        line = json_key_line(text, cid)
         if not isinstance(d, dict):
             raise InputError(path, f"camera '{cid}' must be an object", line, cid)
         for key in ("model", "width", "height", "params"):
             if key not in d:
                 raise InputError(path, f"camera '{cid}' has no '{key}'", line, key)
         try:
-            n_params = pycolmap.Camera.create_from_model_name(1, str(d["model"]), 1.0, 1, 1).params.size
-        except Exception:
+            proto = pycolmap.Camera.create_from_model_name(1, str(d["model"]), 1.0, 1, 1)
+        except (ValueError, RuntimeError):  # pycolmap: "Check failed: ExistsCameraModelWithId"
             raise InputError(path, f"camera '{cid}': unknown pycolmap camera model '{d['model']}'",
                              line, "model") from None
+        n_params = proto.params.size
         for key in ("width", "height"):
             if not isinstance(d[key], int) or isinstance(d[key], bool) or d[key] <= 0:
                 raise InputError(path, f"camera '{cid}': {key} must be a positive integer, got {d[key]!r}",
@@ -95,6 +88,14 @@ def read_cameras(path: str | Path) -> dict[str, CameraModel]:
                              line, "params")
         if not np.all(np.isfinite(params)):
             raise InputError(path, f"camera '{cid}': params must be finite", line, "params")
+        names = [s.strip() for s in proto.params_info.split(",")]
+        for name, v in zip(names, params, strict=True):
+            if name in ("f", "fx", "fy") and v <= 0:
+                raise InputError(path, f"camera '{cid}': focal length {name} = {v} must be positive", line, "params")
+            limit = {"cx": d["width"], "cy": d["height"]}.get(name)
+            if limit is not None and not 0 <= v <= limit:
+                raise InputError(path, f"camera '{cid}': principal point {name} = {v} lies outside the image "
+                                 f"(0 to {limit} px)", line, "params")
         cams[cid] = CameraModel(cid, str(d["model"]), d["width"], d["height"], np.asarray(params, float))
     return cams
 

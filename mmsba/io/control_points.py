@@ -30,6 +30,7 @@ class ControlPoints:
     xyz: np.ndarray
     sigma: np.ndarray
     role: list[str]
+    lines: list[int] | None = None  # file line of each point, for messages
 
     def __len__(self) -> int:
         return len(self.ids)
@@ -43,7 +44,7 @@ class ControlPoints:
     def subset(self, mask) -> ControlPoints:
         idx = np.flatnonzero(mask)
         return ControlPoints([self.ids[i] for i in idx], self.xyz[idx], self.sigma[idx],
-                             [self.role[i] for i in idx])
+                             [self.role[i] for i in idx], None if self.lines is None else [self.lines[i] for i in idx])
 
 
 @dataclass
@@ -63,6 +64,7 @@ def read_control_points(path: str | Path) -> ControlPoints:
         xyz=t.numbers(["E", "N", "U"]),
         sigma=t.numbers(["sigma_E", "sigma_N", "sigma_U"], positive=True),
         role=t.text("role", ROLES),
+        lines=t.lines,
     )
 
 
@@ -76,25 +78,47 @@ def write_control_points(path: str | Path, cp: ControlPoints) -> None:
 
 
 def read_field(path: str | Path) -> Field:
+    """Read field.toml; a missing or mistyped value, a non-finite or out-of-range origin, or an EPSG code
+    that is not a projected CRS is an InputError naming the file, the line and the key."""
+    import math
+
+    from mmsba.io.errors import read_text, toml_key_line
+
     path = Path(path)
     data = load_toml(path)
+    text = read_text(path)
     origin = data.get("origin")
     if not isinstance(origin, dict):
-        raise InputError(path, "missing [origin] table with lat, lon, h", column="origin")
+        raise InputError(path, "missing [origin] table with lat, lon, h", toml_key_line(text, "origin"),
+                         column="origin")
+    limits = {"lat": (-90.0, 90.0), "lon": (-180.0, 360.0), "h": (-1000.0, 10000.0)}  # on the Earth's surface
     vals = {}
-    for key in ("lat", "lon", "h"):
+    for key, (lo, hi) in limits.items():
         v = origin.get(key)
-        if not isinstance(v, (int, float)) or isinstance(v, bool):
-            raise InputError(path, f"origin.{key} must be a number, got {v!r}", column=f"origin.{key}")
+        line = toml_key_line(text, key)
+        if not isinstance(v, (int, float)) or isinstance(v, bool) or not math.isfinite(v):
+            raise InputError(path, f"origin.{key} must be a finite number, got {v!r}", line, f"origin.{key}")
+        if not lo <= v <= hi:
+            raise InputError(path, f"origin.{key} {v} outside [{lo:g}, {hi:g}]", line, f"origin.{key}")
         vals[key] = float(v)
-    if not -90 <= vals["lat"] <= 90:
-        raise InputError(path, f"origin.lat {vals['lat']} outside [-90, 90]", column="origin.lat")
     epsg = data.get("crs_epsg")
-    if epsg is not None and (not isinstance(epsg, int) or isinstance(epsg, bool)):
-        raise InputError(path, f"crs_epsg must be an integer EPSG code, got {epsg!r}", column="crs_epsg")
+    if epsg is not None:
+        line = toml_key_line(text, "crs_epsg")
+        if not isinstance(epsg, int) or isinstance(epsg, bool):
+            raise InputError(path, f"crs_epsg must be an integer EPSG code, got {epsg!r}", line, "crs_epsg")
+        from pyproj import CRS
+        from pyproj.exceptions import CRSError
+
+        try:
+            crs = CRS.from_epsg(epsg)
+        except CRSError:
+            raise InputError(path, f"EPSG:{epsg} is not a known CRS", line, "crs_epsg") from None
+        if not crs.is_projected:
+            raise InputError(path, f"EPSG:{epsg} ({crs.name}) is not a projected CRS", line, "crs_epsg")
     name = data.get("name", path.parent.name)
-    return Field(str(name), MappingFrame(vals["lat"], vals["lon"], vals["h"]), epsg,
-                 str(data.get("description", "")))
+    if not isinstance(name, str):
+        raise InputError(path, f"name must be a string, got {name!r}", toml_key_line(text, "name"), "name")
+    return Field(name, MappingFrame(vals["lat"], vals["lon"], vals["h"]), epsg, str(data.get("description", "")))
 
 
 def write_field(path: str | Path, field: Field) -> None:

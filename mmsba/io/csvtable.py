@@ -15,7 +15,7 @@ from pathlib import Path
 import numpy as np
 
 from mmsba.io.atomic import atomic_open
-from mmsba.io.errors import InputError
+from mmsba.io.errors import InputError, read_text
 
 
 @dataclass
@@ -88,20 +88,23 @@ class CsvTable:
         return self.lines[index]
 
 
-def read_csv(path: str | Path, required: Sequence[str], optional: Sequence[str] = ()) -> CsvTable:
-    """Read a CSV table whose header holds at least ``required``.
+def read_csv(path: str | Path, required: Sequence[str], optional: Sequence[str] = (), min_rows: int = 0) -> CsvTable:
+    """Read a CSV table (UTF-8) whose header holds at least ``required`` and that has at least
+    ``min_rows`` records.
 
-    Raises :class:`InputError` for a missing file, missing columns or a record with the wrong number
-    of fields.
+    Raises :class:`InputError` for a missing file, bytes that are not UTF-8, a broken CSV record, missing
+    columns, a record with the wrong number of fields, or too few records.
     """
+    import io
+
     path = Path(path)
-    if not path.is_file():
-        raise InputError(path, "file not found")
-    with open(path, encoding="utf-8-sig", newline="") as f:
-        reader = csv.reader(f)
-        header = None
-        rows: list[list[str]] = []
-        lines: list[int] = []
+    text = read_text(path, bom=True)
+    reader = csv.reader(io.StringIO(text, newline=""))
+    header = None
+    header_line = 1
+    rows: list[list[str]] = []
+    lines: list[int] = []
+    try:
         for record in reader:
             if not record or all(c.strip() == "" for c in record):
                 continue
@@ -113,6 +116,8 @@ def read_csv(path: str | Path, required: Sequence[str], optional: Sequence[str] 
                 raise InputError(path, f"{len(record)} fields, the header has {len(header)}", reader.line_num)
             rows.append([c.strip() for c in record])
             lines.append(reader.line_num)
+    except csv.Error as e:
+        raise InputError(path, f"not a readable CSV record: {e}", reader.line_num + 1) from None
     if header is None:
         raise InputError(path, "empty file: no header line")
     dup = {c for c in header if header.count(c) > 1}
@@ -121,6 +126,9 @@ def read_csv(path: str | Path, required: Sequence[str], optional: Sequence[str] 
     missing = [c for c in required if c not in header]
     if missing:
         raise InputError(path, f"missing column(s) {', '.join(missing)} in the header", header_line)
+    if len(rows) < min_rows:
+        raise InputError(path, f"{len(rows)} record(s) below the header; at least {min_rows} needed",
+                         header_line)
     cols = {c: [r[i] for r in rows] for i, c in enumerate(header)}
     known = set(required) | set(optional)
     return CsvTable(path, header, cols, lines, [c for c in header if c not in known])

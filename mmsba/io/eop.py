@@ -51,7 +51,7 @@ class EOPTable:
 
 
 def read_eop(path: str | Path) -> EOPTable:
-    t = read_csv(path, COLUMNS, SIGMAS)
+    t = read_csv(path, COLUMNS, SIGMAS, min_rows=1)
     sigma = None
     present = [c for c in SIGMAS if t.has(c)]
     if present:

@@ -48,7 +48,7 @@ class Observations:
 
 
 def read_images(path: str | Path) -> Images:
-    t = read_csv(path, ["image_id", "camera_id", "time"])
+    t = read_csv(path, ["image_id", "camera_id", "time"], min_rows=1)
     return Images(t.ids("image_id"), t.text("camera_id"), t.number("time"), t.lines)
 
 
@@ -57,7 +57,7 @@ def write_images(path: str | Path, images: Images) -> None:
 
 
 def read_observations(path: str | Path) -> Observations:
-    t = read_csv(path, ["image_id", "point_id", "x", "y"], ["sigma_px"])
+    t = read_csv(path, ["image_id", "point_id", "x", "y"], ["sigma_px"], min_rows=1)
     image_ids, point_ids = t.text("image_id"), t.text("point_id")
     seen: dict[tuple[str, str], int] = {}
     for key, line in zip(zip(image_ids, point_ids, strict=True), t.lines, strict=True):

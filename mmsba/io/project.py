@@ -90,44 +90,78 @@ def _check_refs(path: Path, values: list[str], known, lines, column: str, what: 
             raise InputError(path, f"unknown {what} '{v}'", line, column)
 
 
+def _check_pixels(path: Path, obs: Observations, images: Images, cameras: dict[str, CameraModel]) -> None:
+    """Every measurement inside its camera's image (0 … width, 0 … height px)."""
+    idx = images.index()
+    size = {c: (m.width, m.height) for c, m in cameras.items()}
+    wh = np.array([size[images.camera_ids[idx[i]]] for i in obs.image_ids], float).reshape(-1, 2)
+    bad = np.flatnonzero(((obs.xy < 0) | (obs.xy > wh)).any(1))
+    if bad.size:
+        k = int(bad[0])
+        col = "x" if not 0 <= obs.xy[k, 0] <= wh[k, 0] else "y"
+        raise InputError(path, f"measurement ({obs.xy[k, 0]:.6g}, {obs.xy[k, 1]:.6g}) px of '{obs.point_ids[k]}' "
+                         f"lies outside image '{obs.image_ids[k]}' ({wh[k, 0]:.0f} x {wh[k, 1]:.0f} px); "
+                         f"{bad.size} measurement(s) so", obs.lines[k] if obs.lines else None, col)
+
+
 def load_project(folder: str | Path) -> Project:
-    """Load and cross-check a project folder."""
+    """Load and cross-check a project folder (see the module docstring); every problem is an InputError
+    naming the file, line and field."""
+    from mmsba.io.errors import read_text, toml_key_line
+    from mmsba.io.plausibility import check_point_distances
+
     folder = Path(folder)
     toml_path = folder / "project.toml"
     if not toml_path.is_file():
         raise InputError(toml_path, "file not found (a project folder needs a project.toml)")
     meta = load_toml(toml_path)
+    text = read_text(toml_path)
     files = meta.get("files", {})
     if not isinstance(files, dict):
-        raise InputError(toml_path, "[files] must be a table", column="files")
+        raise InputError(toml_path, "[files] must be a table", toml_key_line(text, "files"), column="files")
     unknown = set(files) - set(REQUIRED) - set(OPTIONAL)
     if unknown:
-        raise InputError(toml_path, f"unknown file key(s) {', '.join(sorted(unknown))}", column="files")
+        raise InputError(toml_path, f"unknown file key(s) {', '.join(sorted(unknown))}",
+                         toml_key_line(text, sorted(unknown)[0]), column="files")
+    for k, v in files.items():
+        if not isinstance(v, str) or not v.strip():
+            raise InputError(toml_path, f"files.{k} must be a file name, got {v!r}", toml_key_line(text, k),
+                             column=f"files.{k}")
     paths = {k: folder / files.get(k, DEFAULT_FILES[k]) for k in REQUIRED}
     for k in OPTIONAL:
         if k in files:
             paths[k] = folder / files[k]
     info = meta.get("project", {})
+    if not isinstance(info, dict):
+        raise InputError(toml_path, "[project] must be a table", toml_key_line(text, "project"), column="project")
     sigma_px = info.get("observation_sigma_px", 0.5)
-    if not isinstance(sigma_px, (int, float)) or sigma_px <= 0:
+    if (not isinstance(sigma_px, (int, float)) or isinstance(sigma_px, bool) or not np.isfinite(sigma_px)
+            or sigma_px <= 0):
         raise InputError(toml_path, f"observation_sigma_px must be a positive number, got {sigma_px!r}",
-                         column="project.observation_sigma_px")
+                         toml_key_line(text, "observation_sigma_px"), column="project.observation_sigma_px")
+    name = info.get("name", folder.name)
+    if not isinstance(name, str):
+        raise InputError(toml_path, f"name must be a string, got {name!r}", toml_key_line(text, "name"),
+                         column="project.name")
     cameras = read_cameras(paths["cameras"])
     images = read_images(paths["images"])
     _check_refs(paths["images"], images.camera_ids, cameras, images.lines, "camera_id", "camera")
     obs = read_observations(paths["observations"])
     _check_refs(paths["observations"], obs.image_ids, images.ids, obs.lines, "image_id", "image")
+    _check_pixels(paths["observations"], obs, images, cameras)
     eop = read_eop(paths["eop"]) if "eop" in paths else None
     if eop is not None:
         _check_refs(paths["eop"], eop.image_ids, images.ids, eop.lines, "image_id", "image")
-    return Project(
-        name=str(info.get("name", folder.name)),
+    project = Project(
+        name=name,
         field=read_field(paths["field"]),
         control_points=read_control_points(paths["control_points"]),
         cameras=cameras, images=images, observations=obs,
         trajectory=read_trajectory(paths["trajectory"]) if "trajectory" in paths else None,
         eop=eop, observation_sigma_px=float(sigma_px), folder=folder, meta=meta,
     )
+    check_point_distances(project, paths["control_points"])
+    return project
 
 
 def save_project(folder: str | Path, project: Project, extra: dict | None = None) -> Path:

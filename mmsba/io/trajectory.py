@@ -45,12 +45,17 @@ def read_trajectory(path: str | Path) -> TrajectoryTable:
     bad = np.flatnonzero(np.diff(time) <= 0)
     if bad.size:
         i = bad[0] + 1
-        raise InputError(t.path, f"time {time[i]!r} does not increase (previous {time[i - 1]!r})",
-                         t.line_of(i), "time")
+        what = (f"time {time[i]!r} given twice (also on line {t.line_of(i - 1)})" if time[i] == time[i - 1]
+                else f"time {time[i]!r} does not increase (previous {time[i - 1]!r})")
+        raise InputError(t.path, what, t.line_of(i), "time")
     lat = t.number("lat")
     out_of_range = np.flatnonzero(np.abs(lat) > 90)
     if out_of_range.size:
         raise InputError(t.path, "latitude outside [-90, 90]", t.line_of(out_of_range[0]), "lat")
+    lon = t.number("lon")
+    out_of_range = np.flatnonzero((lon < -180) | (lon > 360))
+    if out_of_range.size:
+        raise InputError(t.path, "longitude outside [-180, 360]", t.line_of(out_of_range[0]), "lon")
     sig_p = sig_a = None
     present = [c for c in SIGMA_POS + SIGMA_ATT if t.has(c)]
     if present:
@@ -59,7 +64,9 @@ def read_trajectory(path: str | Path) -> TrajectoryTable:
             raise InputError(t.path, f"sigma columns come as a set; missing {', '.join(missing)}", 1)
         sig_p = t.numbers(SIGMA_POS, positive=True)
         sig_a = np.radians(t.numbers(SIGMA_ATT, positive=True))
-    return TrajectoryTable(time, lat, t.number("lon"), t.number("h"),
+    if len(t) < 2:
+        raise InputError(t.path, f"{len(t)} sample(s): a trajectory needs at least 2 to interpolate", 1)
+    return TrajectoryTable(time, lat, lon, t.number("h"),
                            np.radians(t.numbers(["roll", "pitch", "heading"])), sig_p, sig_a)
 
 

@@ -209,3 +209,30 @@ def write_imu_gpst_csv(path, imu: ImuData, week: int, imu_from_body=None) -> Non
               "gps_week,gps_sow_s,acc_x_g,acc_y_g,acc_z_g,gyro_x_dps,gyro_y_dps,gyro_z_dps,raw_ms_counter")
     np.savetxt(path, data, delimiter=",", header=header, comments="",
                fmt=["%d", "%.6f"] + ["%.10f"] * 6 + ["%d"])
+
+
+def write_imu_raw_with_tag(path, imu: ImuData, week: int, imu_from_body=None, ms0: int = 261906) -> None:
+    """Write increments as the raw rtklibexplorer IMU CSV (acc [g], gyro [deg/s], ms counter, no header;
+    a partial first and last line as a logger leaves them) and its RTKLIB time tag ``path + '.tag'``:
+    the tag starts at the first complete line's GPS time and its ticks span the same milliseconds."""
+    import struct
+
+    from mmsba.nav.readers import GPS_EPOCH_UNIX, WEEK
+
+    R = np.eye(3) if imu_from_body is None else np.asarray(imu_from_body, float)
+    dt = imu.dt[:, None]
+    acc = imu.dvel / dt @ R.T / G0
+    gyr = np.degrees(imu.dtheta / dt @ R.T)
+    t = imu.t - 0.5 * imu.dt
+    ms = ms0 + np.round((t - t[0]) * 1000.0).astype(np.int64)
+    lines = [",".join(f"{v:.10f}" for v in (*acc[k], *gyr[k])) + f",{ms[k]}" for k in range(len(t))]
+    text = "0.1,0.0\n" + "\n".join(lines) + "\n0.108,0.02"
+    from pathlib import Path
+
+    Path(path).write_text(text)
+    sec = int(np.floor(t[0]))
+    head = b"TIMETAG RTKLIB mmsba simulation".ljust(60, b" ")
+    rec = np.column_stack([ms, np.arange(len(ms)) * 60]).astype("<u4")
+    blob = head + struct.pack("<II", int(ms[0]), GPS_EPOCH_UNIX + int(week * WEEK) + sec)
+    blob += struct.pack("<d", float(t[0] - sec)) + rec.tobytes()
+    Path(str(path) + ".tag").write_bytes(blob)
