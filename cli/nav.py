@@ -36,6 +36,7 @@ def register(app: typer.Typer) -> None:
         from rich.console import Console
         from rich.progress import Progress
 
+        from mmsba.io.errors import InputError
         from mmsba.nav.config import NavConfig
         from mmsba.nav.pipeline import navigate_files
 
@@ -50,9 +51,14 @@ def register(app: typer.Typer) -> None:
                         tasks[stage] = bar.add_task(stage, total=1.0)
                     bar.update(tasks[stage], completed=frac)
 
-                summary = navigate_files(imu, gnss, cfg, out, progress)
+                summary = navigate_files(imu, gnss, cfg, out, progress, config or "navigation config")
+        except InputError as e:
+            console.print(f"[red]mmsba nav: bad input:[/red] {e}")
+            raise typer.Exit(code=2) from None
         except (ValueError, OSError) as e:
             console.print(f"[red]mmsba nav failed:[/red] {e}")
             raise typer.Exit(code=1) from None
+        for w in summary["input_warnings"]:
+            console.print(f"[yellow]warning:[/yellow] {w}")
         console.print(f"wrote {summary['trajectory']} ({summary['epochs']} epochs, "
                       f"{summary['gnss_updates']} GNSS updates, {summary['wall_time_s']:.1f} s)")

@@ -14,7 +14,7 @@ noise is a preset of :data:`mmsba.sim.imu.IMU_GRADES` (``imu_grade``) with optio
 
 from __future__ import annotations
 
-import tomllib
+import math
 from dataclasses import dataclass, field, fields
 from pathlib import Path
 
@@ -88,6 +88,8 @@ class NavConfig:
     init_sigma_pos_m: float = 0.05
     init_sigma_vel_mps: float = 0.02
     init_sigma_heading_deg: float = 0.0
+    #: the longest hole in the IMU record (s) the strapdown may bridge; longer ones are refused.
+    imu_max_gap_s: float = 0.5
 
     @property
     def grade(self) -> ImuGrade:
@@ -116,20 +118,110 @@ class NavConfig:
 
     @staticmethod
     def from_toml(path: str | Path) -> NavConfig:
-        """Load a TOML file; unknown keys raise ValueError."""
-        with open(path, "rb") as f:
-            data = tomllib.load(f)
-        return NavConfig.from_dict(data)
+        """Load a TOML file; unknown keys, wrong types and values out of range are an InputError naming
+        the file, the line and the key."""
+        from mmsba.io.errors import load_toml, read_text
+
+        return NavConfig.from_dict(load_toml(path), path, read_text(path))
 
     @staticmethod
-    def from_dict(data: dict) -> NavConfig:
+    def from_dict(data: dict, source: str | Path = "navigation config", text: str = "") -> NavConfig:
+        """From a dict of TOML keys, each checked against :data:`RULES` (``source`` and its ``text`` name
+        the file and line in errors)."""
+        from mmsba.io.errors import InputError, toml_key_line
+
+        def fail(key: str, message: str):
+            raise InputError(source, message, toml_key_line(text, key) if text else None, key)
+
         names = {f.name for f in fields(NavConfig)}
-        unknown = set(data) - names
+        unknown = sorted(set(data) - names)
         if unknown:
-            raise ValueError(f"unknown config keys: {sorted(unknown)}")
-        cfg = NavConfig(**data)
-        _ = cfg.grade  # validate
-        return cfg
+            fail(unknown[0], f"unknown config key(s) {', '.join(unknown)}; known: {', '.join(sorted(names))}")
+        for key, value in data.items():
+            problem = RULES[key](value)
+            if problem:
+                fail(key, f"{key} = {value!r}: {problem}")
+        imu = data.get("imu", {})
+        for key, value in imu.items():
+            if key not in _IMU_KEYS:
+                fail(key, f"unknown [imu] key {key!r}; known: {', '.join(sorted(_IMU_KEYS))}")
+            problem = (_positive if key.endswith("_tau_s") else _nonnegative)(value)
+            if problem:
+                fail(key, f"[imu] {key} = {value!r}: {problem}")
+        return NavConfig(**data)
 
     def to_dict(self) -> dict:
         return {f.name: getattr(self, f.name) for f in fields(self)}
+
+
+def _number(v) -> str | None:
+    if isinstance(v, bool) or not isinstance(v, (int, float)):
+        return "must be a number"
+    return None if math.isfinite(v) else "must be finite"
+
+
+def _positive(v) -> str | None:
+    return _number(v) or (None if v > 0 else "must be positive")
+
+
+def _nonnegative(v) -> str | None:
+    return _number(v) or (None if v >= 0 else "must not be negative")
+
+
+def _boolean(v) -> str | None:
+    return None if isinstance(v, bool) else "must be true or false"
+
+
+def _numbers(n: int, each=_number):
+    def check(v) -> str | None:
+        if not isinstance(v, (list, tuple)) or len(v) != n:
+            return f"must be a list of {n} numbers"
+        return next((f"element {k}: {p}" for k, x in enumerate(v) if (p := each(x))), None)
+    return check
+
+
+def _one_of(choices):
+    return lambda v: None if isinstance(v, str) and v in choices else f"must be one of {', '.join(sorted(choices))}"
+
+
+def _rotations(v) -> str | None:
+    if not isinstance(v, list):
+        return "must be a list of [roll, pitch, heading] triples (deg)"
+    return next((f"rotation {k}: {p}" for k, r in enumerate(v) if (p := _numbers(3)(r))), None)
+
+
+def _q_flags(v) -> str | None:
+    if not isinstance(v, (list, tuple)) or not v or not all(isinstance(q, int) and not isinstance(q, bool)
+                                                            and 0 <= q <= 7 for q in v):
+        return "must be a non-empty list of RTKLIB quality flags (integers 0-7)"
+    return None
+
+
+def _windows(v) -> str | None:
+    if not isinstance(v, list):
+        return "must be a list of [t0, t1] windows (GPS s)"
+    for k, w in enumerate(v):
+        p = _numbers(2)(w)
+        if p or w[1] <= w[0]:
+            return f"window {k}: " + (p or f"t1 = {w[1]} must be after t0 = {w[0]}")
+    return None
+
+
+def _imu_table(v) -> str | None:
+    return None if isinstance(v, dict) else "must be a table of datasheet figures"
+
+
+#: the type and range of every NavConfig field (a field without a rule is a test failure).
+RULES = {
+    "imu_grade": _one_of(IMU_GRADES), "imu": _imu_table, "epoch_rate_hz": _positive,
+    "estimate_scale_factors": _boolean, "lever_arm_antenna_m": _numbers(3), "body_from_imu_rpy_deg": _rotations,
+    "imu_time_offset_s": _number, "gnss_sigma_scale": _positive, "gnss_sigma_min_m": _nonnegative,
+    "gnss_accept_q": _q_flags, "gnss_outages": _windows, "gnss_velocity_update": _boolean,
+    "gnss_velocity_sigma_min_mps": _nonnegative, "gnss_gate_chi2": _nonnegative, "zupt": _boolean,
+    "zupt_sigma_mps": _positive, "zaru_sigma_min_dps": _nonnegative, "static_window_s": _positive,
+    "static_gyro_std_dps": _positive, "static_accel_std_mps2": _positive, "static_gyro_mean_dps": _positive,
+    "static_max_speed_mps": _positive, "static_gnss_speed_mps": _positive, "nhc": _boolean,
+    "nhc_sigma_mps": _numbers(2, _positive), "nhc_gate_chi2": _nonnegative, "alignment": _one_of(("static", "motion")),
+    "align_static_s": _positive, "align_motion_speed_mps": _positive, "init_sigma_pos_m": _nonnegative,
+    "init_sigma_vel_mps": _nonnegative, "init_sigma_heading_deg": _nonnegative, "imu_max_gap_s": _positive,
+}

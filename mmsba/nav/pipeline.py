@@ -12,6 +12,7 @@ from mmsba.nav.alignment import heading_from_track, static_alignment
 from mmsba.nav.config import NavConfig
 from mmsba.nav.ekf import EpochStore, FilterStats, ForwardFilter, initial_state
 from mmsba.nav.measurements import GnssFixes, PoseUpdate
+from mmsba.nav.readers import ImuRates
 from mmsba.nav.smoother import NavSolution, forward_solution, rts_smooth
 from mmsba.sim.imu import ImuData
 
@@ -61,40 +62,61 @@ def run_navigation(imu: ImuData, gnss: GnssFixes, cfg: NavConfig,
     return NavResult(fwd, sm, kf.stats, al.rpy.copy())
 
 
-def load_imu(path, cfg: NavConfig) -> ImuData:
-    """Read an IMU file into body-frame increments: the rtklibexplorer GPS-time CSV (header with
-    ``gps_sow_s``) or the raw CSV with its ``.tag`` time-tag file beside it; applies
-    ``cfg.body_from_imu`` and ``cfg.imu_time_offset_s``."""
+def read_imu(path) -> ImuRates:
+    """Read an IMU file as rates: the rtklibexplorer GPS-time CSV (header with ``gps_sow_s``) or the raw
+    CSV with its ``.tag`` time-tag file beside it."""
     from pathlib import Path
 
-    from mmsba.nav.readers import NavInputError, rates_to_increments, read_imu_csv_tag, read_imu_gpst_csv
+    from mmsba.nav.readers import NavInputError, read_imu_csv_tag, read_imu_gpst_csv
 
     path = Path(path)
-    with open(path, encoding="utf-8", errors="replace") as f:
-        head = "".join(f.readline() for _ in range(3))
+    if not path.is_file():
+        raise NavInputError(path, "file not found")
+    with open(path, "rb") as f:  # only to tell the format; the readers decode (and check) the whole file
+        head = "\n".join(f.read(8192).decode("utf-8", errors="replace").splitlines()[:3])
     if "gps_sow_s" in head:
-        rates = read_imu_gpst_csv(path)
-    elif path.with_name(path.name + ".tag").exists():
-        rates, _ = read_imu_csv_tag(path)
-    else:
-        raise NavInputError(path, "unknown IMU format: need a 'gps_sow_s' header or a .tag file beside it")
-    return rates_to_increments(rates, cfg.body_from_imu, cfg.imu_time_offset_s)
+        return read_imu_gpst_csv(path)
+    if path.with_name(path.name + ".tag").exists():
+        return read_imu_csv_tag(path)[0]
+    raise NavInputError(path, "unknown IMU format: need a 'gps_sow_s' header or a .tag file beside it")
+
+
+def load_imu(path, cfg: NavConfig, config_source="navigation config") -> ImuData:
+    """Read an IMU file (see :func:`read_imu`), check it (:func:`mmsba.nav.input_checks.check_imu`) and
+    turn it into body-frame increments: applies ``cfg.body_from_imu`` and ``cfg.imu_time_offset_s``."""
+    return _load_imu(path, cfg, config_source)[0]
+
+
+def _load_imu(path, cfg: NavConfig, config_source) -> tuple[ImuData, ImuRates, dict, list[str]]:
+    from mmsba.nav.input_checks import check_gravity, check_imu
+    from mmsba.nav.readers import rates_to_increments
+
+    rates, report, warnings = check_imu(read_imu(path), path, cfg, config_source)
+    imu = rates_to_increments(rates, cfg.body_from_imu, cfg.imu_time_offset_s)
+    report["alignment_specific_force_mps2"] = check_gravity(imu, path, cfg)
+    return imu, rates, report, warnings
 
 
 def navigate_files(imu_path, gnss_path, cfg: NavConfig, out_path,
-                   progress: Callable[[str, float], None] | None = None) -> dict:
+                   progress: Callable[[str, float], None] | None = None,
+                   config_source="navigation config") -> dict:
     """Files in, ``trajectory.csv`` (smoothed) and ``<stem>_forward.csv`` plus ``<stem>.json`` summary
-    out. Returns the summary."""
+    out. Inputs are checked against each other first (:mod:`mmsba.nav.input_checks`): what they refuse
+    is a NavInputError; lines left out are counted in the summary's ``input_checks`` and listed in its
+    ``input_warnings``. Returns the summary."""
     import time
     from pathlib import Path
 
+    from mmsba.nav.input_checks import check_gnss
     from mmsba.nav.output import trajectory_table, write_json_summary, write_trajectory_csv
     from mmsba.nav.readers import read_rtklib_pos
 
     t_wall = time.perf_counter()
     out_path = Path(out_path)
-    imu = load_imu(imu_path, cfg)
-    pos = read_rtklib_pos(gnss_path)
+    imu, rates, imu_report, warnings = _load_imu(imu_path, cfg, config_source)
+    pos, gnss_report, gnss_warnings = check_gnss(read_rtklib_pos(gnss_path), imu, rates.week, gnss_path, imu_path,
+                                                 cfg)
+    warnings += gnss_warnings
     res = run_navigation(imu, pos.fixes, cfg, progress=progress)
     write_trajectory_csv(out_path, trajectory_table(res.smoothed))
     fwd_path = out_path.with_name(out_path.stem + "_forward.csv")
@@ -110,6 +132,7 @@ def navigate_files(imu_path, gnss_path, cfg: NavConfig, out_path,
         "alignment_rpy_deg": np.degrees(res.alignment_rpy).tolist(),
         "smoothed_sigma_enu_m_max": sig_p.max(0).tolist(),
         "smoothed_sigma_rpy_deg_max": np.degrees(sig_a.max(0)).tolist(),
+        "input_checks": {"imu": imu_report, "gnss": gnss_report}, "input_warnings": warnings,
         "config": cfg.to_dict(), "wall_time_s": time.perf_counter() - t_wall,
     }
     write_json_summary(out_path.with_suffix(".json"), summary)
