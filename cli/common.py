@@ -7,6 +7,7 @@ from collections.abc import Iterator
 
 import typer
 from rich.console import Console
+from rich.markup import escape
 
 from mmsba.io.errors import InputError
 
@@ -19,8 +20,8 @@ def fail_cleanly() -> Iterator[None]:
     try:
         yield
     except InputError as e:
-        console.print(f"[bold red]error:[/] {e}")
+        console.print(f"[bold red]error:[/] {escape(str(e))}")  # messages hold [tables], [0][1]: not markup
         raise typer.Exit(2) from None
     except (ValueError, RuntimeError, FileNotFoundError) as e:
-        console.print(f"[bold red]error:[/] {e}")
+        console.print(f"[bold red]error:[/] {escape(str(e))}")
         raise typer.Exit(1) from None

@@ -34,6 +34,7 @@ def register(app: typer.Typer) -> None:
                   --config benchmarks/configs/rtklibexplorer_drive_0708.toml --out trajectory.csv
         """
         from rich.console import Console
+        from rich.markup import escape
         from rich.progress import Progress
 
         from mmsba.io.errors import InputError
@@ -53,12 +54,12 @@ def register(app: typer.Typer) -> None:
 
                 summary = navigate_files(imu, gnss, cfg, out, progress, config or "navigation config")
         except InputError as e:
-            console.print(f"[red]mmsba nav: bad input:[/red] {e}")
+            console.print(f"[red]mmsba nav: bad input:[/red] {escape(str(e))}")
             raise typer.Exit(code=2) from None
         except (ValueError, OSError) as e:
-            console.print(f"[red]mmsba nav failed:[/red] {e}")
+            console.print(f"[red]mmsba nav failed:[/red] {escape(str(e))}")
             raise typer.Exit(code=1) from None
         for w in summary["input_warnings"]:
-            console.print(f"[yellow]warning:[/yellow] {w}")
+            console.print(f"[yellow]warning:[/yellow] {escape(w)}")
         console.print(f"wrote {summary['trajectory']} ({summary['epochs']} epochs, "
                       f"{summary['gnss_updates']} GNSS updates, {summary['wall_time_s']:.1f} s)")

@@ -50,11 +50,12 @@ class Skipped:
         return {why: {"lines": n, "first_line": self.first[why]} for why, n in self.counts.items()}
 
 
-MAX_SKIPPED_FRACTION = 0.01  # more unreadable lines than this: the file is not one to trust
+MAX_SKIPPED_FRACTION = 0.01  # more unreadable lines than this (and than MAX_SKIPPED_ANY): not a file to trust
+MAX_SKIPPED_ANY = 3
 
 
 def _refuse_if_mostly_broken(path, skipped: Skipped, n_lines: int) -> None:
-    if n_lines and skipped.total > MAX_SKIPPED_FRACTION * n_lines:
+    if skipped.total > max(MAX_SKIPPED_ANY, MAX_SKIPPED_FRACTION * n_lines):
         why, n = max(skipped.counts.items(), key=lambda kv: kv[1])
         raise NavInputError(path, f"{skipped.total} of {n_lines} lines unreadable (more than "
                             f"{MAX_SKIPPED_FRACTION:.0%}), e.g. {n} with {why}", skipped.first[why])
@@ -92,7 +93,7 @@ def read_rtklib_pos(path: str | Path) -> RtklibPos:
 
     Refused (NavInputError with the line): an unparsable line, latitude/longitude out of range, a negative
     sigma, a Q that is not an RTKLIB flag, times that do not increase (out of order or given twice).
-    Skipped and counted: lines with non-finite values (a GNSS gap is safe); more than 1 % refused."""
+    Skipped and counted: lines with non-finite values (a GNSS gap is safe); more than 1 % (and 3) refused."""
     path = Path(path)
     text = read_text(path)
     rows, vel, lines, week = [], [], [], None
@@ -201,7 +202,7 @@ def read_imu_gpst_csv(path: str | Path) -> ImuRates:
     """The rtklibexplorer IMU CSV with GPS time applied: columns gps_sow_s, acc_x_g..acc_z_g,
     gyro_x_dps..gyro_z_dps and optionally gps_week (sensor frame; '#' comment lines and a header line
     allowed). Lines with the wrong number of fields, text or non-finite values are skipped and counted
-    (each line has its own time, so nothing shifts); more than 1 % refused."""
+    (each line has its own time, so nothing shifts); more than 1 % (and 3) refused."""
     path = Path(path)
     text = read_text(path)
     all_lines = text.splitlines()

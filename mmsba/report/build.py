@@ -15,7 +15,7 @@ import numpy as np
 
 from mmsba.io.atomic import write_json, write_text
 from mmsba.io.csvtable import read_csv, write_csv
-from mmsba.io.errors import load_json
+from mmsba.io.errors import InputError, load_json
 from mmsba.report import html as hp
 from mmsba.report.accuracy import COLUMNS, ROWS, table3_csv_columns, table3_markdown
 from mmsba.report.compare import table6, table6_markdown
@@ -29,14 +29,20 @@ def load_run(run_dir: str | Path) -> dict:
     """A DG run folder's summary (dg.json) and tables, as arrays (mapping-frame m)."""
     run_dir = Path(run_dir)
     summary = load_json(run_dir / "dg.json", "file not found (not a DG run folder: run `mmsba dg` first)")
+    for key in ("table3", "nees"):
+        if not isinstance(summary, dict) or not isinstance(summary.get(key), dict):
+            raise InputError(run_dir / "dg.json", f"not a DG summary: no '{key}' object", column=key)
     ck = read_csv(run_dir / "checkpoints.csv", CHECK_COLUMNS)
     pts = read_csv(run_dir / "points.csv", ["point_id", "E", "N", "U", "flag"])
     tr = read_csv(run_dir / "trajectory.csv", ["E", "N", "U"])
     im = read_csv(run_dir / "images.csv", ["E", "N", "U"])
-    p_ids = pts.text("point_id")
+    p_ids = pts.ids("point_id")
     p_xyz = np.column_stack([pts.number(c, default=np.nan) for c in ("E", "N", "U")])
     pidx = {p: i for i, p in enumerate(p_ids)}
-    c_ids = ck.rows["point_id"]
+    c_ids = ck.ids("point_id") if len(ck) else []
+    for p, line in zip(c_ids, ck.lines, strict=True):
+        if p not in pidx:
+            raise InputError(ck.path, f"check point '{p}' is not in points.csv", line, "point_id")
     return {
         "dir": run_dir, "summary": summary, "check_ids": c_ids,
         "d": np.column_stack([ck.number(c) for c in ("dE", "dN", "dH")]) if len(ck) else np.empty((0, 3)),
