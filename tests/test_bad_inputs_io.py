@@ -291,3 +291,19 @@ def test_broken_project_files(base, tmp_path, command, rel, mutate, expect):
 ], ids=["empty-summary", "no-table3", "missing-column", "unknown-check-point", "empty-cell", "binary"])
 def test_broken_run_folder_for_report(base, tmp_path, rel, mutate, expect):
     run_broken(base, tmp_path, "report", rel, mutate, *expect)
+
+
+@pytest.mark.parametrize("text, expect", [
+    ('{"cam1": {"c": 1}, "cam1": {"c": 2}}', ["line 1", "given twice"]),
+    ('{"cam1": {"c": NaN}}', ["cam1", "missing"]),
+    ('[1, 2]', ["non-empty object"]),
+], ids=["duplicate", "incomplete", "not-an-object"])
+def test_broken_australis_file_for_field_ba(base, tmp_path, text, expect):
+    w = tmp_path / "w"
+    shutil.copytree(base, w)
+    (w / "australis.json").write_text(text)
+    r = runner.invoke(app, ["field-ba", str(w / "project"), "--out", str(w / "out"), "--australis",
+                            str(w / "australis.json")])
+    assert r.exit_code == 2 and "Traceback" not in r.output, r.output
+    for fragment in ("australis.json", *expect):
+        assert re.sub(r"\s+", "", fragment) in re.sub(r"\s+", "", r.output), (fragment, r.output)

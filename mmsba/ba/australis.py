@@ -147,21 +147,30 @@ def write_australis(path, cameras: dict[str, AustralisCamera], fit_px: dict[str,
 
 
 def read_australis(path) -> dict[str, AustralisCamera]:
-    """Read the JSON written by :func:`write_australis` (extra keys are ignored)."""
-    import json
+    """Read the JSON written by :func:`write_australis` (extra keys are ignored); a missing, non-numeric
+    or non-finite value, or a pixel size or image size that is not positive, is an InputError."""
+    import math
     from pathlib import Path
 
-    from mmsba.io.errors import InputError
+    from mmsba.io.errors import InputError, load_json
 
     path = Path(path)
-    if not path.is_file():
-        raise InputError(path, "file not found")
-    data = json.loads(path.read_text(encoding="utf-8"))
+    data = load_json(path)
+    if not isinstance(data, dict) or not data:
+        raise InputError(path, "expected a non-empty object of camera_id: {Australis parameters}", 1)
     out = {}
     for cid, d in data.items():
+        if not isinstance(d, dict):
+            raise InputError(path, f"camera '{cid}' must be an object", column=cid)
         missing = [k for k in (*NAMES, "pixel_size_mm", "width", "height") if k not in d]
         if missing:
             raise InputError(path, f"camera '{cid}': missing {', '.join(missing)}", column=cid)
+        for k in (*NAMES, "pixel_size_mm", "width", "height"):
+            v = d[k]
+            if isinstance(v, bool) or not isinstance(v, (int, float)) or not math.isfinite(v):
+                raise InputError(path, f"camera '{cid}': {k} must be a finite number, got {v!r}", column=k)
+            if k in ("pixel_size_mm", "width", "height") and v <= 0:
+                raise InputError(path, f"camera '{cid}': {k} must be positive, got {v!r}", column=k)
         out[cid] = AustralisCamera(
             *(float(d[k]) for k in NAMES),
             pixel_size_mm=float(d["pixel_size_mm"]),

@@ -10,6 +10,7 @@ from mmsba.ba.adjust import AdjustOptions, IntrinsicsGroups
 from mmsba.ba.pipeline import FieldBAOptions, run_field_ba
 from mmsba.ba.project import field_data_from_project
 from mmsba.ba.report import write_field_ba
+from mmsba.io.errors import InputError
 from mmsba.io.project import load_project
 from mmsba.provenance import record_run
 
@@ -34,7 +35,7 @@ def field_ba_job(project_dir: str | Path, out: str | Path, fixed_groups: set[str
 
         for name, a in read_australis(australis).items():
             if name not in ids.camera:
-                raise ValueError(f"{australis}: camera '{name}' is not in the project")
+                raise InputError(australis, f"camera '{name}' is not in the project's cameras.json", column=name)
             cam, fit = camera_from_australis(a, "FULL_OPENCV", ids.camera[name])
             data.cameras[ids.camera[name]] = cam
             if log:
