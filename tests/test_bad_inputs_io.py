@@ -166,11 +166,13 @@ PROJECT = ["field-ba", "boresight", "dg"]
 @pytest.mark.parametrize("rel, mutate, expect", [
     ("project/cameras.json", rename_second_camera, ["cam1", "giventwice"]),
     ("project/images.csv", duplicate_row(5), ["line 7", "image_id", "duplicate id"]),
+    ("project/images.csv", lambda p: put(p, lines_of(p) + [lines_of(p)[3].replace(",", "_copy,", 1)]),
+     ["line 50", "second image at time", "first on line 4"]),
     ("project/control_points.csv", duplicate_row(5), ["line 7", "point_id", "duplicate id"]),
     ("project/observations.csv", duplicate_row(5), ["line 7", "measured twice"]),
     ("project/eop.csv", duplicate_row(5), ["line 7", "duplicate id"]),
     ("project/trajectory.csv", duplicate_row(5), ["line 7", "given twice"]),
-], ids=["cameras", "images", "control_points", "observations", "eop", "trajectory"])
+], ids=["cameras", "images", "exposure", "control_points", "observations", "eop", "trajectory"])
 def test_duplicate_ids_are_refused(base, tmp_path, command, rel, mutate, expect):
     run_broken(base, tmp_path, command, rel, mutate, *expect)
 

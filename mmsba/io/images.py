@@ -9,6 +9,7 @@ from pathlib import Path
 import numpy as np
 
 from mmsba.io.csvtable import read_csv, write_csv
+from mmsba.io.errors import InputError
 
 
 @dataclass
@@ -49,7 +50,14 @@ class Observations:
 
 def read_images(path: str | Path) -> Images:
     t = read_csv(path, ["image_id", "camera_id", "time"], min_rows=1)
-    return Images(t.ids("image_id"), t.text("camera_id"), t.number("time"), t.lines)
+    images = Images(t.ids("image_id"), t.text("camera_id"), t.number("time"), t.lines)
+    seen: dict[tuple[str, float], int] = {}
+    for key, line in zip(zip(images.camera_ids, images.time.tolist(), strict=True), t.lines, strict=True):
+        if key in seen:  # one camera cannot expose twice at one instant: an image listed under two ids
+            raise InputError(t.path, f"camera '{key[0]}' has a second image at time {key[1]!r} (first on line "
+                             f"{seen[key]})", line, "time")
+        seen[key] = line
+    return images
 
 
 def write_images(path: str | Path, images: Images) -> None:
@@ -62,8 +70,6 @@ def read_observations(path: str | Path) -> Observations:
     seen: dict[tuple[str, str], int] = {}
     for key, line in zip(zip(image_ids, point_ids, strict=True), t.lines, strict=True):
         if key in seen:
-            from mmsba.io.errors import InputError
-
             raise InputError(t.path, f"point '{key[1]}' measured twice in image '{key[0]}' "
                              f"(first on line {seen[key]})", line, "point_id")
         seen[key] = line
