@@ -17,11 +17,16 @@ from scipy.spatial.transform import Rotation, Slerp
 
 from mmsba.geometry.frames import MappingFrame
 from mmsba.geometry.rigid import Rigid3
+from mmsba.io.errors import InputError
 from mmsba.io.trajectory import TrajectoryTable
 
 
-class TrajectoryError(ValueError):
-    """An exposure the trajectory cannot give a pose for (names the image)."""
+class TrajectoryError(InputError):
+    """An exposure the trajectory cannot give a pose for: names the image and the trajectory file (when
+    the table was read from one): the two input files disagree."""
+
+    def __init__(self, message: str, path=None):
+        super().__init__(path if path is not None else "trajectory", message)
 
 
 @dataclass
@@ -44,7 +49,7 @@ class Trajectory:
 
     def __init__(self, table: TrajectoryTable, frame: MappingFrame, max_gap_s: float = 1.0):
         if len(table) < 2:
-            raise TrajectoryError("a trajectory needs at least two samples")
+            raise TrajectoryError("a trajectory needs at least two samples", table.path)
         self.table = table
         self.frame = frame
         self.max_gap_s = float(max_gap_s)
@@ -72,14 +77,16 @@ class Trajectory:
         if outside.size:
             i = outside[0]
             raise TrajectoryError(f"image '{names[i]}' at t = {times[i]:.3f} s is outside the trajectory "
-                                  f"({self.t_start:.3f} … {self.t_end:.3f} s); {outside.size} exposure(s) so")
+                                  f"({self.t_start:.3f} … {self.t_end:.3f} s); {outside.size} exposure(s) so",
+                                  self.table.path)
         k = np.clip(np.searchsorted(self.time, times, side="right"), 1, len(self.time) - 1)
         gap = self.time[k] - self.time[k - 1]
         bad = np.flatnonzero(gap > self.max_gap_s)
         if bad.size:
             i = bad[0]
             raise TrajectoryError(f"image '{names[i]}' at t = {times[i]:.3f} s falls in a trajectory gap of "
-                                  f"{gap[i]:.2f} s (limit {self.max_gap_s:.2f} s); {bad.size} exposure(s) so")
+                                  f"{gap[i]:.2f} s (limit {self.max_gap_s:.2f} s); {bad.size} exposure(s) so",
+                                  self.table.path)
 
     def interpolate(self, times, names: Sequence[str] | None = None) -> PoseSample:
         """Poses at ``times`` (GPS s); ``names`` (image ids) are used in errors."""

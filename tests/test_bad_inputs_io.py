@@ -309,3 +309,16 @@ def test_broken_australis_file_for_field_ba(base, tmp_path, text, expect):
     assert r.exit_code == 2 and "Traceback" not in r.output, r.output
     for fragment in ("australis.json", *expect):
         assert re.sub(r"\s+", "", fragment) in re.sub(r"\s+", "", r.output), (fragment, r.output)
+
+
+@pytest.mark.parametrize("command", ["boresight", "dg"])
+def test_image_outside_the_trajectory_names_both(base, tmp_path, command):
+    w = tmp_path / "w"
+    shutil.copytree(base, w)
+    images = w / "project" / "images.csv"
+    image = lines_of(images)[4].split(",")[0]
+    set_cell("time", "1e9", 4)(images)
+    r = runner.invoke(app, args(command, w))
+    flat = re.sub(r"\s+", "", r.output)
+    assert r.exit_code == 2 and "Traceback" not in r.output, r.output
+    assert "trajectory.csv" in flat and f"image'{image}'" in flat and "outsidethetrajectory" in flat, r.output

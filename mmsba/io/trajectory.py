@@ -33,6 +33,7 @@ class TrajectoryTable:
     rpy: np.ndarray
     sigma_enu: np.ndarray | None = None
     sigma_rpy: np.ndarray | None = None
+    path: Path | None = None  # the file it was read from (named in errors)
 
     def __len__(self) -> int:
         return len(self.time)
@@ -67,7 +68,7 @@ def read_trajectory(path: str | Path) -> TrajectoryTable:
     if len(t) < 2:
         raise InputError(t.path, f"{len(t)} sample(s): a trajectory needs at least 2 to interpolate", 1)
     return TrajectoryTable(time, lat, lon, t.number("h"),
-                           np.radians(t.numbers(["roll", "pitch", "heading"])), sig_p, sig_a)
+                           np.radians(t.numbers(["roll", "pitch", "heading"])), sig_p, sig_a, t.path)
 
 
 def write_trajectory(path: str | Path, tr: TrajectoryTable) -> None:
