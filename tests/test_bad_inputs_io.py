@@ -225,17 +225,19 @@ def test_boresight_reports_cameras_left_out_and_dg_refuses_its_calibration(base,
     w = tmp_path / "w"
     shutil.copytree(base, w)
     eop = w / "project" / "eop.csv"
-    put(eop, [x for x in lines_of(eop) if "_cam6," not in x])
+    cam5 = [x for x in lines_of(eop) if "_cam5," in x]
+    put(eop, [x for x in lines_of(eop) if "_cam6," not in x and "_cam5," not in x] + cam5[:1])
     r = runner.invoke(app, args("boresight", w))
     assert r.exit_code == 0, r.output
-    assert "cam6 left out" in r.output and "no EOPs" in r.output
+    assert "cam6 left out" in r.output and "no EOPs" in r.output and "cam5 left out" in r.output
     summary = json.loads((w / "out" / "summary.json").read_text())
-    assert list(summary["cameras_left_out"]) == ["cam6"] and "cam6" not in summary["cameras"]
+    assert sorted(summary["cameras_left_out"]) == ["cam5", "cam6"] and "cam6" not in summary["cameras"]
+    assert "only 1 of its 8 images" in summary["cameras_left_out"]["cam5"]
     assert "Cameras left out" in (w / "out" / "report.md").read_text()
     r = runner.invoke(app, ["dg", str(w / "project"), "--calibration", str(w / "out" / "calibration.json"),
                             "--out", str(w / "dg2"), "--no-ply"])
     flat = re.sub(r"\s+", "", r.output)
-    assert r.exit_code == 2 and "calibration.json" in flat and "cam6(8images)" in flat, r.output
+    assert r.exit_code == 2 and "calibration.json" in flat and "cam6(8images)" in flat and "cam5" in flat, r.output
 
 
 # ---- physically absurd control and check points ----------------------------------------------------
@@ -322,3 +324,18 @@ def test_image_outside_the_trajectory_names_both(base, tmp_path, command):
     flat = re.sub(r"\s+", "", r.output)
     assert r.exit_code == 2 and "Traceback" not in r.output, r.output
     assert "trajectory.csv" in flat and f"image'{image}'" in flat and "outsidethetrajectory" in flat, r.output
+
+
+def test_one_step_says_which_cameras_its_cameras_file_leaves_out(base, tmp_path):
+    w = tmp_path / "w"
+    shutil.copytree(base, w)
+    cams = json.loads((w / "project" / "cameras.json").read_text())
+    cams.pop("cam5")
+    (w / "cams.json").write_text(json.dumps(cams))
+    r = runner.invoke(app, ["boresight", str(w / "project"), "--method", "one-step", "--cameras", str(w / "cams.json"),
+                            "--out", str(w / "out")])
+    assert r.exit_code == 0, r.output
+    assert "cam5 left out" in r.output and "not in cams.json" in re.sub(r"\s+", " ", r.output)
+    summary = json.loads((w / "out" / "summary.json").read_text())
+    assert list(summary["cameras_left_out"]) == ["cam5"] and "cam5" not in summary["one_step"]["cameras"]
+    assert "cam5" not in json.loads((w / "out" / "calibration.json").read_text())["cameras"]

@@ -9,7 +9,7 @@ from mmsba.calibration.report import write_report
 from mmsba.calibration.two_step import TwoStepOptions, two_step
 from mmsba.io.calibration import write_calibration
 from mmsba.io.cameras import read_cameras, write_cameras
-from mmsba.io.eop import read_eop
+from mmsba.io.eop import EOPTable, read_eop
 from mmsba.io.errors import InputError
 from mmsba.io.project import load_project
 from mmsba.provenance import record_run
@@ -44,10 +44,9 @@ def run_boresight(project_dir: str | Path, out: str | Path, eop_path: str | Path
     traj = Trajectory(project.trajectory, project.field.frame, max_gap_s=opts.max_gap_s)
     eop_file = Path(eop_path) if eop_path is not None else Path(project_dir) / project.meta["files"]["eop"]
     common = _principal_point_common(eop_file.parent / "camera_precision.json")
-    cal, results = two_step(eop, project.images, traj, opts=opts, common_rotation_cov=common)
     n_images = {c: project.images.camera_ids.count(c) for c in sorted(set(project.images.camera_ids))}
-    left_out = {c: f"no EOPs in {eop_file.name} for any of its {n} images (the field adjustment oriented none)"
-                for c, n in n_images.items() if c not in cal.cameras}
+    eop, left_out = _cameras_with_eops(eop, project.images, n_images, eop_file)
+    cal, results = two_step(eop, project.images, traj, opts=opts, common_rotation_cov=common)
     out = Path(out)
     if method == "two-step":
         write_calibration(out / "calibration.json", cal)
@@ -70,6 +69,29 @@ def run_boresight(project_dir: str | Path, out: str | Path, eop_path: str | Path
                                   "cameras": str(cameras_path),
                                   "pose": pose, "distance_m": distance_m, **options})
     return summary
+
+
+def _cameras_with_eops(eop: EOPTable, images, n_images: dict[str, int], eop_file: Path
+                       ) -> tuple[EOPTable, dict[str, str]]:
+    """The EOPs of the cameras the two-step can calibrate (at least 2 images with an EOP), and the other
+    project cameras with the reason they are left out."""
+    cam_of = dict(zip(images.ids, images.camera_ids, strict=True))
+    cams = [cam_of[i] for i in eop.image_ids]
+    left_out = {}
+    for c, n in n_images.items():
+        k = cams.count(c)
+        if k == 0:
+            left_out[c] = f"no EOPs in {eop_file.name} for any of its {n} images (the field adjustment oriented none)"
+        elif k < 2:
+            left_out[c] = f"only {k} of its {n} images has an EOP in {eop_file.name}; the two-step mean needs 2"
+    if len(left_out) == len(n_images):
+        raise InputError(eop_file, "no camera has 2 images with EOPs: nothing to calibrate", column="image_id")
+    keep = [k for k, c in enumerate(cams) if c not in left_out]
+    if len(keep) < len(cams):
+        eop = EOPTable([eop.image_ids[k] for k in keep], eop.center[keep], eop.opk[keep],
+                       None if eop.sigma is None else eop.sigma[keep],
+                       None if eop.lines is None else [eop.lines[k] for k in keep])
+    return eop, left_out
 
 
 def _principal_point_common(path: Path) -> dict | None:
