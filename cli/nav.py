@@ -36,8 +36,10 @@ def register(app: typer.Typer) -> None:
                   --config benchmarks/configs/rtklibexplorer_drive_0708.toml --out trajectory.csv
         """
         from rich.console import Console
+        from rich.markup import escape
         from rich.progress import Progress
 
+        from mmsba.io.errors import InputError
         from mmsba.nav.config import NavConfig
         from mmsba.nav.pipeline import navigate_files
 
@@ -52,6 +54,8 @@ def register(app: typer.Typer) -> None:
                         tasks[stage] = bar.add_task(stage, total=1.0)
                     bar.update(tasks[stage], completed=frac)
 
-                summary = navigate_files(imu, gnss, cfg, out, progress)
+                summary = navigate_files(imu, gnss, cfg, out, progress, config or "navigation config")
+        for w in summary["input_warnings"]:
+            console.print(f"[yellow]warning:[/yellow] {escape(w)}")
         console.print(f"wrote {summary['trajectory']} ({summary['epochs']} epochs, "
                       f"{summary['gnss_updates']} GNSS updates, {summary['wall_time_s']:.1f} s)")

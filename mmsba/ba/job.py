@@ -10,6 +10,7 @@ from mmsba.ba.adjust import AdjustOptions, IntrinsicsGroups
 from mmsba.ba.pipeline import FieldBAOptions, run_field_ba
 from mmsba.ba.project import field_data_from_project
 from mmsba.ba.report import write_field_ba
+from mmsba.io.errors import InputError
 from mmsba.io.project import load_project
 from mmsba.io.run_folder import staged_run_folder
 from mmsba.provenance import record_run
@@ -43,7 +44,7 @@ def _field_ba(project_dir, out: Path, fixed_groups, datum, snooping, alpha, aust
 
         for name, a in read_australis(australis).items():
             if name not in ids.camera:
-                raise ValueError(f"{australis}: camera '{name}' is not in the project")
+                raise InputError(australis, f"camera '{name}' is not in the project's cameras.json", column=name)
             cam, fit = camera_from_australis(a, "FULL_OPENCV", ids.camera[name])
             data.cameras[ids.camera[name]] = cam
             if log:

@@ -9,7 +9,7 @@ from mmsba.calibration.report import write_report
 from mmsba.calibration.two_step import TwoStepOptions, two_step
 from mmsba.io.calibration import write_calibration
 from mmsba.io.cameras import read_cameras, write_cameras
-from mmsba.io.eop import read_eop
+from mmsba.io.eop import EOPTable, read_eop
 from mmsba.io.errors import InputError
 from mmsba.io.project import load_project
 from mmsba.io.run_folder import staged_run_folder
@@ -52,13 +52,19 @@ def _boresight(project_dir: str | Path, out: Path, eop_path: str | Path | None, 
     traj = Trajectory(project.trajectory, project.field.frame, max_gap_s=opts.max_gap_s)
     eop_file = Path(eop_path) if eop_path is not None else Path(project_dir) / project.meta["files"]["eop"]
     common = _principal_point_common(eop_file.parent / "camera_precision.json")
+    n_images = {c: project.images.camera_ids.count(c) for c in sorted(set(project.images.camera_ids))}
+    eop, left_out = _cameras_with_eops(eop, project.images, n_images, eop_file)
     cal, results = two_step(eop, project.images, traj, opts=opts, common_rotation_cov=common)
     out = Path(out)
     if method == "two-step":
         write_calibration(out / "calibration.json", cal)
-        summary = write_report(out, results, distance_m)
+        summary = write_report(out, results, distance_m, left_out=left_out)
     else:
         cameras = read_cameras(cameras_path) if cameras_path is not None else project.cameras
+        for c in cal.cameras:
+            if c not in cameras:
+                left_out[c] = (f"not in {Path(cameras_path).name if cameras_path else 'cameras.json'}: no intrinsics "
+                               "for the rig adjustment (its two-step result is in calibration_two_step.json)")
         one = one_step(cameras, project.images, project.observations, project.sigma_px(),
                        project.control_points, traj, {c: k.body_from_cam for c, k in cal.cameras.items()},
                        OneStepOptions(pose=pose, tau_pos_s=opts.tau_pos_s, tau_att_s=opts.tau_att_s,
@@ -66,21 +72,43 @@ def _boresight(project_dir: str | Path, out: Path, eop_path: str | Path | None, 
         write_calibration(out / "calibration.json", one.calibration)
         write_cameras(out / "cameras.json", one.cameras)
         write_calibration(out / "calibration_two_step.json", cal)
-        summary = write_report(out, results, distance_m, one_step=one)
+        summary = write_report(out, results, distance_m, one_step=one, left_out=left_out)
     record_run(out, "boresight", {"project": str(project_dir), "eop": str(eop_path), "method": method,
                                   "cameras": str(cameras_path),
                                   "pose": pose, "distance_m": distance_m, **options})
     return summary
 
 
+def _cameras_with_eops(eop: EOPTable, images, n_images: dict[str, int], eop_file: Path
+                       ) -> tuple[EOPTable, dict[str, str]]:
+    """The EOPs of the cameras the two-step can calibrate (at least 2 images with an EOP), and the other
+    project cameras with the reason they are left out."""
+    cam_of = dict(zip(images.ids, images.camera_ids, strict=True))
+    cams = [cam_of[i] for i in eop.image_ids]
+    left_out = {}
+    for c, n in n_images.items():
+        k = cams.count(c)
+        if k == 0:
+            left_out[c] = f"no EOPs in {eop_file.name} for any of its {n} images (the field adjustment oriented none)"
+        elif k < 2:
+            left_out[c] = f"only {k} of its {n} images has an EOP in {eop_file.name}; the two-step mean needs 2"
+    if len(left_out) == len(n_images):
+        raise InputError(eop_file, "no camera has 2 images with EOPs: nothing to calibrate", column="image_id")
+    keep = [k for k, c in enumerate(cams) if c not in left_out]
+    if len(keep) < len(cams):
+        eop = EOPTable([eop.image_ids[k] for k in keep], eop.center[keep], eop.opk[keep],
+                       None if eop.sigma is None else eop.sigma[keep],
+                       None if eop.lines is None else [eop.lines[k] for k in keep])
+    return eop, left_out
+
+
 def _principal_point_common(path: Path) -> dict | None:
     """Per camera, the rotation covariance of its principal-point uncertainty, from the field
     adjustment's camera_precision.json (beside its eop.csv), or None when there is none."""
-    import json
-
     import numpy as np
 
     from mmsba.calibration.two_step import principal_point_rotation_cov
+    from mmsba.io.errors import load_json
 
     if not path.is_file():
         import warnings
@@ -88,21 +116,31 @@ def _principal_point_common(path: Path) -> dict | None:
         warnings.warn(f"no {path}: the boresight sigmas leave out the principal-point uncertainty", stacklevel=2)
         return None
     out = {}
-    for cid, d in json.loads(path.read_text()).items():
-        p = d["parameters"]
-        if not {"cx", "cy"} <= set(p):
-            continue
-        order = d.get("correlation_order", [])
-        rho = 0.0
-        if "cx" in order and "cy" in order:
-            rho = d["correlation"][order.index("cx")][order.index("cy")]
-        sx, sy = p["cx"]["sigma"], p["cy"]["sigma"]
+    data = load_json(path)
+    if not isinstance(data, dict):
+        raise InputError(path, "expected an object of camera_id: {parameters, ...}", 1)
+    for cid, d in data.items():
+        try:
+            p = d["parameters"]
+            if not {"cx", "cy"} <= set(p):
+                continue
+            order = d.get("correlation_order", [])
+            rho = 0.0
+            if "cx" in order and "cy" in order:
+                rho = float(d["correlation"][order.index("cx")][order.index("cy")])
+            sx, sy = float(p["cx"]["sigma"]), float(p["cy"]["sigma"])
 
-        def value(name: str, d=d, p=p):
-            return p[name]["value"] if name in p else d.get("fixed", {}).get(name)
+            def value(name: str, d=d, p=p):
+                return p[name]["value"] if name in p else d.get("fixed", {}).get(name)
 
-        fx = value("fx") if value("fx") is not None else value("f")
-        fy = value("fy") if value("fy") is not None else value("f")
+            fx = float(value("fx") if value("fx") is not None else value("f"))
+            fy = float(value("fy") if value("fy") is not None else value("f"))
+        except (KeyError, TypeError, IndexError, ValueError, AttributeError) as e:
+            raise InputError(path, f"camera '{cid}': no readable cx, cy sigmas, correlation and focal length ({e!r})",
+                             column=cid) from None
+        if not (np.isfinite([sx, sy, rho, fx, fy]).all() and sx >= 0 and sy >= 0 and abs(rho) <= 1 and fx > 0 < fy):
+            raise InputError(path, f"camera '{cid}': cx/cy sigmas {sx}, {sy}, correlation {rho} or focal length "
+                             f"{fx}, {fy} out of range", column=cid)
         cov = np.array([[sx * sx, rho * sx * sy], [rho * sx * sy, sy * sy]])
         out[cid] = principal_point_rotation_cov(fx, fy, cov)
     return out
