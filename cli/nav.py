@@ -39,7 +39,6 @@ def register(app: typer.Typer) -> None:
         from rich.markup import escape
         from rich.progress import Progress
 
-        from mmsba.io.errors import InputError
         from mmsba.nav.config import NavConfig
         from mmsba.nav.pipeline import navigate_files
 
