@@ -30,9 +30,14 @@ def register(app: typer.Typer) -> None:
         with fail_cleanly():
             with console.status("writing the report"):
                 r = build_report(run_dir, out, compare, render, label, compare_label)
-            t = r["table3"]["rows"]["RMS"]
-            console.print(f"check points: {r['table3']['number']}, RMS 3D {t['3D']:.3f} m "
-                          f"(predicted {r['predicted_rms_3d_m']:.3f} m), mean NEES {r['nees']['mean_nees']:.2f}")
+            t, n = r["table3"], r["counts"]
+            if not t["number"]:
+                why = "none in the run" if not n["check_points"] else f"all {n['check_points']} flagged"
+                console.print(f"[yellow]warning:[/] no check points ({why}): the report has no measured accuracy")
+            else:
+                pred = r["predicted_rms_3d_m"]
+                console.print(f"check points: {t['number']}, RMS 3D {t['rows']['RMS']['3D']:.3f} m (predicted "
+                              f"{'—' if pred is None else f'{pred:.3f}'} m), mean NEES {r['nees']['mean_nees']:.2f}")
             if not r["overview_rendered"]:
                 console.print(f"no 3D overview: {r['overview_note']}")
             console.print(f"report in {out}/report.html (and report.md, report.json, table3.csv)")

@@ -9,7 +9,7 @@ from importlib import metadata
 from pathlib import Path
 from typing import Any
 
-from mmsba.io.atomic import write_json
+from mmsba.io.atomic import json_setting, write_json
 
 PACKAGES = ("mmsba", "numpy", "scipy", "pycolmap", "pyceres", "opencv-contrib-python-headless", "pymap3d",
             "pyproj", "open3d-cpu", "open3d")
@@ -31,7 +31,7 @@ def record_run(folder: str | Path, command: str, options: dict[str, Any], **extr
     write_json(path, {
         "command": command,
         "argv": sys.argv,
-        "options": options,
+        "options": {k: json_setting(v) for k, v in options.items()},
         "versions": versions(),
         "platform": platform.platform(),
         "utc": _dt.datetime.now(_dt.UTC).isoformat(timespec="seconds"),

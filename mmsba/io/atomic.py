@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import contextlib
 import json
+import math
 import os
 import tempfile
 from collections.abc import Iterator
@@ -44,8 +45,60 @@ def write_text(path: str | Path, text: str) -> None:
 
 
 def write_json(path: str | Path, data: Any) -> None:
-    """Write ``data`` as indented JSON atomically (numpy scalars and arrays converted)."""
-    write_text(path, json.dumps(data, indent=2, default=_json_default) + "\n")
+    """Write ``data`` as indented JSON atomically (numpy scalars and arrays converted).
+
+    JSON has no NaN or infinity: a non-finite number is refused (ValueError naming the file and the key),
+    never written. Where a value is legitimately absent, the caller says so with ``None`` (``null``), e.g.
+    through :func:`finite_or_none`."""
+    plain = _plain(data)
+    bad = _first_non_finite(plain)
+    if bad is not None:
+        raise ValueError(f"{path}: refusing to write a non-finite number ({bad[1]}) at '{bad[0]}': JSON has no "
+                         "NaN or infinity (an absent value must be null, with the reason stated)")
+    write_text(path, json.dumps(plain, indent=2, allow_nan=False) + "\n")
+
+
+def finite_or_none(v: Any) -> float | None:
+    """``float(v)``, or None when ``v`` is None, NaN or infinite (the JSON spelling of an absent value)."""
+    if v is None:
+        return None
+    v = float(v)
+    return v if math.isfinite(v) else None
+
+
+def json_setting(v: Any) -> Any:
+    """A user setting for JSON: an infinite float becomes the text ``"inf"`` / ``"-inf"`` (e.g. a correlation
+    time meaning "fully correlated"), NaN None; anything else unchanged."""
+    if isinstance(v, float) and not math.isfinite(v):
+        return None if math.isnan(v) else ("inf" if v > 0 else "-inf")
+    return v
+
+
+def _plain(o: Any) -> Any:
+    """``o`` with numpy arrays/scalars, paths and tuples turned into JSON types (dict keys to str)."""
+    if isinstance(o, dict):
+        return {(k if isinstance(k, str) else str(k)): _plain(v) for k, v in o.items()}
+    if isinstance(o, (list, tuple)):
+        return [_plain(v) for v in o]
+    if isinstance(o, (str, bool, int, float)) or o is None:
+        return o
+    return _plain(_json_default(o))
+
+
+def _first_non_finite(o: Any, where: str = "") -> tuple[str, float] | None:
+    if isinstance(o, float) and not math.isfinite(o):
+        return where or "(top level)", o
+    if isinstance(o, dict):
+        items = ((f"{where}.{k}" if where else str(k), v) for k, v in o.items())
+    elif isinstance(o, list):
+        items = ((f"{where}[{i}]", v) for i, v in enumerate(o))
+    else:
+        return None
+    for w, v in items:
+        hit = _first_non_finite(v, w)
+        if hit is not None:
+            return hit
+    return None
 
 
 def _json_default(o: Any) -> Any:

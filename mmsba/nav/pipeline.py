@@ -88,6 +88,7 @@ def navigate_files(imu_path, gnss_path, cfg: NavConfig, out_path,
     import time
     from pathlib import Path
 
+    from mmsba.io.atomic import finite_or_none
     from mmsba.nav.output import trajectory_table, write_json_summary, write_trajectory_csv
     from mmsba.nav.readers import read_rtklib_pos
 
@@ -106,7 +107,8 @@ def navigate_files(imu_path, gnss_path, cfg: NavConfig, out_path,
         "t_start": float(imu.t[0]), "t_end": float(imu.t[-1]), "imu_samples": len(imu),
         "epochs": res.stats.n_epochs, "gnss_updates": res.stats.n_gnss,
         "gnss_rejected": res.stats.n_gnss_rejected, "zupt_updates": res.stats.n_zupt,
-        "nhc_updates": res.stats.n_nhc, "gnss_nis_mean": res.stats.gnss_nis_mean,
+        "nhc_updates": res.stats.n_nhc,
+        "gnss_nis_mean": finite_or_none(res.stats.gnss_nis_mean),  # None: no GNSS update
         "alignment_rpy_deg": np.degrees(res.alignment_rpy).tolist(),
         "smoothed_sigma_enu_m_max": sig_p.max(0).tolist(),
         "smoothed_sigma_rpy_deg_max": np.degrees(sig_a.max(0)).tolist(),

@@ -76,23 +76,40 @@ def check_point_errors(point_ids: Sequence[str], xyz: np.ndarray, cov: np.ndarra
 
 
 def table3(errors: CheckPointErrors) -> dict:
-    """The paper's Table 3: ``{"number": n, "rows": {"AVG": {"E": .., ...}, "STD": .., "RMS": ..}}`` (m)."""
-    cols = {"E": errors.d[:, 0], "N": errors.d[:, 1], "H": errors.d[:, 2], "2D": errors.d2, "3D": errors.d3}
-    n = len(errors)
-    rows: dict[str, dict[str, float]] = {r: {} for r in ROWS}
+    """The paper's Table 3: ``{"number": n, "rows": {"AVG": {"E": .., ...}, "STD": .., "RMS": ..}}`` (m).
+
+    A statistic that cannot be formed is None (no check points: every value; one: the STD row), never NaN."""
+    return table3_of(errors.d)
+
+
+def table3_of(d: np.ndarray) -> dict:
+    """:func:`table3` of DG-minus-surveyed errors ``d`` (n, 3) m (E, N, H)."""
+    d = np.asarray(d, float).reshape(-1, 3)
+    cols = {"E": d[:, 0], "N": d[:, 1], "H": d[:, 2], "2D": np.hypot(d[:, 0], d[:, 1]), "3D": np.linalg.norm(d, axis=1)}
+    n = len(d)
+    rows: dict[str, dict[str, float | None]] = {r: {} for r in ROWS}
     for c, v in cols.items():
-        rows["AVG"][c] = float(np.mean(v)) if n else float("nan")
-        rows["STD"][c] = float(np.std(v, ddof=1)) if n > 1 else float("nan")
-        rows["RMS"][c] = float(np.sqrt(np.mean(v**2))) if n else float("nan")
+        rows["AVG"][c] = float(np.mean(v)) if n else None
+        rows["STD"][c] = float(np.std(v, ddof=1)) if n > 1 else None
+        rows["RMS"][c] = float(np.sqrt(np.mean(v**2))) if n else None
     return {"number": n, "unit": "m", "rows": rows}
 
 
+def _cell(v: float | None, decimals: int) -> str:
+    return "—" if v is None else f"{v:.{decimals}f}"
+
+
 def table3_markdown(t: dict, title: str = "DG accuracy of the check points", decimals: int = 3) -> str:
-    """Table 3 as Markdown: a title line with Number, then AVG/STD/RMS by E, N, H, 2D, 3D (metres)."""
+    """Table 3 as Markdown: a title line with Number, then AVG/STD/RMS by E, N, H, 2D, 3D (metres);
+    without check points one line that says so instead of a table of blanks."""
+    if not t["number"]:
+        return f"**{title}** — no check points: nothing to compare with surveyed coordinates\n"
     lines = [f"**{title}** — Number: {t['number']}", "", "| (meter) | " + " | ".join(COLUMNS) + " |",
              "|---|" + "---:|" * len(COLUMNS)]
     for r in ROWS:
-        lines.append(f"| {r} | " + " | ".join(f"{t['rows'][r][c]:.{decimals}f}" for c in COLUMNS) + " |")
+        lines.append(f"| {r} | " + " | ".join(_cell(t["rows"][r][c], decimals) for c in COLUMNS) + " |")
+    if t["number"] == 1:
+        lines.append("\n(one check point: no STD)")
     return "\n".join(lines) + "\n"
 
 
@@ -100,7 +117,7 @@ def table3_csv_columns(t: dict) -> dict[str, list]:
     """Table 3 as CSV columns (``row, number, E, N, H, 2D, 3D``) for :func:`mmsba.io.csvtable.write_csv`."""
     cols: dict[str, list] = {"row": list(ROWS), "number": [t["number"]] * len(ROWS)}
     for c in COLUMNS:
-        cols[c] = [t["rows"][r][c] for r in ROWS]
+        cols[c] = [np.nan if t["rows"][r][c] is None else t["rows"][r][c] for r in ROWS]  # absent: empty cell
     return cols
 
 
@@ -111,10 +128,12 @@ def nees_summary(errors: CheckPointErrors, alpha: float = 0.01) -> dict:
 
     v = errors.nees[np.isfinite(errors.nees)]
     n = len(v)
-    lo = chi2.ppf(alpha / 2, 3 * n) / (3 * n) if n else float("nan")
-    hi = chi2.ppf(1 - alpha / 2, 3 * n) / (3 * n) if n else float("nan")
-    return {"mean_nees": float(np.mean(v)) if n else float("nan"), "median_nees": float(np.median(v)) if n
-            else float("nan"), "number": n, "interval_independent": [float(lo), float(hi)], "alpha": alpha}
+    if not n:
+        return {"mean_nees": None, "median_nees": None, "number": 0, "interval_independent": None, "alpha": alpha}
+    lo = chi2.ppf(alpha / 2, 3 * n) / (3 * n)
+    hi = chi2.ppf(1 - alpha / 2, 3 * n) / (3 * n)
+    return {"mean_nees": float(np.mean(v)), "median_nees": float(np.median(v)), "number": n,
+            "interval_independent": [float(lo), float(hi)], "alpha": alpha}
 
 
 def predicted_calibration_sigma(calibration, distances_m: Sequence[float]) -> dict:

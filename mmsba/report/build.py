@@ -18,7 +18,8 @@ from mmsba.io.csvtable import read_csv, write_csv
 from mmsba.io.errors import load_json
 from mmsba.report import html as hp
 from mmsba.report.accuracy import COLUMNS, ROWS, table3_csv_columns, table3_markdown
-from mmsba.report.compare import table6, table6_markdown
+from mmsba.report.compare import ratio_text, table6, table6_markdown
+from mmsba.report.consistency import verify_run
 from mmsba.report.plots import distance_plot, histogram_plot, plan_plot
 
 CHECK_COLUMNS = ["point_id", "dE", "dN", "dH", "d2D", "d3D", "object_distance_m", "n_rays", "sigma_E", "sigma_N",
@@ -28,7 +29,8 @@ CHECK_COLUMNS = ["point_id", "dE", "dN", "dH", "d2D", "d3D", "object_distance_m"
 def load_run(run_dir: str | Path) -> dict:
     """A DG run folder's summary (dg.json) and tables, as arrays (mapping-frame m)."""
     run_dir = Path(run_dir)
-    summary = load_json(run_dir / "dg.json", "file not found (not a DG run folder: run `mmsba dg` first)")
+    summary = _nan_to_none(load_json(run_dir / "dg.json",
+                                     "file not found (not a DG run folder: run `mmsba dg` first)"))
     ck = read_csv(run_dir / "checkpoints.csv", CHECK_COLUMNS)
     pts = read_csv(run_dir / "points.csv", ["point_id", "E", "N", "U", "flag"])
     tr = read_csv(run_dir / "trajectory.csv", ["E", "N", "U"])
@@ -37,9 +39,10 @@ def load_run(run_dir: str | Path) -> dict:
     p_xyz = np.column_stack([pts.number(c, default=np.nan) for c in ("E", "N", "U")])
     pidx = {p: i for i, p in enumerate(p_ids)}
     c_ids = ck.rows["point_id"]
+    d = np.column_stack([ck.number(c) for c in ("dE", "dN", "dH")]) if len(ck) else np.empty((0, 3))
+    summary["table3"] = verify_run(run_dir, summary, c_ids, d, ck.rows["flag"], p_ids)
     return {
-        "dir": run_dir, "summary": summary, "check_ids": c_ids,
-        "d": np.column_stack([ck.number(c) for c in ("dE", "dN", "dH")]) if len(ck) else np.empty((0, 3)),
+        "dir": run_dir, "summary": summary, "check_ids": c_ids, "d": d,
         "distance": ck.number("object_distance_m", default=np.nan), "n_rays": ck.number("n_rays"),
         "sigma": np.column_stack([ck.number(c, default=np.nan) for c in ("sigma_E", "sigma_N", "sigma_U")])
         if len(ck) else np.empty((0, 3)),
@@ -52,12 +55,28 @@ def load_run(run_dir: str | Path) -> dict:
     }
 
 
+def _nan_to_none(o):
+    """Run folders written before dg.json refused NaN spelled an absent value NaN: read it as None."""
+    if isinstance(o, float) and o != o:
+        return None
+    if isinstance(o, dict):
+        return {k: _nan_to_none(v) for k, v in o.items()}
+    if isinstance(o, list):
+        return [_nan_to_none(v) for v in o]
+    return o
+
+
 def _t3_rows(t: dict) -> list[list[str]]:
-    return [[r] + [f"{t['rows'][r][c]:.3f}" for c in COLUMNS] for r in ROWS]
+    return [[r] + [_fmt(t['rows'][r][c]) or "—" for c in COLUMNS] for r in ROWS]
 
 
 def _fmt(v, d=3) -> str:
     return "" if v is None or not np.isfinite(v) else f"{v:.{d}f}"
+
+
+def _g(v) -> str:
+    """A number or a setting written as text (e.g. "inf"); a dash when absent."""
+    return "—" if v is None else (v if isinstance(v, str) else f"{v:g}")
 
 
 def build_report(run_dir: str | Path, out: str | Path, compare: str | Path | None = None,
@@ -75,9 +94,9 @@ def build_report(run_dir: str | Path, out: str | Path, compare: str | Path | Non
     d3 = np.linalg.norm(run["d"], axis=1)
     sig3 = np.linalg.norm(run["sigma"], axis=1)
     sig3_total = run["sigma3_total"]
-    pred_total = s.get("predicted_rms_3d_with_survey_m", float("nan"))
+    pred_total = s.get("predicted_rms_3d_with_survey_m")
     nees = s["nees"]
-    pred_rms = s.get("predicted_rms_3d_m", float("nan"))
+    pred_rms = s.get("predicted_rms_3d_m")
     pc = s.get("predicted_calibration", {})
     dist_med = s["object_distance_m"]["median"]
     epsg = s["frame"].get("crs_epsg")
@@ -135,8 +154,8 @@ def build_report(run_dir: str | Path, out: str | Path, compare: str | Path | Non
                     "</div>",
                     hp.table("The rate of progress (paper's Table 6): (RMS before − RMS after) / RMS after",
                             ["(100%)", *COLUMNS],
-                            [["RMS"] + [f"{t6['rate_of_progress'][c]:.2f}" for c in COLUMNS],
-                             ["RMS ratio"] + [f"{t6['rms_ratio'][c]:.2f}" for c in COLUMNS]])]
+                            [["RMS"] + [ratio_text(t6['rate_of_progress'][c]) for c in COLUMNS],
+                             ["RMS ratio"] + [ratio_text(t6['rms_ratio'][c]) for c in COLUMNS]])]
 
     # --- tables shared by Markdown and HTML
     check_rows = [[p, _fmt(e[0]), _fmt(e[1]), _fmt(e[2]), _fmt(np.hypot(e[0], e[1])), _fmt(np.linalg.norm(e)),
@@ -146,13 +165,13 @@ def build_report(run_dir: str | Path, out: str | Path, compare: str | Path | Non
     check_head = ["point", "dE", "dN", "dH", "2D", "3D", "object dist. (m)", "rays", "sigma 3D", "NEES", "flag"]
     pred_rows = [[f"{d:g}", _fmt(v)] for d, v in zip(pc.get("distance_m", []), pc.get("rms", []), strict=False)]
     meas = [["predicted RMS 3D (DG covariances: image + trajectory + calibration)", _fmt(pred_rms)],
-            ["predicted RMS 3D of DG − surveyed (adds the survey sigmas)",
-             _fmt(s.get("predicted_rms_3d_with_survey_m", float("nan")))],
-            ["measured RMS 3D (check points: DG − surveyed)", _fmt(t3["rows"]["RMS"]["3D"])],
+            ["predicted RMS 3D of DG − surveyed (adds the survey sigmas)", _fmt(pred_total)],
+            ["measured RMS 3D (check points: DG − surveyed)",
+             _fmt(t3["rows"]["RMS"]["3D"]) if t3["number"] else "no check points"],
             ["median object distance (m)", _fmt(dist_med, 1)],
             ["mean NEES (e^T S^-1 e / 3; 1 = sigmas right)", _fmt(nees["mean_nees"], 2)],
             ["NEES interval if the points were independent (99 %)",
-             " – ".join(_fmt(v, 2) for v in nees["interval_independent"])]]
+             " – ".join(_fmt(v, 2) for v in nees["interval_independent"] or [])]]
     flagged = [[p, f] for p, f in zip(run["point_ids"], run["point_flag"], strict=True) if f]
     c = s["counts"]
     counts = (f"{c['images']} images at {c['exposures']} exposures, {c['measurements']} measurements, "
@@ -163,10 +182,10 @@ def build_report(run_dir: str | Path, out: str | Path, compare: str | Path | Non
     em = s.get("error_model", {})
     given = (f" (trajectory.csv {'has' if em.get('trajectory_sigmas') else 'has NO'} sigmas; calibration "
              f"covariances for {len(em.get('calibration_covariances', []))} camera(s); image sigma "
-             f"{em.get('image_sigma_px_median', float('nan')):g} px)") if em else ""
+             f"{_g(em.get('image_sigma_px_median'))} px)") if em else ""
     method = (f"Propagation: trajectory {'on' if opts['propagate_trajectory'] else 'off'}, calibration "
               f"{'on' if opts['propagate_calibration'] else 'off'}{given}; trajectory error correlation times "
-              f"{opts['tau_pos_s']:g} s (position), {opts['tau_att_s']:g} s (attitude). Calibration: "
+              f"{_g(opts['tau_pos_s'])} s (position), {_g(opts['tau_att_s'])} s (attitude). Calibration: "
               f"{s['calibration']} ({s.get('calibration_method', '')}). Flags: chi-square test at "
               f"alpha = {opts['alpha']:g}, intersection angle below {opts['min_angle_deg']:g} deg.")
 
@@ -174,7 +193,15 @@ def build_report(run_dir: str | Path, out: str | Path, compare: str | Path | Non
         return ("| " + " | ".join(head) + " |\n|" + "---|" * len(head) + "\n"
                 + "".join("| " + " | ".join(r) + " |\n" for r in rows))
 
-    md = [f"# DG accuracy report — {label}", "", counts, "", crs_note, "", method, "",
+    no_checks = ""
+    if not c["check_points"]:
+        no_checks = ("No check points: the run has no point of the check roles in control_points.csv, so there "
+                     "is no measured accuracy (Table 3 is empty); the predicted figures stand alone.")
+    elif not t3["number"]:
+        no_checks = (f"No usable check points: all {c['check_points']} are flagged (see the flagged points), so "
+                     "there is no measured accuracy (Table 3 is empty).")
+    md = [f"# DG accuracy report — {label}", "", *([f"**{no_checks}**", ""] if no_checks else []), counts, "",
+          crs_note, "", method, "",
           "## Table 3", "", table3_markdown(t3, "DG accuracy of the check points"),
           "2D and 3D: statistics of the error magnitudes (AVG = mean magnitude), as in the paper; "
           "STD with n − 1.", "",
@@ -192,7 +219,8 @@ def build_report(run_dir: str | Path, out: str | Path, compare: str | Path | Non
     write_csv(out / "table3.csv", table3_csv_columns(t3))
     write_csv(out / "checkpoints.csv", {h: [r[k] for r in check_rows] for k, h in enumerate(check_head)})
 
-    parts = [hp.paragraph(counts), hp.paragraph(crs_note, "note"), hp.paragraph(method, "note"),
+    parts = [*([hp.paragraph(no_checks, "warn")] if no_checks else []), hp.paragraph(counts),
+             hp.paragraph(crs_note, "note"), hp.paragraph(method, "note"),
              "<h2>DG accuracy of the check points (Table 3)</h2>",
              hp.table(f"Number: {t3['number']}", ["(meter)", *COLUMNS], _t3_rows(t3)),
              hp.paragraph("2D and 3D: statistics of the error magnitudes (AVG = mean magnitude), as in the "

@@ -93,17 +93,21 @@ def distance_plot(distance: np.ndarray, err3d: np.ndarray, sigma3d: np.ndarray, 
     return _png(fig)
 
 
-def histogram_plot(err3d: np.ndarray, rms3d: float, predicted_rms3d: float) -> bytes:
-    """Distribution of 3D errors (m) with the measured and predicted RMS."""
+def histogram_plot(err3d: np.ndarray, rms3d: float | None, predicted_rms3d: float | None) -> bytes:
+    """Distribution of 3D errors (m) with the measured and predicted RMS (None: absent, not drawn)."""
     fig, ax = _figure(7.5, 4.0)
+    if not len(err3d):
+        ax.text(0.5, 0.5, "no check points", ha="center", va="center", transform=ax.transAxes)
     bins = max(5, min(25, int(np.sqrt(max(len(err3d), 1))) * 2))
     ax.hist(err3d, bins=bins, color="tab:blue", alpha=0.7, edgecolor="white")
-    ax.axvline(rms3d, color="k", lw=2, label=f"measured RMS 3D {rms3d:.3f} m")
-    if np.isfinite(predicted_rms3d):
+    if rms3d is not None and np.isfinite(rms3d):
+        ax.axvline(rms3d, color="k", lw=2, label=f"measured RMS 3D {rms3d:.3f} m")
+    if predicted_rms3d is not None and np.isfinite(predicted_rms3d):
         ax.axvline(predicted_rms3d, color="tab:orange", lw=2, ls="--",
                    label=f"predicted RMS 3D {predicted_rms3d:.3f} m")
     ax.set_xlabel("3D error (m)")
     ax.set_ylabel("check points")
-    ax.legend(fontsize=8)
+    if ax.get_legend_handles_labels()[0]:
+        ax.legend(fontsize=8)
     ax.set_title("Distribution of 3D errors")
     return _png(fig)
