@@ -32,7 +32,8 @@ def register(app: typer.Typer) -> None:
         ply: bool = typer.Option(True, help="write points/trajectory/cameras PLY files"),
     ) -> None:
         """Georeference every measured point by Eq. (1) and multi-image intersection, with covariances,
-        and compare the check points with their surveyed coordinates (Table 3).
+        and compare the check points with their surveyed coordinates (Table 3). A run whose every point
+        is flagged (or that has none) measured nothing: it exits 1 with the reason and writes nothing.
 
         Example: mmsba dg sim/project --calibration calibration.json --out dg-run
         """
@@ -50,6 +51,13 @@ def register(app: typer.Typer) -> None:
                 r = run_dg(project, calibration, out, cameras, opts)
             console.print(Markdown(table3_markdown(r.summary["table3"])))
             c, n = r.summary["counts"], r.summary["nees"]
+            if not c["check_points"]:
+                console.print(f"[yellow]warning:[/] no check points (roles {', '.join(roles)} in "
+                              "control_points.csv): no accuracy figures, only the georeferenced points")
+            elif c["check_points_flagged"] == c["check_points"]:
+                console.print(f"[yellow]warning:[/] all {c['check_points']} check points are flagged: Table 3 "
+                              "is empty (see points.csv, column flag)")
+            nees = "—" if n["mean_nees"] is None else f"{n['mean_nees']:.2f}"
             console.print(f"{c['intersected']} of {c['points']} points georeferenced, {c['flagged']} flagged; "
-                          f"check-point mean NEES {n['mean_nees']:.2f} → {out}/ (points.csv, checkpoints.csv, "
+                          f"check-point mean NEES {nees} → {out}/ (points.csv, checkpoints.csv, "
                           f"table3.md, dg.json, run.json)")

@@ -175,6 +175,7 @@ def test_dg_command_ground_height_for_single_rays(runs, tmp_path):
     write_observations(proj / "observations.csv",
                        obs.subset([p != "K004" or k == first for k, p in enumerate(obs.point_ids)]))
     r = CliRunner().invoke(app, ["dg", str(proj), "--calibration", str(base / "open" / "calibration.json"),
+                                 "--cameras", str(base / "open" / "truth" / "cameras.json"),
                                  "--out", str(tmp_path / "dg"), "--ground-height", "1.25", "--no-ply"])
     assert r.exit_code == 0, r.output
     t = read_csv(tmp_path / "dg" / "points.csv", ["point_id", "U", "method", "n_rays"])

@@ -94,7 +94,8 @@ def _linear_start(d: np.ndarray, C: np.ndarray, pt: np.ndarray, P: int) -> np.nd
     np.add.at(A, pt, M)
     np.add.at(b, pt, np.einsum("nij,nj->ni", M, C))
     X = np.full((P, 3), np.nan)
-    ok = np.linalg.cond(A) < 1e12
+    ok = np.isfinite(A).all((1, 2))  # a ray that could not be formed (NaN) leaves its point without a start
+    ok[ok] = np.linalg.cond(A[ok]) < 1e12
     X[ok] = np.linalg.solve(A[ok], b[ok][..., None])[..., 0]
     return X
 
@@ -131,8 +132,9 @@ def _intersect_points(poses: ImagePoses, projector: Projector, image_ids: list[s
     n_rays = np.bincount(pt, minlength=P)
 
     d = np.einsum("nij,nj->ni", R, projector.unproject(cams, xy))
+    no_ray = ~np.isfinite(d).all(1)  # the camera model cannot turn the pixel into a ray (wrong intrinsics?)
     X = _linear_start(d, C, pt, P)
-    X[n_rays < 2] = np.nan
+    X[(n_rays < 2) | (np.bincount(pt[no_ray], minlength=P) > 0)] = np.nan
     # Gauss–Newton on the weighted reprojection error, all points at once
     for _ in range(opt.max_iter):
         Xc = np.einsum("nji,nj->ni", R, X[pt] - C)
@@ -172,6 +174,11 @@ def _intersect_points(poses: ImagePoses, projector: Projector, image_ids: list[s
         rows = order[bounds[p]:bounds[p + 1]]
         if len(rows) < 2:
             flags[p] = "single ray"
+            continue
+        if no_ray[rows].any():
+            k = rows[no_ray[rows]][0]
+            flags[p] = (f"failed: {int(no_ray[rows].sum())} measurement(s) give no ray with the intrinsics of "
+                        f"camera {cams[k]} (e.g. {image_ids[k]} at {xy[k, 0]:.0f}, {xy[k, 1]:.0f} px)")
             continue
         dd = d[rows]
         cosang = np.clip(dd @ dd.T, -1.0, 1.0)

@@ -24,7 +24,7 @@ from mmsba.georef.camera_proj import Projector
 from mmsba.georef.ground import GroundPlane, intersect_ground
 from mmsba.georef.intersect import Intersection, IntersectOptions, intersect_points
 from mmsba.georef.poses import ImagePoses, image_poses
-from mmsba.io.atomic import write_json, write_text
+from mmsba.io.atomic import finite_or_none, json_setting, write_json, write_text
 from mmsba.io.calibration import SystemCalibration, read_calibration
 from mmsba.io.cameras import CameraModel, read_cameras
 from mmsba.io.csvtable import write_csv
@@ -149,7 +149,8 @@ def georeference(project: Project, calibration_path: str | Path | SystemCalibrat
         "cameras": str(cameras_path) if isinstance(cameras_path, (str, Path)) else (
             "project cameras.json" if cameras_path is None else "(in memory)"),
         "calibration_method": cal.method,
-        "options": {**asdict(opt.intersect), "check_roles": list(opt.check_roles),
+        "options": {**{k: json_setting(v) for k, v in asdict(opt.intersect).items()},
+                    "check_roles": list(opt.check_roles),
                     "ground_height_m": opt.ground_height_m, "ground_sigma_m": opt.ground_sigma_m,
                     "pass_gap_s": opt.pass_gap_s, "max_range_m": opt.max_range_m},
         "rays_in_other_passes": dropped,
@@ -163,13 +164,13 @@ def georeference(project: Project, calibration_path: str | Path | SystemCalibrat
                         "image_sigma_px_median": float(np.median(project.sigma_px())) if len(obs) else None},
         "table3": t3, "table3_including_flagged": t3_all,
         "nees": nees_summary(checks.subset(ok)),
-        "object_distance_m": {"mean": _nanstat(np.mean, checks.object_distance),
-                              "median": _nanstat(np.median, checks.object_distance)},
-        "predicted_rms_3d_m": float(np.sqrt(np.mean(np.sum(checks.sigma_dg[ok] ** 2, axis=1)))) if ok.any()
-        else float("nan"),
-        "predicted_rms_3d_with_survey_m": float(np.sqrt(np.mean(np.sum(checks.sigma_dg[ok] ** 2
-                                                                       + checks.sigma_survey[ok] ** 2, axis=1))))
-        if ok.any() else float("nan"),
+        # None (null): no usable check point, so nothing to average
+        "object_distance_m": {"mean": finite_or_none(_nanstat(np.mean, checks.object_distance)),
+                              "median": finite_or_none(_nanstat(np.median, checks.object_distance))},
+        "predicted_rms_3d_m": finite_or_none(np.sqrt(np.mean(np.sum(checks.sigma_dg[ok] ** 2, axis=1))))
+        if ok.any() else None,
+        "predicted_rms_3d_with_survey_m": finite_or_none(np.sqrt(np.mean(np.sum(
+            checks.sigma_dg[ok] ** 2 + checks.sigma_survey[ok] ** 2, axis=1)))) if ok.any() else None,
         "frame": {"mapping": "local ENU at the field origin", "origin_lat_lon_h": [
             project.field.frame.lat0_deg, project.field.frame.lon0_deg, project.field.frame.h0_m],
                   "crs_epsg": project.field.crs_epsg},
@@ -296,10 +297,12 @@ def run_dg(project_dir: str | Path, calibration_path: str | Path, out: str | Pat
            cameras_path: str | Path | None = None, options: DGOptions | None = None,
            command: str = "dg") -> DGResult:
     """Load a project, georeference it and write the run folder ``out`` with provenance."""
+    from mmsba.georef.nothing_measured import refuse_if_nothing_measured
     from mmsba.provenance import record_run
 
     opt = options or DGOptions(IntersectOptions())
     result = georeference(load_project(project_dir), calibration_path, cameras_path, opt)
+    refuse_if_nothing_measured(result, project_dir)
     write_dg(result, out, opt.write_ply)
     record_run(out, command, {"project": str(project_dir), "calibration": str(calibration_path),
                               "cameras": str(cameras_path) if cameras_path else None,
