@@ -22,11 +22,16 @@ def register(app: typer.Typer) -> None:
         tau_pos: float = typer.Option(30.0, help="correlation time (s) of the trajectory's position errors"),
         tau_att: float = typer.Option(60.0, help="correlation time (s) of the trajectory's attitude errors"),
         max_gap: float = typer.Option(1.0, help="largest trajectory gap (s) an exposure may fall in"),
+        max_spread_ratio: float = typer.Option(
+            10.0, help="refuse a camera whose per-image estimates disagree more than this many times their "
+                       "sigmas (chi-square spread test; one-step: sigma0)"),
     ) -> None:
         """Calibrate lever arm and boresight of every camera from bundle-adjusted EOPs and the
         INS/GNSS trajectory; writes calibration.json, report.md (the paper's Table 2), summary.json
         and per_image.csv. One-step refines the two-step result by a rig bundle adjustment and sets
-        both side by side.
+        both side by side. A camera whose images disagree far beyond their sigmas (identical or
+        copied EOPs, swapped angle columns) is refused with the reason and nothing is written; a
+        failed spread test below --max-spread-ratio is a warning.
 
         Example: mmsba boresight sim/project --eop ba/eop.csv --cameras ba/cameras.json --method one-step --out calib
         """
@@ -35,7 +40,8 @@ def register(app: typer.Typer) -> None:
         with fail_cleanly():
             with console.status(f"{method} calibration"):
                 summary = run_boresight(project, out, eop_path=eop, distance_m=distance, method=method, pose=pose,
-                                        cameras_path=cameras,
+                                        cameras_path=cameras, max_spread_ratio=max_spread_ratio,
+                                        log=lambda m: console.print(f"[yellow]{m}[/]"),
                                         tau_pos_s=tau_pos, tau_att_s=tau_att, max_gap_s=max_gap)
             for cid, c in summary["cameras"].items():
                 lv = ", ".join(f"{v:.3f}" for v in c["lever_arm_m"])

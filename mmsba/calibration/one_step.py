@@ -22,6 +22,7 @@ import pycolmap
 import pycolmap.cost_functions  # noqa: F401  (registers the C++ cost functions)
 
 from mmsba.ba.adjust import IntrinsicsGroups
+from mmsba.calibration.plausibility import sigma0_verdict
 from mmsba.geometry.rigid import Rigid3, calibration_from_body_from_cam
 from mmsba.geometry.rotations import ENU_FROM_NED, exp_so3, matrix_to_rpy, quat_xyzw_to_matrix
 from mmsba.io.calibration import CameraCalibration, SystemCalibration
@@ -42,6 +43,8 @@ class OneStepOptions:
     tau_att_s: float = 60.0
     max_gap_s: float = 1.0
     max_iterations: int = 100
+    #: refuse (ImplausibleCalibrationError) when the residuals are more than this many times their sigmas
+    max_sigma0: float = 10.0
 
 
 @dataclass
@@ -106,8 +109,13 @@ class _PoseErrorChain(pyceres.CostFunction):
 
 def one_step(cameras: dict[str, CameraModel], images: Images, observations: Observations, sigma_px: np.ndarray,
              control: ControlPoints, traj: Trajectory, initial: dict[str, Rigid3],
-             opts: OneStepOptions | None = None) -> OneStepResult:
-    """Rig bundle adjustment for body_from_cam of every camera in ``initial`` (the start values)."""
+             opts: OneStepOptions | None = None, sources: dict[str, str] | None = None) -> OneStepResult:
+    """Rig bundle adjustment for body_from_cam of every camera in ``initial`` (the start values).
+
+    ``sources``: the file names the intrinsics ("cameras") and EOPs ("eop") came from, for messages.
+    Degenerate input is refused with the reason (ImplausibleCalibrationError / ValueError): a camera without
+    control-point measurements, residuals beyond ``opts.max_sigma0`` times their sigmas, or normal
+    equations Ceres cannot invert."""
     opts = opts or OneStepOptions()
     t_start = time.perf_counter()
     rec = pycolmap.Reconstruction()
@@ -157,6 +165,13 @@ def one_step(cameras: dict[str, CameraModel], images: Images, observations: Obse
         for k, i in enumerate(keep):
             tracks.setdefault(observations.point_ids[i], []).append((n, k))
         counts["images"] += 1
+    sources = {"cameras": "cameras.json", "eop": "eop.csv", **(sources or {})}
+    blind = [cid for cid in cam_ids if not any(observations.point_ids[i] in cpi for img, c in
+                                               zip(images.ids, images.camera_ids, strict=True) if c == cid
+                                               for i in by_img.get(img, []))]
+    if blind:
+        raise ValueError(f"one-step: camera(s) {', '.join(blind)} have no measurement of a control point: their "
+                         "lever arm and boresight are not determined by the rig adjustment")
     for f in frames.values():
         rec.add_frame(f)
     for im in img_list:
@@ -237,13 +252,20 @@ def one_step(cameras: dict[str, CameraModel], images: Images, observations: Obse
     pyceres.solve(solver, problem, summary)
     dof = problem.num_residuals() - _num_unknowns(sensor_block, len(times), opts, point_of) - sum(
         len(v) for v in free_idx.values())
+    if dof <= 0:
+        raise ValueError(f"one-step: {problem.num_residuals()} residuals for more unknowns: no redundancy")
     sigma0 = float(np.sqrt(2 * summary.final_cost / dof))
+    sigma0_verdict(sigma0, dof, opts.max_sigma0, sources["cameras"], sources["eop"])
     cov_opts = pyceres.CovarianceOptions()
     covariance = pyceres.Covariance(cov_opts)
     blocks = list(sensor_block.values())
     pairs = [(blocks[i], blocks[j]) for i in range(len(blocks)) for j in range(i, len(blocks))]
     if not covariance.compute(pairs, problem):
-        raise RuntimeError("one-step: covariance computation failed (rank-deficient rig adjustment)")
+        raise ValueError(
+            f"one-step: the rig adjustment's normal equations are rank deficient (sigma0 {sigma0:.3g}, Ceres "
+            f"{summary.termination_type}): some of the {len(cam_ids)} cameras' lever arms, boresights or "
+            f"intrinsics are not determined by the data. Check the intrinsics ({sources['cameras']}: do they "
+            f"project the control points into the images?) and the EOPs ({sources['eop']})")
     cals, to_cal = {}, {}
     for cid, blk in sensor_block.items():
         C_tan = np.asarray(covariance.get_covariance_block_tangent_space(blk, blk, problem)) * sigma0**2

@@ -73,10 +73,11 @@ def side_by_side_markdown(two: dict[str, CameraCalibration], one: dict[str, Came
 
 
 def write_report(out: str | Path, results: dict[str, CameraResult], distance_m: float = 20.0,
-                 title: str | None = None, one_step=None) -> dict:
+                 title: str | None = None, one_step=None, warnings: list[str] | None = None) -> dict:
     """Write report.md, summary.json and per_image.csv into ``out``; returns the summary.
 
-    ``one_step`` (a OneStepResult) adds the rig adjustment beside the two-step result."""
+    ``one_step`` (a OneStepResult) adds the rig adjustment beside the two-step result; ``warnings``
+    (failed spread tests, :mod:`mmsba.calibration.plausibility`) go on top of the report and into the summary."""
     title = title or ("Lever-arm and boresight calibration (" + ("one-step" if one_step else "two-step") + ")")
     out = Path(out)
     cals = {c: r.calibration for c, r in results.items()}
@@ -94,7 +95,8 @@ def write_report(out: str | Path, results: dict[str, CameraResult], distance_m: 
             rows["used"].append("yes" if used else "outlier")
     write_csv(out / "per_image.csv", rows)
     outl = [(cid, img, stat) for cid, r in results.items() for img, stat in r.outliers]
-    md = [f"# {title}", "", "## Table 2: calibration accuracy of every camera (per-image STD)", "",
+    md = [f"# {title}", "", *[f"**Warning: spread test failed: {w}**\n" for w in warnings or []],
+          "## Table 2: calibration accuracy of every camera (per-image STD)", "",
           table2_markdown(results), "## Calibration (mean over images, GLS) with standard errors", "",
           means_markdown(cals, distance_m),
           "Per-image spread → DG error at the same distance (the paper's way of quoting it): "
@@ -102,7 +104,10 @@ def write_report(out: str | Path, results: dict[str, CameraResult], distance_m: 
           "## Outlier images (chi-square test, 6 dof; left out of the mean)", ""]
     md += [f"- {cid} {img}: T = {stat:.1f}" for cid, img, stat in outl] or ["none"]
     vfs = ", ".join(f"{c} {r.variance_factor:.2f}" for c, r in results.items())
-    md += ["", f"A-posteriori variance factors: {vfs}",
+    md += ["", f"A-posteriori variance factors: {vfs}", "", "Spread test (per-image estimates against their "
+           "sigmas, chi-square; ratio = how many times their sigmas the images disagree, 1 = as stated): "
+           + ", ".join(f"{c} ratio {r.spread['ratio']:.2f} (p = {r.spread['p_value']:.2g}"
+                       f"{'' if r.spread['passed'] else ', FAILED'})" for c, r in results.items() if r.spread),
            "", "Boresight angles are of body_from_photo = Rx(omega) Ry(phi) Rz(kappa); a camera looking along the "
            "body x axis sits at phi = ±90°, where omega and kappa are not separable and their sigmas grow.", ""]
     if one_step is not None:
@@ -120,9 +125,10 @@ def write_report(out: str | Path, results: dict[str, CameraResult], distance_m: 
                         "images": r.n_images, "outliers": [{"image_id": i, "T": s} for i, s in r.outliers],
                         "variance_factor": r.variance_factor,
                         "predicted_dg_error_m": predicted_dg_error(r.calibration, distance_m),
-                        "spread_dg_error_m": spread_dg_error(r, distance_m)}
+                        "spread_dg_error_m": spread_dg_error(r, distance_m), "spread_test": r.spread}
                     for c, r in results.items()},
         "distance_m": distance_m,
+        "warnings": list(warnings or []),
     }
     if one_step is not None:
         summary["one_step"] = {

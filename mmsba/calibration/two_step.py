@@ -34,6 +34,7 @@ class TwoStepOptions:
     tau_att_s: float = 60.0
     outlier_probability: float = 0.999
     max_gap_s: float = 1.0
+    spread_alpha: float = 0.001  # significance of the chi-square test of the per-image spread (a warning)
 
 
 @dataclass
@@ -64,6 +65,7 @@ class CameraResult:
     gain: np.ndarray | None = None  # (6, 6n): the mean's linear map from the used images' vectors
     scale: float = 1.0  # variance factor applied to the mean's covariance
     to_opk: np.ndarray | None = None  # (6, 6): (lever, rotvec) → (lever, omega, phi, kappa)
+    spread: dict = field(default_factory=dict)  # chi-square test of the spread against the sigmas (spread_test)
 
 
 def _body_from_cam(x: np.ndarray, traj: Trajectory) -> tuple[np.ndarray, np.ndarray]:
@@ -192,7 +194,19 @@ def calibrate_camera(items: list[ImageCalibration], opts: TwoStepOptions,
     d_opk = (opks - opk0 + np.pi) % (2 * np.pi) - np.pi
     return CameraResult(items[0].camera_id, CameraCalibration(bfc, cov), n, levers.std(axis=0, ddof=1),
                         np.sqrt(np.mean(d_opk**2, axis=0) * n / (n - 1)), vf, outliers, items, used,
-                        cov_mean @ A.T @ Ci, max(vf, 1.0), J)
+                        cov_mean @ A.T @ Ci, max(vf, 1.0), J, spread_test(r, C, dof, opts.spread_alpha))
+
+
+def spread_test(r: np.ndarray, C: np.ndarray, dof: int, alpha: float) -> dict:
+    """Chi-square test of the per-image residuals ``r`` (6n: lever m, rotation vector rad, about the mean)
+    against their joint covariance ``C``: ``T = r^T C^-1 r ~ chi2(dof)`` when the images scatter as their
+    sigmas say. ``ratio`` = sqrt(T / dof): how many times their sigmas the images disagree (1 = as stated);
+    ``axis_ratio``: the same per component (lever x, y, z, rotation x, y, z, each against its own variance)."""
+    T = float(r @ np.linalg.solve(C, r))
+    per = (r.reshape(-1, 6) ** 2 / np.diag(C).reshape(-1, 6)).mean(axis=0)
+    return {"T": T, "dof": int(dof), "p_value": float(chi2.sf(T, dof)), "alpha": alpha,
+            "passed": bool(chi2.sf(T, dof) >= alpha), "ratio": float(np.sqrt(T / dof)),
+            "axis_ratio": np.sqrt(per).tolist(), "axes": ["lever_x", "lever_y", "lever_z", "rot_x", "rot_y", "rot_z"]}
 
 
 def two_step(eop: EOPTable, images: Images, traj: Trajectory, eop_cov: np.ndarray | None = None,
