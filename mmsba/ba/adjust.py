@@ -171,6 +171,13 @@ def build_problem(
     obs_index = np.flatnonzero(use)
     image_ids = sorted({int(i) for i in obs.image_id[use]})
     point_ids = sorted({int(p) for p in obs.point_id[use]})
+    from mmsba.ba.degenerate import require_something_to_adjust, require_two_images
+
+    require_something_to_adjust(data, len(obs_index), {
+        "masked out (flagged)": int((~obs_mask).sum()), "of check points": int((obs_mask & ~role_ok).sum()),
+        "in images without a pose or of points without a start value": int((obs_mask & role_ok & ~known).sum()),
+        "of points seen in one image": len(single_ray), "in images with fewer than 3": int(weak_image.sum())})
+    require_two_images(data, image_ids)
 
     rec = pycolmap.Reconstruction()
     camera_ids = sorted({imap[i].camera_id for i in image_ids})
@@ -504,8 +511,15 @@ class BlockStats:
         return None
 
 
-def block_stats(ba: BAProblem, eliminate: str = "auto", chunk: int = 4096) -> BlockStats:
-    """Like :func:`normal_stats` but eliminating points or poses ("auto": the cheaper)."""
+def block_stats(ba: BAProblem, eliminate: str = "auto", chunk: int = 4096,
+                label: Callable[[str, int], str] | None = None) -> BlockStats:
+    """Like :func:`normal_stats` but eliminating points or poses ("auto": the cheaper).
+
+    Singular or numerically singular normal equations are refused
+    (:class:`mmsba.ba.degenerate.DegenerateAdjustmentError`), naming the blocks by ``label(kind, id)``."""
+    from mmsba.ba.degenerate import check_blocks, conditioned_inverse
+
+    label = label or (lambda kind, key: f"{kind} {key}")
     prob = ba.problem
     blocks: list[tuple[str, int, np.ndarray]] = []
     for pid in ba.point_ids:
@@ -558,6 +572,7 @@ def block_stats(ba: BAProblem, eliminate: str = "auto", chunk: int = 4096) -> Bl
     A[:, :, :][np.broadcast_to(pad[:, :, None], A.shape) & np.broadcast_to(pad[:, None, :], A.shape)] = 0.0
     ii, jj = np.nonzero(pad)
     A[ii, jj, jj] = 1.0
+    check_blocks(A, [label(k, key) for k, key, _ in blocks if k == ekind], "field adjustment")
     Ainv = np.linalg.inv(A) if nE else A
     Ainv[ii, jj, :] = 0.0
     Ainv[ii, :, jj] = 0.0
@@ -572,7 +587,9 @@ def block_stats(ba: BAProblem, eliminate: str = "auto", chunk: int = 4096) -> Bl
     Y = np.einsum("eij,ejm->eim", Ainv, B)
     S = np.asarray((JK.T @ JK).todense()) - B.reshape(-1, nK).T @ Y.reshape(-1, nK)
     S = 0.5 * (S + S.T)
-    Qkk = np.linalg.inv(S) if nK else np.zeros((0, 0))
+    col_labels = [_component(ba, blocks[col_block[j]][0], blocks[col_block[j]][1], int(col_off[j]), label)
+                  for j in kept_cols]
+    Qkk = conditioned_inverse(S, col_labels, "field adjustment")
     h = np.einsum("ri,rij,rj->r", JE, Ainv[np.maximum(row_e, 0)], JE)
     order = np.argsort(row_e, kind="stable")
     bounds = np.searchsorted(row_e[order], np.arange(-1, nE + 1))
@@ -731,6 +748,32 @@ def _point_cov_xyz(ba: BAProblem, stats: BlockStats, pid: int) -> np.ndarray:
     return out
 
 
+def _component(ba: BAProblem, kind: str, key: int, off: int, label: Callable[[str, int], str]) -> str:
+    """One column of the normal equations, named: its block and the component."""
+    if kind == "pose":
+        return f"{label(kind, key)} ({('rotation x', 'rotation y', 'rotation z', 'tx', 'ty', 'tz')[off]})"
+    if kind == "camera":
+        names = [n.strip() for n in ba.reconstruction.cameras[key].params_info.split(",")]
+        free = ba.free_camera_idx[key]
+        return f"{label(kind, key)} ({names[free[off]] if off < len(free) else off})"
+    return f"{label(kind, key)} ({'ENU'[off] if off < 3 else off})"
+
+
+def _labeller(data: FieldData) -> Callable[[str, int], str]:
+    """Names of parameter blocks for messages: the project's image, camera and point ids when known."""
+    names = data.meta.get("names", {})
+    imap = data.image_map()
+
+    def label(kind: str, key: int) -> str:
+        if kind == "pose":
+            return f"the pose of image {imap[key].name if key in imap and imap[key].name else key}"
+        if kind == "camera":
+            return f"the intrinsics of camera {names.get('camera', {}).get(key, key)}"
+        return f"point {names.get('point', {}).get(key, key)}"
+
+    return label
+
+
 def collect_result(
     ba: BAProblem,
     summary: pyceres.SolverSummary,
@@ -744,7 +787,7 @@ def collect_result(
     For ``datum == "inner"`` the minimal-datum solution and its covariances are transformed to the
     inner constraints of the object points relative to their start values ``start_xyz``.
     """
-    stats = block_stats(ba)
+    stats = block_stats(ba, label=_labeller(data))
     e = ba.whitened_residuals()
     n_rows = len(e)
     redundancy_total = n_rows - stats.n_unknowns  # control or minimal datum: full rank

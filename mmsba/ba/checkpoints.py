@@ -126,6 +126,9 @@ def evaluate_check_points(
             cams = [_cam(result, data, imap[i].camera_id) for i in iids]
             Ts = [result.cam_from_world[i] for i in iids]
             X0, _ = intersect_point(cams, Ts, obs.xy[sel], obs.sigma[sel], refine=False)
+            if not np.isfinite(X0).all() or any(T.apply(X0)[2] <= 0 for T in Ts):
+                rep.not_intersected[pid] = "degenerate intersection (rays parallel or from one position)"
+                break
             for i in iids:
                 if i not in perturbed:
                     perturbed[i] = _perturbed(result.eop[i])
@@ -137,6 +140,9 @@ def evaluate_check_points(
                 X, cov, e, J = _intersect(cams, Ts, covs, obs.xy[sel], X0)
             except np.linalg.LinAlgError:
                 rep.not_intersected[pid] = "degenerate intersection"
+                break
+            if not np.all(np.diag(cov) > 0):
+                rep.not_intersected[pid] = "degenerate intersection (no positive variance)"
                 break
             if len(sel) >= 3:
                 r = np.clip(1.0 - np.einsum("ij,jk,ik->i", J, cov, J), 1e-12, None)

@@ -7,6 +7,7 @@ from collections.abc import Callable
 from pathlib import Path
 
 from mmsba.ba.adjust import AdjustOptions, IntrinsicsGroups
+from mmsba.ba.degenerate import DegenerateAdjustmentError, cameras_without_images
 from mmsba.ba.pipeline import FieldBAOptions, run_field_ba
 from mmsba.ba.project import field_data_from_project
 from mmsba.ba.report import write_field_ba
@@ -42,6 +43,24 @@ def field_ba_job(project_dir: str | Path, out: str | Path, fixed_groups: set[str
     opts = FieldBAOptions(adjust=AdjustOptions(intrinsics=groups, datum=datum, num_threads=threads, progress=progress),
                           snooping=snooping, alpha=alpha)
     fb = run_field_ba(data, opts, start_poses=start)
+    files = data.meta.get("files", {})
+    blind = cameras_without_images(data, set(fb.result.eop), fb.resection.failed)
+    if blind:
+        inv_cam = {v: k for k, v in ids.camera.items()}
+        raise DegenerateAdjustmentError(
+            "camera(s) without an adjusted image, so without intrinsics in cameras.json: "
+            + "; ".join(f"{inv_cam[c]}: {why}" for c, why in blind.items())
+            + f". Nothing written; check their images' control points ("
+            f"{files.get('control_points', 'control_points.csv')}) and the intrinsics ("
+            f"{files.get('cameras', 'cameras.json')})")
+    if log and fb.start_poses_not_used:
+        k, v = next(iter(fb.start_poses_not_used.items()))
+        log(f"warning: {len(fb.start_poses_not_used)} start pose(s) of {files.get('eop', 'eop.csv')} "
+            f"put their control points more than {opts.resection_max_error_px:g} px from the measurements "
+            f"(e.g. {k}: {v:.0f} px RMS); their resection was used instead")
+    if log and fb.counts["images_adjusted"] < fb.counts["images"] / 2:
+        log(f"warning: only {fb.counts['images_adjusted']} of {fb.counts['images']} images adjusted (why the others "
+            "not: summary.json, resection_failed and counts)")
     summary = write_field_ba(out, data, fb, ids, pixel_size_mm=pixel_size_mm)
     record_run(out, "field-ba", {"project": str(project_dir), "datum": datum, "fix": sorted(fixed),
                                  "snooping": snooping, "alpha": alpha, "australis": str(australis)})

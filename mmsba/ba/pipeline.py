@@ -11,6 +11,7 @@ import numpy as np
 
 from mmsba.ba.adjust import AdjustmentResult, AdjustOptions, BAProblem, adjust
 from mmsba.ba.checkpoints import CheckPointReport, evaluate_check_points
+from mmsba.ba.degenerate import require_distinct_images, require_oriented_images, screen_start_poses
 from mmsba.ba.problem import ROLE_CHECK, FieldData
 from mmsba.ba.resection import ResectionReport, resect_images, start_points
 from mmsba.ba.snooping import SnoopingReport, data_snooping
@@ -36,6 +37,8 @@ class FieldBAResult:
     points_without_start: dict[int, str]
     counts: dict[str, int]
     time_s: float
+    #: start poses (eop.csv) not used: image name → RMS (px) of its control points with that pose
+    start_poses_not_used: dict[str, float] = field(default_factory=dict)
 
 
 def _counts(
@@ -95,17 +98,20 @@ def _counts(
 def run_field_ba(
     data: FieldData, options: FieldBAOptions | None = None, start_poses: dict[int, Rigid3] | None = None
 ) -> FieldBAResult:
-    """Resect every image on its control points (given start poses take precedence), intersect tie
-    points, adjust with data snooping, intersect and compare check points."""
+    """Resect every image on its control points (given start poses take precedence where they fit the
+    image's control points within the resection's error bound, else the resection is used and the
+    start pose counted as not used), intersect tie points, adjust with data snooping, intersect and
+    compare check points. Degenerate data are refused (:mod:`mmsba.ba.degenerate`)."""
     options = options or FieldBAOptions()
     t0 = time.perf_counter()
     progress = options.adjust.progress
+    require_distinct_images(data)
     rs = resect_images(data, max_error_px=options.resection_max_error_px)
-    poses = {**rs.cam_from_world, **(start_poses or {})}
-    for iid in start_poses or {}:
-        rs.failed.pop(iid, None)
+    poses, rejected = screen_start_poses(data, start_poses or {}, rs.cam_from_world, rs.failed,
+                                         options.resection_max_error_px)
     if progress:
         progress(f"resection: {len(rs.cam_from_world)} images oriented, {len(rs.failed)} failed")
+    require_oriented_images(data, poses, rs.failed)
     pts, no_start = start_points(data, poses)
     if options.snooping:
         res, ba, sn = data_snooping(
@@ -116,4 +122,5 @@ def run_field_ba(
         sn = None
     chk = evaluate_check_points(data, res, alpha=options.alpha)
     counts = _counts(data, res, rs, sn, chk, no_start)
-    return FieldBAResult(res, ba, rs, sn, chk, no_start, counts, time.perf_counter() - t0)
+    counts["start_poses_not_used"] = len(rejected)
+    return FieldBAResult(res, ba, rs, sn, chk, no_start, counts, time.perf_counter() - t0, rejected)

@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 from dataclasses import dataclass
+from pathlib import Path
 
 import numpy as np
 
@@ -47,7 +48,10 @@ def field_data_from_project(project: Project) -> tuple[FieldData, IdMaps, dict[i
     if project.eop is not None:
         for i, s in enumerate(project.eop.image_ids):
             start[img_ids[s]] = project.eop.cam_from_world(i)
-    data = FieldData(cameras, images, points, obs, meta={"project": project.name})
+    folder = project.folder or Path(".")
+    files = {k: str(folder / v) for k, v in project.meta.get("files", {}).items()}
+    names = {"camera": {v: k for k, v in cam_ids.items()}, "point": {v: k for k, v in pt_ids.items()}}
+    data = FieldData(cameras, images, points, obs, meta={"project": project.name, "files": files, "names": names})
     return data, IdMaps(img_ids, cam_ids, pt_ids), start
 
 

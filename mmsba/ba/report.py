@@ -199,6 +199,9 @@ def write_field_ba(
         "check_points": fb.check_points.statistics(),
         "check_points_not_intersected": {inv_pt[p]: why for p, why in fb.check_points.not_intersected.items()},
         "points_without_start": {inv_pt[p]: why for p, why in fb.points_without_start.items()},
+        # eop.csv start poses not used (their control points' RMS in px; "behind" the camera)
+        "start_poses_not_used": {k: (round(v, 1) if np.isfinite(v) else "behind the camera")
+                                 for k, v in fb.start_poses_not_used.items()},
         "australis_max_fit_residual_px": {k: v["max_fit_residual_px"] for k, v in aus.items()},
         "covariances": "all scaled by sigma0^2",
     }
