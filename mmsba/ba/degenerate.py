@@ -142,8 +142,9 @@ def require_something_to_adjust(data: FieldData, n_used: int, left_out: dict[str
 def require_two_images(data: FieldData, image_ids: list[int]) -> None:
     if len(image_ids) < 2:
         raise DegenerateAdjustmentError(
-            f"only {len(image_ids)} image ({', '.join(_name(data, i) for i in image_ids)}) has measurements to "
-            "adjust: a bundle adjustment needs two or more oriented images (a single image is a resection)")
+            f"{_file(data, 'observations', 'observations.csv')}: only {len(image_ids)} image "
+            f"({', '.join(_name(data, i) for i in image_ids)}) has measurements to adjust: a bundle adjustment "
+            "needs two or more oriented images (a single image is a resection)")
 
 
 def cameras_without_images(data: FieldData, adjusted: set[int], failed: dict[int, str]) -> dict[int, str]:

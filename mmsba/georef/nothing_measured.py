@@ -14,10 +14,10 @@ import numpy as np
 
 from mmsba.io.errors import InputError
 
-#: flag prefix → what it points to ({cal} = the calibration file, {cams} = the intrinsics used)
+#: flag prefix → what it points to ({cal} = the calibration file, {cams} = the intrinsics, {obs} = the measurements)
 _HINTS = (
-    ("single ray", "every such point is measured in one image only: measure it in two images or give "
-                   "--ground-height"),
+    ("single ray", "every such point is measured in one image only ({obs}): measure it in two images or "
+                   "give --ground-height"),
     ("failed: ", "the rays give no point in front of the cameras, or the intrinsics ({cams}) cannot turn "
                  "the pixels into rays: check the lever arms/boresights ({cal}) and the intrinsics"),
     ("rays meet badly", "the rays miss each other far beyond their sigmas: the calibration ({cal}) or the "
@@ -35,8 +35,8 @@ def refuse_if_nothing_measured(result, project_dir: str | Path) -> None:
     """Raise :class:`NothingMeasuredError` (or :class:`InputError` for a project without measurements) when
     no point of ``result`` (a :class:`mmsba.georef.run.DGResult`) is georeferenced and unflagged."""
     s, pts = result.summary, result.points
+    obs_file = Path(project_dir) / result.project.meta.get("files", {}).get("observations", "observations.csv")
     if not len(pts.point_ids):
-        obs_file = Path(project_dir) / result.project.meta.get("files", {}).get("observations", "observations.csv")
         raise InputError(obs_file, "no measurements of the project's images: nothing to georeference")
     good = np.isfinite(pts.xyz).all(1) & np.array([not f for f in pts.flag], bool)
     if good.any():
@@ -56,7 +56,7 @@ def refuse_if_nothing_measured(result, project_dir: str | Path) -> None:
                                          / np.maximum(pts.dof[[i for i, f in enumerate(pts.flag) if prefix in f]],
                                                       1)))
             line += f"; the residuals are a median {ratio:.0f} times their stated sigmas"
-        lines.append(f"{line}: {hint.format(cal=cal, cams=cams)}")
+        lines.append(f"{line}: {hint.format(cal=cal, cams=cams, obs=obs_file)}")
     n = len(pts.point_ids)
     raise NothingMeasuredError(f"no usable point: all {n} of {n} points are flagged — " + "; ".join(lines)
                           + ". Nothing written.")
