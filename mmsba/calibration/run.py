@@ -5,6 +5,7 @@ from __future__ import annotations
 from pathlib import Path
 
 from mmsba.calibration.one_step import OneStepOptions, one_step
+from mmsba.calibration.plausibility import DEFAULT_MAX_RATIO, spread_verdicts
 from mmsba.calibration.report import write_report
 from mmsba.calibration.two_step import TwoStepOptions, two_step
 from mmsba.io.calibration import write_calibration
@@ -19,7 +20,8 @@ from mmsba.trajectory import Trajectory
 
 def run_boresight(project_dir: str | Path, out: str | Path, eop_path: str | Path | None = None,
                   distance_m: float = 20.0, method: str = "two-step", pose: str = "prior",
-                  cameras_path: str | Path | None = None, **options) -> dict:
+                  cameras_path: str | Path | None = None, max_spread_ratio: float = DEFAULT_MAX_RATIO,
+                  log=None, **options) -> dict:
     """Calibrate a project folder; returns the summary written to out/summary.json.
 
     ``method="two-step"``: the paper's Eq. (2)/(3) from the EOPs. ``method="one-step"``: the rig bundle
@@ -27,13 +29,18 @@ def run_boresight(project_dir: str | Path, out: str | Path, eop_path: str | Path
     from the intrinsics of ``cameras_path`` (e.g. the field adjustment's cameras.json), else the
     project's, self-calibrates them with the rig and writes them to out/cameras.json. ``out`` is written
     whole or not at all (:mod:`mmsba.io.run_folder`); input files may lie in the previous ``out``.
+
+    A camera whose per-image estimates disagree more than ``max_spread_ratio`` times their sigmas is
+    refused (:mod:`mmsba.calibration.plausibility`; nothing written); a failed chi-square test of the
+    spread below that is a warning, passed to ``log`` and written in the report.
     """
     with staged_run_folder(out, inputs=[project_dir, eop_path, cameras_path]) as tmp:
-        return _boresight(project_dir, tmp, eop_path, distance_m, method, pose, cameras_path, **options)
+        return _boresight(project_dir, tmp, eop_path, distance_m, method, pose, cameras_path, max_spread_ratio,
+                          log, **options)
 
 
 def _boresight(project_dir: str | Path, out: Path, eop_path: str | Path | None, distance_m: float, method: str,
-               pose: str, cameras_path: str | Path | None, **options) -> dict:
+               pose: str, cameras_path: str | Path | None, max_spread_ratio: float, log, **options) -> dict:
     if method not in ("two-step", "one-step"):
         raise ValueError(f"unknown method '{method}' (two-step | one-step)")
     project = load_project(project_dir)
@@ -44,22 +51,30 @@ def _boresight(project_dir: str | Path, out: Path, eop_path: str | Path | None, 
     if eop is None:
         raise InputError(Path(project_dir) / "project.toml",
                          "no EOPs: run `mmsba field-ba` first or pass --eop", column="files.eop")
+    eop_file = Path(eop_path) if eop_path is not None else Path(project_dir) / project.meta["files"]["eop"]
+    if not len(eop):
+        raise InputError(eop_file, "no EOP rows: the calibration needs the adjusted poses of the images")
     unknown = [i for i in eop.image_ids if i not in set(project.images.ids)]
     if unknown:
         raise InputError(eop_path or project_dir, f"{len(unknown)} EOP image(s) not in images.csv, "
                          f"e.g. '{unknown[0]}'", column="image_id")
     opts = TwoStepOptions(**{k: v for k, v in options.items() if v is not None})
     traj = Trajectory(project.trajectory, project.field.frame, max_gap_s=opts.max_gap_s)
-    eop_file = Path(eop_path) if eop_path is not None else Path(project_dir) / project.meta["files"]["eop"]
     common = _principal_point_common(eop_file.parent / "camera_precision.json")
     n_images = {c: project.images.camera_ids.count(c) for c in sorted(set(project.images.camera_ids))}
     eop, left_out = _cameras_with_eops(eop, project.images, n_images, eop_file)
     cal, results = two_step(eop, project.images, traj, opts=opts, common_rotation_cov=common)
+    warnings = spread_verdicts(results, max_spread_ratio, str(eop_file))
+    for w in warnings:
+        if log:
+            log(f"warning: spread test failed: {w}")
     out = Path(out)
     if method == "two-step":
         write_calibration(out / "calibration.json", cal)
-        summary = write_report(out, results, distance_m, left_out=left_out)
+        summary = write_report(out, results, distance_m, left_out=left_out, warnings=warnings)
     else:
+        cameras_file = Path(cameras_path) if cameras_path is not None else (
+            Path(project_dir) / project.meta["files"]["cameras"])
         cameras = read_cameras(cameras_path) if cameras_path is not None else project.cameras
         for c in cal.cameras:
             if c not in cameras:
@@ -68,14 +83,16 @@ def _boresight(project_dir: str | Path, out: Path, eop_path: str | Path | None, 
         one = one_step(cameras, project.images, project.observations, project.sigma_px(),
                        project.control_points, traj, {c: k.body_from_cam for c, k in cal.cameras.items()},
                        OneStepOptions(pose=pose, tau_pos_s=opts.tau_pos_s, tau_att_s=opts.tau_att_s,
-                                      max_gap_s=opts.max_gap_s))
+                                      max_gap_s=opts.max_gap_s, max_sigma0=max_spread_ratio),
+                       sources={"cameras": str(cameras_file), "eop": str(eop_file)})
         write_calibration(out / "calibration.json", one.calibration)
         write_cameras(out / "cameras.json", one.cameras)
         write_calibration(out / "calibration_two_step.json", cal)
-        summary = write_report(out, results, distance_m, one_step=one, left_out=left_out)
+        summary = write_report(out, results, distance_m, one_step=one, left_out=left_out, warnings=warnings)
     record_run(out, "boresight", {"project": str(project_dir), "eop": str(eop_path), "method": method,
                                   "cameras": str(cameras_path),
-                                  "pose": pose, "distance_m": distance_m, **options})
+                                  "pose": pose, "distance_m": distance_m, "max_spread_ratio": max_spread_ratio,
+                                  **options})
     return summary
 
 
