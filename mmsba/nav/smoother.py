@@ -7,6 +7,17 @@ error of the *predicted* nominal state is the smoothed error of the filtered one
     δx^s_k = A_k (δx^s_{k+1} + dx_{k+1}),   P^s_k = P⁺_k + A_k (P^s_{k+1} − P⁻_{k+1}) A_kᵀ,
 
 and the smoothed nominal state is the filtered one corrected by δx^s_k, as in the filter's reset.
+
+Time correlation of the smoothed errors (the *chain*): with e_k = x̂_{k|N} − x_k the smoothed error,
+e_k = A_k e_{k+1} + w_k, where w_k = x̃_{k|k} − A_k x̃_{k+1|k} is orthogonal to e_j for all j > k (it is the
+error of E[x_k | x_{k+1}, y_1..k], and y_{k+1..N} depend on x_k only through x_{k+1}). Hence, exactly
+for the linearised model,
+
+    Cov(e_i, e_j) = A_i A_{i+1} … A_{j−1} P^s_j        (i < j),
+
+so storing P^s at chosen epochs m and the products B_m of the gains between consecutive chosen
+epochs (B_m = A_{k_m} … A_{k_{m+1}−1}) keeps every cross-covariance between them exactly
+(:class:`SmootherChain`).
 """
 
 from __future__ import annotations
@@ -37,6 +48,8 @@ class NavSolution:
     cov_att: np.ndarray
     bg: np.ndarray | None = None
     ba: np.ndarray | None = None
+    #: the smoothed errors' covariance chain (:func:`rts_smooth` with ``chain_epochs``)
+    chain: SmootherChain | None = None
 
     def geodetic(self) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
         """lat, lon (deg), h (m) of the body origin."""
@@ -77,15 +90,42 @@ def _solution_from(t, x, P, d=None) -> NavSolution:
                        np.asarray(P[:, IA, IA]).copy(), x[:, 15:18].copy(), x[:, 18:21].copy())
 
 
+@dataclass
+class SmootherChain:
+    """The smoothed full error-state covariance at M chosen epochs and the composed smoother gains
+    between consecutive ones: ``t`` (M,) GPS s, ``P`` (M, n, n) and ``B`` (M − 1, n, n) with
+    Cov(e_i, e_j) = B_i … B_{j−1} P_j for i < j; ``r_ecef`` (M, 3) m the smoothed body positions.
+    Error state and axes as :mod:`mmsba.nav.ekf` (ECEF; δr, δv, ψ, biases, scale factors)."""
+
+    t: np.ndarray
+    P: np.ndarray
+    B: np.ndarray
+    r_ecef: np.ndarray
+
+
 def forward_solution(store: EpochStore) -> NavSolution:
     """The filtered (forward) solution of each epoch."""
     return _solution_from(store.t, store.x, store.P)
 
 
-def rts_smooth(store: EpochStore, progress: Callable[[float], None] | None = None) -> NavSolution:
+def rts_smooth(store: EpochStore, progress: Callable[[float], None] | None = None,
+               chain_epochs: np.ndarray | None = None) -> NavSolution:
     """Backward RTS pass over ``store``; returns the smoothed solution (biases left as filtered, plus
-    their smoothed correction)."""
+    their smoothed correction). With ``chain_epochs`` (epoch indices) the solution's ``chain`` holds
+    the :class:`SmootherChain` at those epochs (the first and last epoch are always included)."""
     N, n = store.dx.shape
+    keep = None
+    if chain_epochs is not None:
+        ce = np.unique(np.concatenate([np.asarray(chain_epochs, int), [0, N - 1]]))
+        if ce[0] < 0 or ce[-1] > N - 1:
+            raise ValueError("chain epochs outside the stored epochs")
+        keep = np.zeros(N, bool)
+        keep[ce] = True
+        pos = np.cumsum(keep) - 1  # index of each chosen epoch in the chain
+        chain_P = np.empty((len(ce), n, n))
+        chain_B = np.empty((len(ce) - 1, n, n))
+        chain_P[-1] = 0.5 * (store.P[N - 1] + np.asarray(store.P[N - 1]).T)
+        gain = np.eye(n)  # product of the gains from epoch k to the next chosen epoch
     d = np.zeros((N, n))
     cov_r = np.empty((N, 3, 3))
     cov_a = np.empty((N, 3, 3))
@@ -107,6 +147,12 @@ def rts_smooth(store: EpochStore, progress: Callable[[float], None] | None = Non
             Ps = P_c[j] + A @ (Ps - Pm_c[j]) @ A.T
             d[k] = ds
             cov_r[k], cov_a[k] = Ps[IP, IP], Ps[IA, IA]
+            if keep is not None:
+                gain = A @ gain
+                if keep[k]:
+                    chain_B[pos[k]] = gain
+                    chain_P[pos[k]] = 0.5 * (Ps + Ps.T)
+                    gain = np.eye(n)
             if progress is not None and k % every == 0:
                 progress(1.0 - k / N)
     x = np.asarray(store.x)
@@ -114,4 +160,6 @@ def rts_smooth(store: EpochStore, progress: Callable[[float], None] | None = Non
     sol.cov_r, sol.cov_att = cov_r, cov_a
     sol.bg = x[:, 15:18] - d[:, 9:12]
     sol.ba = x[:, 18:21] - d[:, 12:15]
+    if keep is not None:
+        sol.chain = SmootherChain(np.asarray(store.t)[keep].copy(), chain_P, chain_B, sol.r[keep].copy())
     return sol

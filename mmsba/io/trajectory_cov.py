@@ -1,0 +1,203 @@
+"""The trajectory's error chain (``trajectory_cov.npz``, beside ``trajectory.csv``): the navigation
+smoother's full error-state covariance at chosen epochs and the composed smoother gains between them,
+from which the joint covariance of the pose errors at any set of times follows.
+
+Error state (the filter's, :mod:`mmsba.nav.ekf`): e = estimate − truth in ECEF axes, SI units; the pose
+part is δr (body origin position, m) and ψ (attitude, rad, left/world-side: C_est = (I + [ψ×]) C_true
+with C = R_ecef_from_body). For epochs i < j the smoothed errors correlate as
+
+    Cov(e_i, e_j) = B_i B_{i+1} … B_{j−1} P_j,
+
+exact for the linearised filter (see :mod:`mmsba.nav.smoother`). :meth:`TrajectoryCovariance.pose_covariance`
+returns the joint covariance of the 6-DOF pose errors ``[δp (3), ε (3)]`` at any times in the
+*mapping frame's* axes: δp = R_world_from_ecef δr (m), ε = R_world_from_ecef ψ (rad, world-side rotation
+vector, R_world_from_body_est = exp([ε×]) R_world_from_body_true); between stored epochs the error is
+interpolated linearly in time (e(t) = (1 − w) e_m + w e_{m+1}), so cross-covariances stay consistent.
+Format: docs/formats.md.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass, field
+from pathlib import Path
+
+import numpy as np
+
+from mmsba.io.atomic import atomic_open
+from mmsba.io.errors import InputError
+
+FORMAT = "mmsba-trajectory-cov/1"
+#: the filter's error-state names (15 or the first 21)
+STATE_NAMES = ("dr_x", "dr_y", "dr_z", "dv_x", "dv_y", "dv_z", "psi_x", "psi_y", "psi_z",
+               "dbg_x", "dbg_y", "dbg_z", "dba_x", "dba_y", "dba_z",
+               "dsg_x", "dsg_y", "dsg_z", "dsa_x", "dsa_y", "dsa_z")
+POSE_INDEX = (0, 1, 2, 6, 7, 8)
+ERROR_DEFINITION = ("estimate minus truth, ECEF axes, SI; dr = body-origin position (m), psi = world-side "
+                    "rotation vector (rad): C_est = (I + [psi x]) C_true, C = R_ecef_from_body")
+
+
+def sidecar_path(trajectory_path: str | Path) -> Path:
+    """``…/trajectory.csv`` → ``…/trajectory_cov.npz``."""
+    p = Path(trajectory_path)
+    return p.with_name(p.stem + "_cov.npz")
+
+
+@dataclass
+class TrajectoryCovariance:
+    """The chain: epochs ``t`` (M,) GPS s increasing, ``P`` (M, n, n) smoothed error-state covariances,
+    ``B`` (M − 1, n, n) composed smoother gains, ``r_ecef`` (M, 3) m body positions (reference only)."""
+
+    t: np.ndarray
+    P: np.ndarray
+    B: np.ndarray
+    r_ecef: np.ndarray
+    state_names: tuple = field(default_factory=tuple)
+    source: str = ""
+
+    def __post_init__(self) -> None:
+        if not self.state_names:
+            self.state_names = STATE_NAMES[:self.n]
+
+    @property
+    def n(self) -> int:
+        return int(self.P.shape[1])
+
+    def __len__(self) -> int:
+        return len(self.t)
+
+    def _weights(self, times: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        """Per time the two bracketing epochs (K, 2) and their linear weights (K, 2)."""
+        t = self.t
+        if np.any(times < t[0] - 1e-9) or np.any(times > t[-1] + 1e-9):
+            bad = times[(times < t[0] - 1e-9) | (times > t[-1] + 1e-9)][0]
+            raise ValueError(f"time {bad:.3f} s is outside the trajectory covariance chain "
+                             f"({t[0]:.3f} … {t[-1]:.3f} s)")
+        m = np.clip(np.searchsorted(t, times, side="right") - 1, 0, len(t) - 2)
+        w = np.clip((times - t[m]) / (t[m + 1] - t[m]), 0.0, 1.0)
+        return np.stack([m, m + 1], 1), np.stack([1.0 - w, w], 1)
+
+    def _rotation(self, world_from_ecef: np.ndarray | None) -> np.ndarray:
+        R = np.eye(3) if world_from_ecef is None else np.asarray(world_from_ecef, float)
+        S = np.zeros((6, self.n))
+        S[0:3, 0:3] = R
+        S[3:6, 6:9] = R
+        return S
+
+    def pose_covariance(self, times, world_from_ecef: np.ndarray | None = None) -> np.ndarray:
+        """Joint covariance (6K, 6K) of the pose errors ``[δp, ε]`` at ``times`` (K,) GPS s, in the axes
+        ``world_from_ecef`` rotates into (a MappingFrame's ``ecef_from_world.T``; ECEF when None).
+        Block (i, j) is Cov(pose error at times[i], pose error at times[j])."""
+        times = np.atleast_1d(np.asarray(times, float))
+        K = len(times)
+        S = self._rotation(world_from_ecef)
+        slots, wts = self._weights(times)
+        used, inv = np.unique(slots, return_inverse=True)
+        inv = inv.reshape(K, 2)
+        U, n = len(used), self.n
+        # exposures by used epoch: (exposure, slot) pairs with a non-zero weight
+        by_epoch: list[list[tuple[int, float]]] = [[] for _ in range(U)]
+        for i in range(K):
+            for s in range(2):
+                if wts[i, s] > 0.0:
+                    by_epoch[inv[i, s]].append((i, float(wts[i, s])))
+        out = np.zeros((K, 6, K, 6))
+        L = np.zeros((6 * U, n))  # row block a: S B_{u_a} … B_{u_b − 1}, for the current epoch b
+        ex_epoch = inv  # (K, 2) used-epoch index of each slot
+        for b in range(U):
+            if b > 0:
+                Pi = np.eye(n)
+                for k in range(used[b - 1], used[b]):
+                    Pi = Pi @ self.B[k]
+                L[:6 * b] = L[:6 * b] @ Pi
+            L[6 * b:6 * b + 6] = S
+            if not by_epoch[b]:
+                continue
+            Cb = (L[:6 * (b + 1)] @ (self.P[used[b]] @ S.T)).reshape(b + 1, 6, 6)  # Cov(e_a, e_b), a <= b
+            # contributions W[i, a] C[a, b] W[j, b] for every slot (i, a) with a <= b
+            mask = (ex_epoch <= b) & (wts > 0.0)
+            ii, ss = np.nonzero(mask)
+            aa = ex_epoch[ii, ss]
+            blocks = wts[ii, ss, None, None] * Cb[aa]  # (q, 6, 6)
+            for j, wj in by_epoch[b]:
+                contrib = np.zeros((K, 6, 6))
+                np.add.at(contrib, ii, wj * blocks)
+                out[:, :, j, :] += contrib
+                strict = aa < b  # the transposed part Cov(e_b, e_a) for a < b
+                if strict.any():
+                    tr = np.zeros((K, 6, 6))
+                    np.add.at(tr, ii[strict], wj * np.swapaxes(blocks[strict], 1, 2))
+                    out[j, :, :, :] += np.swapaxes(tr, 0, 1)
+        out = out.reshape(6 * K, 6 * K)
+        return 0.5 * (out + out.T)
+
+    def pose_marginals(self, times, world_from_ecef: np.ndarray | None = None) -> np.ndarray:
+        """Per-time 6×6 covariances (K, 6, 6) of ``[δp, ε]`` (the diagonal blocks of :meth:`pose_covariance`)."""
+        times = np.atleast_1d(np.asarray(times, float))
+        S = self._rotation(world_from_ecef)
+        slots, w = self._weights(times)
+        m = slots[:, 0]
+        Pm = S @ self.P[m] @ S.T
+        Pn = S @ self.P[m + 1] @ S.T
+        C = S @ self.B[m] @ self.P[m + 1] @ S.T
+        a, b = w[:, 0, None, None], w[:, 1, None, None]
+        return a * a * Pm + b * b * Pn + a * b * (C + np.swapaxes(C, 1, 2))
+
+
+def write_trajectory_cov(path: str | Path, chain: TrajectoryCovariance) -> None:
+    """Write the chain as an ``.npz`` (atomic; see docs/formats.md)."""
+    with atomic_open(path, "wb") as f:
+        np.savez(f, format=np.array(FORMAT), time=chain.t, P=chain.P, B=chain.B, r_ecef=chain.r_ecef,
+                 state_names=np.array(chain.state_names), pose_index=np.array(POSE_INDEX),
+                 error_definition=np.array(ERROR_DEFINITION), source=np.array(chain.source))
+
+
+def read_trajectory_cov(path: str | Path) -> TrajectoryCovariance:
+    """Read and validate ``trajectory_cov.npz``: names the file and the array (and epoch) at fault."""
+    path = Path(path)
+    if not path.is_file():
+        raise InputError(path, "file not found")
+    try:
+        z = np.load(path, allow_pickle=False)
+    except (OSError, ValueError) as e:
+        raise InputError(path, f"not a readable .npz file ({e})") from None
+    with z:
+        need = ("format", "time", "P", "B", "r_ecef", "state_names", "pose_index")
+        for k in need:
+            if k not in z.files:
+                raise InputError(path, f"missing array '{k}'", column=k)
+        fmt = str(z["format"])
+        if fmt != FORMAT:
+            raise InputError(path, f"format '{fmt}' is not '{FORMAT}'", column="format")
+        t, P, B, r = (np.asarray(z[k], float) for k in ("time", "P", "B", "r_ecef"))
+        names = tuple(str(s) for s in z["state_names"])
+        pose_index = tuple(int(i) for i in z["pose_index"])
+        source = str(z["source"]) if "source" in z.files else ""
+    M = len(t)
+    if t.ndim != 1 or M < 2:
+        raise InputError(path, "time must be a vector of at least two epochs", column="time")
+    n = P.shape[1] if P.ndim == 3 else -1
+    if P.shape != (M, n, n) or n < 9:
+        raise InputError(path, f"P must be (epochs, n, n) with n >= 9, got {P.shape}", column="P")
+    if B.shape != (M - 1, n, n):
+        raise InputError(path, f"B must be ({M - 1}, {n}, {n}), got {B.shape}", column="B")
+    if r.shape != (M, 3):
+        raise InputError(path, f"r_ecef must be ({M}, 3), got {r.shape}", column="r_ecef")
+    if len(names) != n or pose_index != POSE_INDEX:
+        raise InputError(path, f"state_names must list the {n} states and pose_index be {POSE_INDEX}",
+                         column="state_names")
+    for k, a in (("time", t), ("P", P), ("B", B), ("r_ecef", r)):
+        bad = np.flatnonzero(~np.isfinite(a.reshape(len(a), -1)).all(1))
+        if bad.size:
+            raise InputError(path, f"non-finite values at epoch {bad[0]}", column=k)
+    dt = np.flatnonzero(np.diff(t) <= 0)
+    if dt.size:
+        raise InputError(path, f"time does not increase at epoch {dt[0] + 1}", column="time")
+    asym = np.abs(P - np.swapaxes(P, 1, 2)).max(axis=(1, 2)) > 1e-9 * np.abs(P).max(axis=(1, 2))
+    if asym.any():
+        raise InputError(path, f"P is not symmetric at epoch {np.flatnonzero(asym)[0]}", column="P")
+    pose = P[:, list(POSE_INDEX)][:, :, list(POSE_INDEX)]
+    ev = np.linalg.eigvalsh(pose)
+    neg = np.flatnonzero(ev[:, 0] <= 0)
+    if neg.size:
+        raise InputError(path, f"pose covariance not positive definite at epoch {neg[0]}", column="P")
+    return TrajectoryCovariance(t, P, B, r, names, source)
