@@ -20,17 +20,30 @@ def register(app: typer.Typer) -> None:
         indoor_minutes: float = typer.Option(10.0, help="survey: GNSS outage (indoor) duration, 0 = open sky"),
         exposure_interval: float = typer.Option(2.0, help="survey: seconds between exposures"),
         exact_cameras: bool = typer.Option(False, help="write the true intrinsics instead of nominal ones"),
+        pos_source: str = typer.Option("nav", help="nav: raw IMU + GNSS through the navigation filter and "
+                                                   "smoother | error-model: the old POS error model"),
+        imu_grade: str = typer.Option("navigation", help="navigation | tactical | mems (docs/simulator.md)"),
+        imu_rate: float = typer.Option(100.0, help="IMU sampling rate (Hz)"),
+        zupt: bool = typer.Option(False, help="nav.toml: zero-velocity updates at stops (paper baseline: off)"),
+        nhc: bool = typer.Option(False, help="nav.toml: non-holonomic constraint (paper baseline: off)"),
+        trigger_jitter: float = typer.Option(0.002, help="camera trigger jitter, 1-sigma (s)"),
     ) -> None:
         """Simulate a cart mission with a Ladybug-like rig and write it as a project plus truth.
 
-        Example: mmsba simulate --scenario calibration --seed 1 --out sim1
+        With --pos-source nav (default) the project gets imu.csv, gnss.pos and nav.toml, and its
+        trajectory.csv + trajectory_cov.npz are what `mmsba nav` makes of them.
+
+        Example: mmsba simulate --scenario survey --imu-grade tactical --seed 1 --out sim1
         """
         from mmsba.provenance import record_run
         from mmsba.sim.scenario import simulate as run
 
         with fail_cleanly():
             opts = dict(noise_px=noise_px, blunder_fraction=blunders, indoor_minutes=indoor_minutes,
-                        exposure_interval_s=exposure_interval, exact_cameras=exact_cameras)
+                        exposure_interval_s=exposure_interval, exact_cameras=exact_cameras, pos_source=pos_source,
+                        sensors={"imu_grade": imu_grade, "imu_rate_hz": imu_rate,
+                                 "nav": {"zupt": zupt, "nhc": nhc}},
+                        trigger_jitter_s=trigger_jitter)
             with console.status(f"simulating {scenario} (seed {seed})"):
                 sim, proj, truth = run(scenario, seed, out, **opts)
             record_run(out, "simulate", {"scenario": scenario, "seed": seed, **opts})

@@ -33,7 +33,7 @@ from scipy.stats import chi2
 
 from mmsba.geometry.rotations import skew
 from mmsba.georef.camera_proj import Projector
-from mmsba.georef.poses import ImagePoses, trajectory_covariance
+from mmsba.georef.poses import ImagePoses
 
 
 @dataclass
@@ -42,8 +42,10 @@ class IntersectOptions:
 
     propagate_trajectory: bool = True
     propagate_calibration: bool = True
-    tau_pos_s: float = 30.0  # correlation time of trajectory position errors between exposures (s)
-    tau_att_s: float = 60.0  # the same for attitude errors (s); inf = fully correlated, 0 = independent
+    # fallback without the smoother's error chain (trajectory_cov.npz): correlation time of trajectory
+    # position errors between exposures (s); the same for attitude; inf = fully correlated, 0 = independent
+    tau_pos_s: float = 30.0
+    tau_att_s: float = 60.0
     alpha: float = 0.001  # false-alarm rate of the per-point chi-square test
     min_angle_deg: float = 2.0  # smallest acceptable largest intersection angle
     max_iter: int = 20
@@ -216,7 +218,8 @@ def pose_parameter_covariance(poses: ImagePoses, images: np.ndarray, use_traj: b
 
     Returns ``traj_col`` (n, ) first column of each image's trajectory block (or -1), ``cal_col`` (n,)
     of its calibration block (or -1), and the joint covariance ``Sigma_p`` (m, rad; exposures
-    correlated by :func:`mmsba.georef.poses.trajectory_covariance`; cameras correlated where the
+    correlated through the smoother's error chain when the trajectory has one, else by
+    :func:`mmsba.georef.poses.trajectory_covariance`; trigger jitter added; cameras correlated where the
     calibration gives cross-covariances, else independent).
     """
     blocks: list[np.ndarray] = []
@@ -226,7 +229,7 @@ def pose_parameter_covariance(poses: ImagePoses, images: np.ndarray, use_traj: b
     if use_traj and poses.traj_sigma is not None:
         ex, inv = np.unique(poses.exposure[images], return_inverse=True)
         traj_col = 6 * inv
-        blocks.append(trajectory_covariance(poses.exposure_time[ex], poses.traj_sigma[ex], tau_pos_s, tau_att_s))
+        blocks.append(poses.trajectory_block(ex, tau_pos_s, tau_att_s))
         ncol = 6 * len(ex)
     if use_cal:
         cams = np.asarray(poses.camera_ids, dtype=object)[images]

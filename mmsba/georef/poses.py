@@ -13,6 +13,16 @@ parameters of that image:
 
 Images of one exposure (same time) share the trajectory parameters; images of one camera share the
 calibration parameters: :class:`ImagePoses` records both groupings so that propagation is correlated.
+
+Correlation of the trajectory errors between exposures: when the trajectory comes with the
+navigation smoother's error chain (``trajectory_cov.npz``, :mod:`mmsba.io.trajectory_cov`), the joint
+covariance of all exposures' 6-DOF pose errors is taken from it (full 6×6 per exposure, position–
+attitude correlation and the filter's own time correlation). The chain's pose error ``[δp, ε]``
+(mapping-frame position, m; world-side rotation vector, rad; estimate − truth) maps to the
+parameters above by ``ε = J_p δp + J_r δrpy`` (``J`` = :func:`_attitude_jacobian`), i.e.
+``δrpy = J_r⁻¹ (ε − J_p δp)``. Without a chain, :func:`trajectory_covariance` assumes first-order
+Gauss–Markov correlation with ``tau_pos`` / ``tau_att`` (a fallback). A camera trigger jitter
+σ_t adds ``σ_t² ṗ ṗᵀ`` per exposure (ṗ the parameters' rate of change), independent between exposures.
 """
 
 from __future__ import annotations
@@ -26,6 +36,7 @@ from mmsba.geometry.rigid import Rigid3, body_from_cam_from_calibration
 from mmsba.geometry.rotations import log_so3, skew
 from mmsba.io.calibration import SystemCalibration
 from mmsba.io.images import Images
+from mmsba.io.trajectory_cov import TrajectoryCovariance
 from mmsba.trajectory import Trajectory
 
 N_TRAJ = 6
@@ -56,9 +67,36 @@ class ImagePoses:
     body_position: np.ndarray
     #: Cov(calibration of a, calibration of b) for camera pairs, from one trajectory's shared errors
     cal_cross: dict = dataclass_field(default_factory=dict)
+    #: joint covariance (6K, 6K) of the exposures' trajectory parameters from the smoother's chain, or None
+    traj_cov: np.ndarray | None = None
+    #: (K, 6) rate of change of the trajectory parameters at each exposure (m/s, rad/s)
+    time_jac: np.ndarray | None = None
+    #: 1-sigma of the exposure times (trigger jitter), s
+    time_sigma_s: float = 0.0
 
     def __len__(self) -> int:
         return len(self.image_ids)
+
+    @property
+    def traj_correlation(self) -> str:
+        """Where the exposures' trajectory-error correlation comes from."""
+        return "smoother chain" if self.traj_cov is not None else "gauss-markov"
+
+    def trajectory_block(self, exposures: np.ndarray, tau_pos_s: float, tau_att_s: float) -> np.ndarray:
+        """Joint covariance (6k, 6k) of the trajectory parameters of ``exposures`` (indices): the
+        smoother chain when present, else the Gauss–Markov fallback; plus the trigger jitter."""
+        exposures = np.asarray(exposures, int)
+        if self.traj_cov is not None:
+            idx = (6 * exposures[:, None] + np.arange(6)[None, :]).ravel()
+            S = self.traj_cov[np.ix_(idx, idx)].copy()
+        else:
+            S = trajectory_covariance(self.exposure_time[exposures], self.traj_sigma[exposures], tau_pos_s,
+                                      tau_att_s)
+        if self.time_sigma_s > 0 and self.time_jac is not None:
+            for a, k in enumerate(exposures):
+                j = self.time_jac[k]
+                S[6 * a:6 * a + 6, 6 * a:6 * a + 6] += self.time_sigma_s**2 * np.outer(j, j)
+        return S
 
     def index(self) -> dict[str, int]:
         return {p: i for i, p in enumerate(self.image_ids)}
@@ -98,8 +136,47 @@ def _attitude_jacobian(traj: Trajectory, position: np.ndarray, rpy: np.ndarray,
     return J
 
 
-def image_poses(images: Images, trajectory: Trajectory, calibration: SystemCalibration) -> ImagePoses:
-    """Pose and 12-parameter Jacobian of every image at its exposure time.
+def _time_jacobian(trajectory: Trajectory, times: np.ndarray, h: float = 0.05) -> np.ndarray:
+    """(K, 6): d(E, N, U, roll, pitch, heading)/dt at ``times`` by central differences (inside the span)."""
+    lo = np.maximum(times - h, trajectory.t_start)
+    hi = np.minimum(times + h, trajectory.t_end)
+    a, b = trajectory.interpolate(lo), trajectory.interpolate(hi)
+    d_att = (b.rpy - a.rpy + np.pi) % (2 * np.pi) - np.pi
+    return np.hstack([b.position - a.position, d_att]) / (hi - lo)[:, None]
+
+
+def chain_parameter_covariance(chain: TrajectoryCovariance, trajectory: Trajectory, times: np.ndarray,
+                               position: np.ndarray, rpy: np.ndarray) -> np.ndarray:
+    """Joint covariance (6K, 6K) of the trajectory parameters (E, N, U m; roll, pitch, heading rad) at
+    ``times`` from the smoother's error chain, through ``δrpy = J_r⁻¹ (ε − J_p δp)``.
+
+    Raises ValueError when the chain does not belong to the trajectory (positions differ) or does
+    not cover the times."""
+    frame = trajectory.frame
+    inside = (chain.t >= trajectory.t_start) & (chain.t <= trajectory.t_end)
+    if inside.any():
+        gap = np.linalg.norm(frame.enu_from_ecef(chain.r_ecef[inside]) - trajectory._pos(chain.t[inside]), axis=1)
+        if gap.max() > 0.05:
+            raise ValueError(f"the trajectory's error chain ({chain.source or 'trajectory_cov.npz'}) does not "
+                             f"belong to this trajectory: body positions differ by up to {gap.max():.2f} m")
+    C = chain.pose_covariance(times, frame.ecef_from_world.T)
+    J = _attitude_jacobian(trajectory, position, rpy)
+    K = len(times)
+    T = np.zeros((K, 6, 6))
+    T[:, :3, :3] = np.eye(3)
+    Jr_inv = np.linalg.inv(J[:, :, 3:6])
+    T[:, 3:, :3] = -Jr_inv @ J[:, :, 0:3]
+    T[:, 3:, 3:] = Jr_inv
+    C = C.reshape(K, 6, K, 6)
+    out = np.einsum("iab,ibjc,jdc->iajd", T, C, T, optimize=True).reshape(6 * K, 6 * K)
+    return 0.5 * (out + out.T)
+
+
+def image_poses(images: Images, trajectory: Trajectory, calibration: SystemCalibration,
+                chain: TrajectoryCovariance | None = None, time_sigma_s: float = 0.0) -> ImagePoses:
+    """Pose and 12-parameter Jacobian of every image at its exposure time; with the smoother's
+    error ``chain`` the exposures' joint trajectory covariance (their sigmas then come from it);
+    ``time_sigma_s`` the exposure-time jitter.
 
     Raises ValueError when an image's camera has no calibration, TrajectoryError (naming the image)
     when the trajectory cannot give its pose.
@@ -139,9 +216,14 @@ def image_poses(images: Images, trajectory: Trajectory, calibration: SystemCalib
         # calibration part: body-frame perturbations rotated into the world frame
         G[i, :3, 6:] = wfb.R @ cal_J[cid][:3]
         G[i, 3:, 6:] = wfb.R @ cal_J[cid][3:]
-    return ImagePoses(list(images.ids), list(images.camera_ids), R, C, exposure, etime, sample.sigma, G,
+    traj_cov, sigma = None, sample.sigma
+    if chain is not None:
+        traj_cov = chain_parameter_covariance(chain, trajectory, etime, sample.position, sample.rpy)
+        sigma = np.sqrt(np.diag(traj_cov)).reshape(-1, 6)
+    time_jac = _time_jacobian(trajectory, etime) if time_sigma_s > 0 else None
+    return ImagePoses(list(images.ids), list(images.camera_ids), R, C, exposure, etime, sigma, G,
                       {c: cal.covariance for c, cal in calibration.cameras.items()}, sample.position,
-                      dict(calibration.cross))
+                      dict(calibration.cross), traj_cov, time_jac, float(time_sigma_s))
 
 
 def trajectory_covariance(times: np.ndarray, sigma: np.ndarray, tau_pos_s: float = np.inf,

@@ -57,6 +57,8 @@ class DGOptions:
     write_ply: bool = True
     pass_gap_s: float | None = None  # use only each point's best pass (rays split at time gaps above this)
     max_range_m: float | None = None  # use only rays shorter than this (m); the two nearest at least
+    #: use the trajectory's error chain (trajectory_cov.npz) when present; False forces the tau fallback
+    use_trajectory_chain: bool = True
 
 
 @dataclass
@@ -97,7 +99,8 @@ def georeference(project: Project, calibration_path: str | Path | SystemCalibrat
 
     sel = [img_idx[i] for i in used]
     images = Images(used, [project.images.camera_ids[i] for i in sel], project.images.time[sel])
-    poses = image_poses(images, traj, cal)
+    chain = project.trajectory_cov if opt.use_trajectory_chain else None
+    poses = image_poses(images, traj, cal, chain, project.exposure_time_sigma_s)
     proj = Projector(cameras)
     obs = project.observations
     dropped: dict[str, int] = {}
@@ -151,13 +154,21 @@ def georeference(project: Project, calibration_path: str | Path | SystemCalibrat
         "calibration_method": cal.method,
         "options": {**asdict(opt.intersect), "check_roles": list(opt.check_roles),
                     "ground_height_m": opt.ground_height_m, "ground_sigma_m": opt.ground_sigma_m,
-                    "pass_gap_s": opt.pass_gap_s, "max_range_m": opt.max_range_m},
+                    "pass_gap_s": opt.pass_gap_s, "max_range_m": opt.max_range_m,
+                    "use_trajectory_chain": opt.use_trajectory_chain},
         "rays_in_other_passes": dropped,
         "counts": {"images": len(poses), "exposures": len(poses.exposure_time), "measurements": len(obs),
                    "points": len(res.point_ids), "intersected": int(np.isfinite(res.xyz).all(1).sum()),
                    "single_ray": int(np.sum(res.n_rays == 1)), "ground": n_ground,
                    "flagged": int(sum(bool(f) for f in res.flag)), "check_points": len(checks),
                    "check_points_flagged": int((~ok).sum())},
+        "trajectory_correlation": {
+            "source": poses.traj_correlation if poses.traj_sigma is not None else "none (no sigmas)",
+            "chain": None if chain is None else (chain.source or "trajectory_cov.npz"),
+            "chain_epochs": None if chain is None else len(chain),
+            "tau_pos_s": None if chain is not None else opt.intersect.tau_pos_s,
+            "tau_att_s": None if chain is not None else opt.intersect.tau_att_s,
+            "exposure_time_sigma_s": project.exposure_time_sigma_s},
         "error_model": {"trajectory_sigmas": poses.traj_sigma is not None,
                         "calibration_covariances": sorted(c for c, v in poses.cal_cov.items() if v is not None),
                         "image_sigma_px_median": float(np.median(project.sigma_px())) if len(obs) else None},
@@ -292,16 +303,33 @@ def write_dg(result: DGResult, out: str | Path, write_ply: bool = True) -> Path:
     return out
 
 
+def with_trajectory(project: Project, trajectory_path: str | Path) -> Project:
+    """``project`` with another trajectory.csv (e.g. the feedback-corrected one) and its error chain
+    (``<stem>_cov.npz`` beside it) when there is one, else none (DG then falls back to tau)."""
+    from mmsba.io.trajectory import read_trajectory
+    from mmsba.io.trajectory_cov import read_trajectory_cov, sidecar_path
+
+    side = sidecar_path(trajectory_path)
+    chain = read_trajectory_cov(side) if side.is_file() else None
+    return replace(project, trajectory=read_trajectory(trajectory_path), trajectory_cov=chain)
+
+
 def run_dg(project_dir: str | Path, calibration_path: str | Path, out: str | Path,
            cameras_path: str | Path | None = None, options: DGOptions | None = None,
-           command: str = "dg") -> DGResult:
-    """Load a project, georeference it and write the run folder ``out`` with provenance."""
+           command: str = "dg", trajectory_path: str | Path | None = None) -> DGResult:
+    """Load a project, georeference it (with ``trajectory_path`` instead of the project's trajectory,
+    when given) and write the run folder ``out`` with provenance."""
     from mmsba.provenance import record_run
 
     opt = options or DGOptions(IntersectOptions())
-    result = georeference(load_project(project_dir), calibration_path, cameras_path, opt)
+    project = load_project(project_dir)
+    if trajectory_path is not None:
+        project = with_trajectory(project, trajectory_path)
+    result = georeference(project, calibration_path, cameras_path, opt)
+    result.summary["trajectory"] = str(trajectory_path) if trajectory_path else "project trajectory"
     write_dg(result, out, opt.write_ply)
     record_run(out, command, {"project": str(project_dir), "calibration": str(calibration_path),
                               "cameras": str(cameras_path) if cameras_path else None,
+                              "trajectory": str(trajectory_path) if trajectory_path else None,
                               **result.summary["options"]})
     return result

@@ -5,15 +5,20 @@ project.toml::
     [project]
     name = "calibration"
     observation_sigma_px = 0.5     # sigma of measurements whose sigma_px is empty or absent
+    exposure_time_sigma_s = 0.002  # optional: camera trigger jitter, 1-sigma of images.csv times
 
-    [files]                        # paths relative to the folder; trajectory and eop optional
+    [files]                        # paths relative to the folder; trajectory and the rest optional
     field = "field.toml"
     control_points = "control_points.csv"
     cameras = "cameras.json"
     images = "images.csv"
     observations = "observations.csv"
     trajectory = "trajectory.csv"
+    trajectory_cov = "trajectory_cov.npz"  # the smoother's error chain (default: beside trajectory)
     eop = "eop.csv"
+    imu = "imu.csv"                # raw navigation data the trajectory was made from (for mmsba nav)
+    gnss = "gnss.pos"
+    nav_config = "nav.toml"
 
 Loading checks references: every image's camera must be in cameras.json, every measurement's image
 in images.csv, every eop row's image in images.csv. Measured points that are not in
@@ -48,12 +53,16 @@ from mmsba.io.images import (
     write_observations,
 )
 from mmsba.io.trajectory import TrajectoryTable, read_trajectory, write_trajectory
+from mmsba.io.trajectory_cov import TrajectoryCovariance, read_trajectory_cov, sidecar_path, write_trajectory_cov
 
 REQUIRED = ("field", "control_points", "cameras", "images", "observations")
-OPTIONAL = ("trajectory", "eop")
+OPTIONAL = ("trajectory", "trajectory_cov", "eop", "imu", "gnss", "nav_config")
+#: files named in [files] that load_project does not read (raw data for other commands)
+RAW = ("imu", "gnss", "nav_config")
 DEFAULT_FILES = {"field": "field.toml", "control_points": "control_points.csv", "cameras": "cameras.json",
                  "images": "images.csv", "observations": "observations.csv",
-                 "trajectory": "trajectory.csv", "eop": "eop.csv"}
+                 "trajectory": "trajectory.csv", "trajectory_cov": "trajectory_cov.npz", "eop": "eop.csv",
+                 "imu": "imu.csv", "gnss": "gnss.pos", "nav_config": "nav.toml"}
 
 
 @dataclass
@@ -71,6 +80,17 @@ class Project:
     observation_sigma_px: float = 0.5
     folder: Path | None = None
     meta: dict = field(default_factory=dict)
+    #: the trajectory's error chain (trajectory_cov.npz), when the trajectory came with one
+    trajectory_cov: TrajectoryCovariance | None = None
+    #: 1-sigma of the images' exposure times (camera trigger jitter), s
+    exposure_time_sigma_s: float = 0.0
+
+    def file(self, key: str) -> Path | None:
+        """Path of a file named in project.toml's [files] (e.g. "imu", "gnss", "nav_config"), or None."""
+        files = self.meta.get("files", {})
+        if self.folder is None or key not in files:
+            return None
+        return self.folder / files[key]
 
     def sigma_px(self) -> np.ndarray:
         """Per-measurement sigma (px), the project default where the file gave none."""
@@ -105,7 +125,7 @@ def load_project(folder: str | Path) -> Project:
         raise InputError(toml_path, f"unknown file key(s) {', '.join(sorted(unknown))}", column="files")
     paths = {k: folder / files.get(k, DEFAULT_FILES[k]) for k in REQUIRED}
     for k in OPTIONAL:
-        if k in files:
+        if k in files and k not in RAW:
             paths[k] = folder / files[k]
     info = meta.get("project", {})
     sigma_px = info.get("observation_sigma_px", 0.5)
@@ -117,6 +137,15 @@ def load_project(folder: str | Path) -> Project:
     _check_refs(paths["images"], images.camera_ids, cameras, images.lines, "camera_id", "camera")
     obs = read_observations(paths["observations"])
     _check_refs(paths["observations"], obs.image_ids, images.ids, obs.lines, "image_id", "image")
+    jitter = info.get("exposure_time_sigma_s", 0.0)
+    if not isinstance(jitter, (int, float)) or jitter < 0:
+        raise InputError(toml_path, f"exposure_time_sigma_s must be a number >= 0, got {jitter!r}",
+                         column="project.exposure_time_sigma_s")
+    traj_cov = None
+    if "trajectory_cov" in paths:
+        traj_cov = read_trajectory_cov(paths["trajectory_cov"])
+    elif "trajectory" in paths and sidecar_path(paths["trajectory"]).is_file():
+        traj_cov = read_trajectory_cov(sidecar_path(paths["trajectory"]))
     eop = read_eop(paths["eop"]) if "eop" in paths else None
     if eop is not None:
         _check_refs(paths["eop"], eop.image_ids, images.ids, eop.lines, "image_id", "image")
@@ -127,11 +156,14 @@ def load_project(folder: str | Path) -> Project:
         cameras=cameras, images=images, observations=obs,
         trajectory=read_trajectory(paths["trajectory"]) if "trajectory" in paths else None,
         eop=eop, observation_sigma_px=float(sigma_px), folder=folder, meta=meta,
+        trajectory_cov=traj_cov, exposure_time_sigma_s=float(jitter),
     )
 
 
-def save_project(folder: str | Path, project: Project, extra: dict | None = None) -> Path:
-    """Write every part of ``project`` into ``folder`` with a project.toml naming them."""
+def save_project(folder: str | Path, project: Project, extra: dict | None = None,
+                 extra_files: dict[str, str] | None = None) -> Path:
+    """Write every part of ``project`` into ``folder`` with a project.toml naming them; ``extra_files``
+    (key -> relative path, keys of :data:`OPTIONAL`) are named too (the caller writes them)."""
     import tomli_w
 
     folder = Path(folder)
@@ -145,11 +177,20 @@ def save_project(folder: str | Path, project: Project, extra: dict | None = None
     if project.trajectory is not None:
         files["trajectory"] = DEFAULT_FILES["trajectory"]
         write_trajectory(folder / files["trajectory"], project.trajectory)
+    if project.trajectory_cov is not None:
+        files["trajectory_cov"] = DEFAULT_FILES["trajectory_cov"]
+        write_trajectory_cov(folder / files["trajectory_cov"], project.trajectory_cov)
     if project.eop is not None:
         files["eop"] = DEFAULT_FILES["eop"]
         write_eop(folder / files["eop"], project.eop)
-    meta = {"project": {"name": project.name, "observation_sigma_px": project.observation_sigma_px},
-            "files": files}
+    for k, v in (extra_files or {}).items():
+        if k not in OPTIONAL:
+            raise ValueError(f"unknown project file key {k!r}")
+        files[k] = v
+    info = {"name": project.name, "observation_sigma_px": project.observation_sigma_px}
+    if project.exposure_time_sigma_s > 0:
+        info["exposure_time_sigma_s"] = project.exposure_time_sigma_s
+    meta = {"project": info, "files": files}
     if extra:
         meta |= extra
     write_text(folder / "project.toml", tomli_w.dumps(meta))

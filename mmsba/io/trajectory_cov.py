@@ -12,7 +12,8 @@ exact for the linearised filter (see :mod:`mmsba.nav.smoother`). :meth:`Trajecto
 returns the joint covariance of the 6-DOF pose errors ``[δp (3), ε (3)]`` at any times in the
 *mapping frame's* axes: δp = R_world_from_ecef δr (m), ε = R_world_from_ecef ψ (rad, world-side rotation
 vector, R_world_from_body_est = exp([ε×]) R_world_from_body_true); between stored epochs the error is
-interpolated linearly in time (e(t) = (1 − w) e_m + w e_{m+1}), so cross-covariances stay consistent.
+interpolated linearly in time (e(t) = (1 − w) e_m + w e_{m+1}), so cross-covariances stay consistent;
+a time within ``SNAP_S`` of a stored epoch takes that epoch's error.
 Format: docs/formats.md.
 """
 
@@ -32,6 +33,9 @@ STATE_NAMES = ("dr_x", "dr_y", "dr_z", "dv_x", "dv_y", "dv_z", "psi_x", "psi_y",
                "dbg_x", "dbg_y", "dbg_z", "dba_x", "dba_y", "dba_z",
                "dsg_x", "dsg_y", "dsg_z", "dsa_x", "dsa_y", "dsa_z")
 POSE_INDEX = (0, 1, 2, 6, 7, 8)
+#: a time this close (s) to a stored epoch takes that epoch's error (the chain is written at the filter
+#: epochs nearest the exposures, at most half the 10 Hz epoch spacing away)
+SNAP_S = 0.06
 ERROR_DEFINITION = ("estimate minus truth, ECEF axes, SI; dr = body-origin position (m), psi = world-side "
                     "rotation vector (rad): C_est = (I + [psi x]) C_true, C = R_ecef_from_body")
 
@@ -66,7 +70,8 @@ class TrajectoryCovariance:
         return len(self.t)
 
     def _weights(self, times: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
-        """Per time the two bracketing epochs (K, 2) and their linear weights (K, 2)."""
+        """Per time the two bracketing epochs (K, 2) and their linear weights (K, 2); a time within
+        :data:`SNAP_S` of a stored epoch takes that epoch alone (weight 1 in the first slot)."""
         t = self.t
         if np.any(times < t[0] - 1e-9) or np.any(times > t[-1] + 1e-9):
             bad = times[(times < t[0] - 1e-9) | (times > t[-1] + 1e-9)][0]
@@ -74,7 +79,11 @@ class TrajectoryCovariance:
                              f"({t[0]:.3f} … {t[-1]:.3f} s)")
         m = np.clip(np.searchsorted(t, times, side="right") - 1, 0, len(t) - 2)
         w = np.clip((times - t[m]) / (t[m + 1] - t[m]), 0.0, 1.0)
-        return np.stack([m, m + 1], 1), np.stack([1.0 - w, w], 1)
+        slots, wts = np.stack([m, m + 1], 1), np.stack([1.0 - w, w], 1)
+        near = np.where(times - t[m] <= t[m + 1] - times, m, m + 1)
+        snap = np.abs(times - t[near]) <= SNAP_S
+        slots[snap, 0], wts[snap, 0], wts[snap, 1] = near[snap], 1.0, 0.0
+        return slots, wts
 
     def _rotation(self, world_from_ecef: np.ndarray | None) -> np.ndarray:
         R = np.eye(3) if world_from_ecef is None else np.asarray(world_from_ecef, float)
@@ -91,44 +100,40 @@ class TrajectoryCovariance:
         K = len(times)
         S = self._rotation(world_from_ecef)
         slots, wts = self._weights(times)
-        used, inv = np.unique(slots, return_inverse=True)
-        inv = inv.reshape(K, 2)
+        used = np.unique(slots[wts > 0.0])
+        U = len(used)
+        C = self.epoch_pose_covariance(used, S).reshape(U, 6, U, 6)
+        pos = np.searchsorted(used, slots)  # (K, 2) into used (a zero weight may point anywhere valid)
+        pos = np.minimum(pos, U - 1)
+        act = [s for s in range(2) if np.any(wts[:, s] > 0)]
+        rows = sum(wts[:, s, None, None, None] * C[pos[:, s]] for s in act)  # (K, 6, U, 6)
+        out = sum(wts[None, None, :, s, None] * rows[:, :, pos[:, s], :] for s in act)  # (K, 6, K, 6)
+        out = out.reshape(6 * K, 6 * K)
+        return 0.5 * (out + out.T)
+
+    def epoch_pose_covariance(self, epochs: np.ndarray, S: np.ndarray | None = None) -> np.ndarray:
+        """Joint covariance (6U, 6U) of ``S e`` (default: the ECEF pose errors) at stored epochs
+        ``epochs`` (sorted indices), by one forward sweep of the chain."""
+        from threadpoolctl import threadpool_limits
+
+        with threadpool_limits(limits=1, user_api="blas"):  # many small products: threads only cost here
+            return self._sweep(np.asarray(epochs, int), self._rotation(None) if S is None else S)
+
+    def _sweep(self, used: np.ndarray, S: np.ndarray) -> np.ndarray:
         U, n = len(used), self.n
-        # exposures by used epoch: (exposure, slot) pairs with a non-zero weight
-        by_epoch: list[list[tuple[int, float]]] = [[] for _ in range(U)]
-        for i in range(K):
-            for s in range(2):
-                if wts[i, s] > 0.0:
-                    by_epoch[inv[i, s]].append((i, float(wts[i, s])))
-        out = np.zeros((K, 6, K, 6))
+        C = np.empty((6 * U, 6 * U))
         L = np.zeros((6 * U, n))  # row block a: S B_{u_a} … B_{u_b − 1}, for the current epoch b
-        ex_epoch = inv  # (K, 2) used-epoch index of each slot
         for b in range(U):
             if b > 0:
-                Pi = np.eye(n)
-                for k in range(used[b - 1], used[b]):
+                Pi = self.B[used[b - 1]]
+                for k in range(used[b - 1] + 1, used[b]):
                     Pi = Pi @ self.B[k]
                 L[:6 * b] = L[:6 * b] @ Pi
             L[6 * b:6 * b + 6] = S
-            if not by_epoch[b]:
-                continue
-            Cb = (L[:6 * (b + 1)] @ (self.P[used[b]] @ S.T)).reshape(b + 1, 6, 6)  # Cov(e_a, e_b), a <= b
-            # contributions W[i, a] C[a, b] W[j, b] for every slot (i, a) with a <= b
-            mask = (ex_epoch <= b) & (wts > 0.0)
-            ii, ss = np.nonzero(mask)
-            aa = ex_epoch[ii, ss]
-            blocks = wts[ii, ss, None, None] * Cb[aa]  # (q, 6, 6)
-            for j, wj in by_epoch[b]:
-                contrib = np.zeros((K, 6, 6))
-                np.add.at(contrib, ii, wj * blocks)
-                out[:, :, j, :] += contrib
-                strict = aa < b  # the transposed part Cov(e_b, e_a) for a < b
-                if strict.any():
-                    tr = np.zeros((K, 6, 6))
-                    np.add.at(tr, ii[strict], wj * np.swapaxes(blocks[strict], 1, 2))
-                    out[j, :, :, :] += np.swapaxes(tr, 0, 1)
-        out = out.reshape(6 * K, 6 * K)
-        return 0.5 * (out + out.T)
+            col = L[:6 * (b + 1)] @ (self.P[used[b]] @ S.T)  # Cov(e_a, e_b), a <= b
+            C[:6 * (b + 1), 6 * b:6 * b + 6] = col
+            C[6 * b:6 * b + 6, :6 * (b + 1)] = col.T
+        return C
 
     def pose_marginals(self, times, world_from_ecef: np.ndarray | None = None) -> np.ndarray:
         """Per-time 6×6 covariances (K, 6, 6) of ``[δp, ε]`` (the diagonal blocks of :meth:`pose_covariance`)."""
@@ -136,9 +141,10 @@ class TrajectoryCovariance:
         S = self._rotation(world_from_ecef)
         slots, w = self._weights(times)
         m = slots[:, 0]
+        m2 = np.minimum(m + 1, len(self.t) - 1)  # a snapped last epoch has no second slot (weight 0)
         Pm = S @ self.P[m] @ S.T
-        Pn = S @ self.P[m + 1] @ S.T
-        C = S @ self.B[m] @ self.P[m + 1] @ S.T
+        Pn = S @ self.P[m2] @ S.T
+        C = S @ self.B[np.minimum(m, len(self.t) - 2)] @ self.P[m2] @ S.T
         a, b = w[:, 0, None, None], w[:, 1, None, None]
         return a * a * Pm + b * b * Pn + a * b * (C + np.swapaxes(C, 1, 2))
 

@@ -50,6 +50,9 @@ class NavConfig:
     body_from_imu_rpy_deg: list = field(default_factory=list)
     #: added to IMU time tags, s (the real drive's upstream processing uses -0.125).
     imu_time_offset_s: float = 0.0
+    #: time of the inputs and outputs: "week_seconds" (seconds of the GPS week, as the files) or
+    #: "gps_seconds" (since the GPS epoch: the GNSS file's week added; what simulated projects use).
+    time_scale: str = "week_seconds"
     #: GNSS: receiver sigmas are multiplied by this, and the minimum is added in quadrature, m.
     gnss_sigma_scale: float = 1.0
     gnss_sigma_min_m: float = 0.005

@@ -25,6 +25,17 @@ def write_trajectory_csv(path: str | Path, table: TrajectoryTable) -> None:
     write_trajectory(path, table)
 
 
+def write_trajectory_cov(path: str | Path, sol: NavSolution, source: str = "") -> None:
+    """Write the smoothed solution's error chain as ``trajectory_cov.npz`` (mmsba.io.trajectory_cov)."""
+    from mmsba.io.trajectory_cov import TrajectoryCovariance
+    from mmsba.io.trajectory_cov import write_trajectory_cov as write
+
+    if sol.chain is None:
+        raise ValueError("the solution has no error chain (run the smoother with chain epochs)")
+    c = sol.chain
+    write(path, TrajectoryCovariance(c.t, c.P, c.B, c.r_ecef, source=source))
+
+
 def write_json_summary(path: str | Path, summary: dict) -> None:
     """Write a JSON summary atomically (numpy values converted)."""
     write_json(path, summary)

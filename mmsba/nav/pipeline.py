@@ -24,13 +24,36 @@ class NavResult:
     alignment_rpy: np.ndarray
 
 
+def chain_epoch_indices(t: np.ndarray, regular: np.ndarray, rate_hz: float | None,
+                        times=None) -> np.ndarray:
+    """Epochs (indices into ``t``) at which the smoother keeps its error chain: the first regular
+    epoch of every 1/``rate_hz`` interval (none when ``rate_hz`` is None or 0), the epoch nearest to
+    each of ``times`` (e.g. the exposures), and the first and last."""
+    t = np.asarray(t, float)
+    sel = [np.array([0, len(t) - 1])]
+    if rate_hz:
+        reg = np.flatnonzero(regular)
+        bins = np.floor((t[reg] - t[0]) * rate_hz + 1e-9).astype(np.int64)
+        sel.append(reg[np.concatenate([[True], np.diff(bins) > 0])])
+    if times is not None and len(times):
+        tt = np.asarray(times, float)
+        tt = tt[(tt >= t[0]) & (tt <= t[-1])]
+        k = np.clip(np.searchsorted(t, tt), 1, len(t) - 1)
+        k -= (tt - t[k - 1]) < (t[k] - tt)
+        sel.append(k)
+    return np.unique(np.concatenate(sel)).astype(int)
+
+
 def run_navigation(imu: ImuData, gnss: GnssFixes, cfg: NavConfig,
                    pose_updates: list[PoseUpdate] | None = None, static_windows=(),
                    detect_stops: bool = True, smooth: bool = True, store_ram_limit_bytes: float = 1.0e9,
-                   progress: Callable[[str, float], None] | None = None) -> NavResult:
+                   progress: Callable[[str, float], None] | None = None,
+                   chain_rate_hz: float | None = None, chain_times=None) -> NavResult:
     """Align at the start (the vehicle must be at rest for ``cfg.align_static_s``), run the forward
     filter over the whole IMU record, then the RTS smoother. Body-frame IMU increments expected
-    (apply :attr:`NavConfig.body_from_imu` before). ``progress(stage, fraction)`` is optional."""
+    (apply :attr:`NavConfig.body_from_imu` before). ``progress(stage, fraction)`` is optional.
+    With ``chain_rate_hz`` and/or ``chain_times`` the smoothed solution carries its error chain
+    (:class:`mmsba.nav.smoother.SmootherChain`) at :func:`chain_epoch_indices`."""
     g = gnss.select(np.isin(gnss.q, cfg.gnss_accept_q))
     if len(g) == 0:
         raise ValueError("no usable GNSS fixes")
@@ -52,10 +75,13 @@ def run_navigation(imu: ImuData, gnss: GnssFixes, cfg: NavConfig,
     kf = ForwardFilter(imu, cfg, s0, al, g, pose_updates, static_windows, detect_stops)
     store = EpochStore(len(kf.idx), kf.n, store_ram_limit_bytes)
     kf.run(store, progress=None if progress is None else (lambda f: progress("filter", f)))
+    chain_ep = None
+    if chain_rate_hz or chain_times is not None:
+        chain_ep = chain_epoch_indices(store.t, kf.is_regular, chain_rate_hz, chain_times)
     try:
         fwd = forward_solution(store)
-        sm = rts_smooth(store, None if progress is None else (lambda f: progress("smoother", f))) if smooth \
-            else None
+        sm = rts_smooth(store, None if progress is None else (lambda f: progress("smoother", f)),
+                        chain_epochs=chain_ep) if smooth else None
     finally:
         store.close()
     return NavResult(fwd, sm, kf.stats, al.rpy.copy())
@@ -82,26 +108,46 @@ def load_imu(path, cfg: NavConfig) -> ImuData:
 
 
 def navigate_files(imu_path, gnss_path, cfg: NavConfig, out_path,
-                   progress: Callable[[str, float], None] | None = None) -> dict:
-    """Files in, ``trajectory.csv`` (smoothed) and ``<stem>_forward.csv`` plus ``<stem>.json`` summary
-    out. Returns the summary."""
+                   progress: Callable[[str, float], None] | None = None,
+                   chain_rate_hz: float | None = 1.0, chain_times=None) -> dict:
+    """Files in, ``trajectory.csv`` (smoothed), its error chain ``trajectory_cov.npz`` (at
+    ``chain_rate_hz`` and at the epochs nearest ``chain_times``, e.g. exposures; None and None: not
+    written) and ``<stem>_forward.csv`` plus ``<stem>.json`` summary out. Returns the summary.
+
+    Times: seconds of the GPS week as in the files, or, with ``cfg.time_scale = "gps_seconds"``,
+    seconds since the GPS epoch (the week of the GNSS file added to IMU and GNSS times alike)."""
     import time
     from pathlib import Path
 
-    from mmsba.nav.output import trajectory_table, write_json_summary, write_trajectory_csv
-    from mmsba.nav.readers import read_rtklib_pos
+    from mmsba.io.trajectory_cov import sidecar_path
+    from mmsba.nav.output import trajectory_table, write_json_summary, write_trajectory_cov, write_trajectory_csv
+    from mmsba.nav.readers import WEEK, read_rtklib_pos
 
     t_wall = time.perf_counter()
     out_path = Path(out_path)
     imu = load_imu(imu_path, cfg)
     pos = read_rtklib_pos(gnss_path)
-    res = run_navigation(imu, pos.fixes, cfg, progress=progress)
+    fixes = pos.fixes
+    if cfg.time_scale == "gps_seconds":
+        offset = pos.week * WEEK
+        imu = ImuData(imu.t + offset, imu.dtheta, imu.dvel)
+        fixes = GnssFixes(fixes.t + offset, fixes.r_ecef, fixes.cov_ecef, fixes.q, fixes.v_ecef, fixes.vcov_ecef)
+    elif cfg.time_scale != "week_seconds":
+        raise ValueError(f"time_scale must be 'week_seconds' or 'gps_seconds', not {cfg.time_scale!r}")
+    res = run_navigation(imu, fixes, cfg, progress=progress, chain_rate_hz=chain_rate_hz, chain_times=chain_times)
     write_trajectory_csv(out_path, trajectory_table(res.smoothed))
+    cov_path = None
+    if res.smoothed.chain is not None:
+        cov_path = sidecar_path(out_path)
+        write_trajectory_cov(cov_path, res.smoothed, f"mmsba nav: {Path(imu_path).name} + {Path(gnss_path).name}")
     fwd_path = out_path.with_name(out_path.stem + "_forward.csv")
     write_trajectory_csv(fwd_path, trajectory_table(res.forward))
     _, _, _, _, sig_p, sig_a = res.smoothed.local_level()
     summary = {
         "imu": str(imu_path), "gnss": str(gnss_path), "trajectory": str(out_path),
+        "trajectory_cov": None if cov_path is None else str(cov_path),
+        "chain_epochs": 0 if res.smoothed.chain is None else len(res.smoothed.chain.t),
+        "time_scale": cfg.time_scale,
         "trajectory_forward": str(fwd_path), "gps_week": pos.week,
         "t_start": float(imu.t[0]), "t_end": float(imu.t[-1]), "imu_samples": len(imu),
         "epochs": res.stats.n_epochs, "gnss_updates": res.stats.n_gnss,

@@ -3,10 +3,16 @@
 ``simulate("calibration" | "survey", seed, out)`` writes::
 
     out/project/   project.toml, field.toml, control_points.csv (surveyed, 2 cm), cameras.json
-                   (nominal intrinsics), images.csv, observations.csv, trajectory.csv (POS, with sigmas)
+                   (nominal intrinsics), images.csv (exposure times with trigger jitter),
+                   observations.csv, imu.csv + gnss.pos + nav.toml (raw navigation data,
+                   ``pos_source = "nav"``), trajectory.csv (what the navigation filter + RTS smoother
+                   made of them, with sigmas), trajectory_cov.npz (its error chain), trajectory.json
     out/truth/     cameras.json (true), eop.csv (true), control_points.csv (true coordinates),
                    trajectory.csv (true, at the POS times), calibration.json (true body_from_cam),
-                   blunders.csv, pos_errors.csv, scenario.json
+                   blunders.csv, pos_errors.csv, exposure_times.csv (true), scenario.json
+
+``pos_source = "error-model"`` instead samples the old POS error model (:mod:`mmsba.sim.pos_error`)
+at ``pos_rate_hz`` (no raw data, no error chain).
 
 All in the formats of docs/formats.md, via mmsba.io.
 """
@@ -20,7 +26,7 @@ from pathlib import Path
 import numpy as np
 
 from mmsba.geometry.rigid import Rigid3
-from mmsba.io.atomic import write_json
+from mmsba.io.atomic import atomic_open, write_json
 from mmsba.io.calibration import CameraCalibration, SystemCalibration, write_calibration
 from mmsba.io.cameras import write_cameras
 from mmsba.io.control_points import ControlPoints, Field, write_control_points
@@ -32,10 +38,12 @@ from mmsba.io.trajectory import write_trajectory
 from mmsba.sim.field import CRS_EPSG, ORIGIN, SURVEY_SIGMA_M, calibration_field
 from mmsba.sim.measure import MeasureOptions, measure
 from mmsba.sim.missions import Mission, calibration_mission, survey_mission
-from mmsba.sim.pos_error import PosErrorModel, pos_trajectory
+from mmsba.sim.pos_error import PosErrorModel, pos_trajectory, sample_truth
+from mmsba.sim.raw_sensors import RAW_FILES, RawSensorOptions, simulate_raw_sensors
 from mmsba.sim.rig import RigTruth, ladybug_rig
 
 SCENARIOS = ("calibration", "survey")
+POS_SOURCES = ("nav", "error-model")
 
 
 @dataclass
@@ -52,6 +60,12 @@ class SimOptions:
     exact_cameras: bool = False
     measure: dict = field(default_factory=dict)
     rig: dict = field(default_factory=dict)  # keyword arguments of ladybug_rig (lever_arm, boresight_rotvec, ...)
+    #: "nav": raw IMU + GNSS through the navigation filter and smoother; "error-model": the old POS model
+    pos_source: str = "nav"
+    #: raw-sensor options (mmsba.sim.raw_sensors.RawSensorOptions fields: imu_grade, imu_rate_hz, nav, ...)
+    sensors: dict = field(default_factory=dict)
+    #: 1-sigma camera trigger jitter (s): images.csv times differ from the true exposures by this
+    trigger_jitter_s: float = 0.002
 
 
 @dataclass
@@ -67,6 +81,9 @@ class Simulation:
     blunder: np.ndarray
     pos_errors: np.ndarray
     true_trajectory: object
+    #: raw navigation files (name -> bytes) and the navigation summary, when pos_source = "nav"
+    raw_files: dict = field(default_factory=dict)
+    nav_summary: dict = field(default_factory=dict)
 
 
 def run_simulation(opts: SimOptions) -> Simulation:
@@ -91,7 +108,10 @@ def run_simulation(opts: SimOptions) -> Simulation:
     image_ids, image_cams, image_times, poses = [], [], [], []
     Rwb = traj.world_from_body(mission.exposure_times)
     pwb = traj.position(mission.exposure_times)
-    for k, t in enumerate(mission.exposure_times):
+    # the rig triggers its cameras together; the recorded time is off by the trigger jitter
+    jitter = np.random.default_rng(opts.seed + 53).normal(0.0, opts.trigger_jitter_s, len(mission.exposure_times))
+    recorded = mission.exposure_times + jitter
+    for k, t in enumerate(recorded):
         world_from_body = Rigid3(Rwb[k], pwb[k])
         for cid in cam_ids:
             image_ids.append(f"{mission.name[:3]}{k + 1:04d}_{cid}")
@@ -105,22 +125,66 @@ def run_simulation(opts: SimOptions) -> Simulation:
     meas = measure(scene, [rig.cameras[c] for c in image_cams], [p.inverse() for p in poses], mopts, rng)
     obs = Observations([image_ids[i] for i in meas.image], [scene.ids[j] for j in meas.point], meas.xy,
                        np.full(len(meas.image), np.nan))
-    pos, true_traj, pos_err = pos_trajectory(traj, ORIGIN, opts.pos_rate_hz, mission.outages,
-                                             PosErrorModel(), seed=opts.seed + 1)
+    raw, nav_summary, traj_cov = {}, {}, None
+    if opts.pos_source == "nav":
+        pos, traj_cov, raw, nav_summary = _navigated_pos(mission, opts, recorded)
+        true_traj = sample_truth(traj, ORIGIN, pos.time)
+        pos_err = pos_errors(pos, true_traj, ORIGIN)
+    elif opts.pos_source == "error-model":
+        pos, true_traj, pos_err = pos_trajectory(traj, ORIGIN, opts.pos_rate_hz, mission.outages,
+                                                 PosErrorModel(), seed=opts.seed + 1)
+    else:
+        raise ValueError(f"unknown pos_source '{opts.pos_source}', choose from {', '.join(POS_SOURCES)}")
     cameras = rig.cameras if opts.exact_cameras else rig.nominal
     project = Project(name=f"sim-{opts.scenario}-seed{opts.seed}", field=field_info, control_points=listed,
                       cameras=cameras, images=Images(image_ids, image_cams, np.asarray(image_times)),
-                      observations=obs, trajectory=pos, observation_sigma_px=opts.noise_px)
+                      observations=obs, trajectory=pos, observation_sigma_px=opts.noise_px,
+                      trajectory_cov=traj_cov, exposure_time_sigma_s=opts.trigger_jitter_s)
     truth_points = ControlPoints(list(scene.ids), scene.xyz.copy(), np.full(scene.xyz.shape, 1e-6), list(scene.role))
-    return Simulation(opts, mission, rig, project, truth_points, poses, meas.blunder, pos_err, true_traj)
+    return Simulation(opts, mission, rig, project, truth_points, poses, meas.blunder, pos_err, true_traj,
+                      raw, nav_summary)
+
+
+def _navigated_pos(mission: Mission, opts: SimOptions, exposure_times: np.ndarray):
+    """Raw IMU + GNSS files of the mission and the navigation pipeline run on them (in a scratch
+    folder); returns the smoothed trajectory, its error chain, the raw files' bytes and the summary."""
+    import tempfile
+
+    from mmsba.io.trajectory import read_trajectory
+    from mmsba.io.trajectory_cov import read_trajectory_cov
+
+    so = RawSensorOptions(**({"chain_rate_hz": 0.2} | opts.sensors))
+    with tempfile.TemporaryDirectory(prefix="mmsba-sim-") as tmp:
+        r = simulate_raw_sensors(mission, ORIGIN, tmp, so, seed=opts.seed, exposure_times=exposure_times)
+        pos = read_trajectory(r.files["trajectory"])
+        chain = read_trajectory_cov(r.files["trajectory_cov"])
+        raw = {RAW_FILES[k]: r.files[k].read_bytes() for k in RAW_FILES}
+        raw["trajectory.json"] = r.files["trajectory"].with_suffix(".json").read_bytes()
+    summary = dict(r.nav_summary) | {"degraded_gnss_windows": [list(w) for w in r.degraded_windows],
+                                     "gnss_float_fixes": int(np.sum(r.gnss_q == 2))}
+    return pos, chain, raw, summary
+
+
+def pos_errors(pos, true_tab, frame) -> np.ndarray:
+    """POS minus truth (N, 6): mapping-frame E, N, U (m) and roll, pitch, heading (rad, wrapped)."""
+    e = frame.enu_from_geodetic(pos.lat_deg, pos.lon_deg, pos.h) - frame.enu_from_geodetic(
+        true_tab.lat_deg, true_tab.lon_deg, true_tab.h)
+    a = (pos.rpy - true_tab.rpy + np.pi) % (2 * np.pi) - np.pi
+    return np.hstack([e, a])
 
 
 def write_simulation(sim: Simulation, out: str | Path) -> tuple[Path, Path]:
     """Write out/project and out/truth; returns both folders."""
     out = Path(out)
-    proj = save_project(out / "project", sim.project)
+    names = {k: v for k, v in RAW_FILES.items() if v in sim.raw_files}
+    proj = save_project(out / "project", sim.project, extra_files=names)
+    for name, data in sim.raw_files.items():
+        with atomic_open(proj / name, "wb") as f:
+            f.write(data)
     truth = out / "truth"
     truth.mkdir(parents=True, exist_ok=True)
+    write_csv(truth / "exposure_times.csv", {"exposure": np.arange(1, len(sim.mission.exposure_times) + 1),
+                                             "time": sim.mission.exposure_times})
     write_cameras(truth / "cameras.json", sim.rig.cameras)
     write_eop(truth / "eop.csv", EOPTable.from_poses(sim.project.images.ids, sim.true_world_from_cam))
     write_control_points(truth / "control_points.csv", sim.truth_points)
@@ -144,6 +208,7 @@ def write_simulation(sim: Simulation, out: str | Path) -> tuple[Path, Path]:
         "t_start": m.trajectory.t_start, "t_end": m.trajectory.t_end,
         "exposure_times": m.exposure_times,
         "gnss_outages": [list(o) for o in m.outages],
+        "navigation": sim.nav_summary,
         "stops": [list(s) for s in m.stops],
         "counts": {"images": len(sim.project.images), "observations": len(obs),
                    "points": len(sim.truth_points), "blunders": int(len(bl))},
