@@ -123,8 +123,8 @@ def main() -> None:
         one = np.mean(one_point[name])
         allp = np.concatenate(per_seed[name])
         bs = [np.mean(np.concatenate([per_seed[name][i] for i in rng.integers(N, size=N)])) for _ in range(2000)]
-        print(f"| DG check NEES/3, {name}: one point per seed (chi2 {3 * N} dof) | {one:.2f} | [{lo3:.2f}, {hi3:.2f}] | "
-              f"{'yes' if lo3 < one < hi3 else 'NO'} |")
+        print(f"| DG check NEES/3, {name}: one point per seed (chi2 {3 * N} dof) | {one:.2f} | "
+              f"[{lo3:.2f}, {hi3:.2f}] | {'yes' if lo3 < one < hi3 else 'NO'} |")
         print(f"| DG check NEES/3, {name}: all {len(allp)} points (seed bootstrap of the mean) | {allp.mean():.2f} | "
               f"[{np.percentile(bs, 2.5):.2f}, {np.percentile(bs, 97.5):.2f}] | — |")
     print(f"\nDG check-point 3D RMS (true coordinates): {np.sqrt(np.mean(np.square(rms))):.3f} m "

@@ -58,6 +58,9 @@ class NavConfig:
     gnss_sigma_min_m: float = 0.005
     #: RTKLIB quality flags accepted (1 fix, 2 float, 5 single).
     gnss_accept_q: tuple = (1, 2)
+    #: float fixes (Q = 2): sigmas multiplied by this as well (their errors are time-correlated and
+    #: biased by multipath, which white measurement noise does not describe).
+    gnss_float_sigma_scale: float = 1.0
     #: GNSS withheld in these [t0, t1] GPS-second windows (outage experiments).
     gnss_outages: list = field(default_factory=list)
     #: GNSS antenna velocity updates (when the file has velocities); sigmas scaled like positions.

@@ -123,12 +123,12 @@ class ForwardFilter:
     Parameters: ``imu`` (body-frame increments), ``cfg``, the initial nominal ``state`` at ``imu.t[0]``
     and its attitude ``alignment`` sigmas, ``gnss`` antenna fixes, ``pose_updates``, and
     ``static_windows`` [(t0, t1), ...] GPS s where ZUPT/ZARU apply (in addition to the detector, if
-    ``detect_stops``).
+    ``detect_stops``); ``epoch_times`` GPS s get an epoch at their nearest IMU sample (output only).
     """
 
     def __init__(self, imu: ImuData, cfg: NavConfig, state: NavState, alignment: Alignment,
                  gnss: GnssFixes | None = None, pose_updates: list[PoseUpdate] | None = None,
-                 static_windows=(), detect_stops: bool = True):
+                 static_windows=(), detect_stops: bool = True, epoch_times=()):
         self.imu, self.cfg, self.s = imu, cfg, state
         self.dts = imu.dt  # computed once (ImuData.dt is a property)
         self.grade = cfg.grade
@@ -148,7 +148,10 @@ class ForwardFilter:
         regular = np.arange(0, len(imu), step)
         self.g_idx = self._nearest(self.gnss.t)
         self.p_idx = self._nearest(np.array([p.time for p in self.poses]))
-        self.idx = np.unique(np.concatenate([regular, [len(imu) - 1], self.g_idx, self.p_idx])).astype(int)
+        # extra epochs (e.g. camera exposures) at their nearest samples: output there, no updates
+        tx = np.asarray(epoch_times, float)
+        x_idx = self._nearest(tx[(tx > imu.t[0]) & (tx <= imu.t[-1])])
+        self.idx = np.unique(np.concatenate([regular, [len(imu) - 1], self.g_idx, self.p_idx, x_idx])).astype(int)
         self.is_regular = np.isin(self.idx, regular)
         static = np.zeros(len(self.idx), bool)
         if detect_stops and cfg.zupt:

@@ -53,10 +53,15 @@ def run_navigation(imu: ImuData, gnss: GnssFixes, cfg: NavConfig,
     filter over the whole IMU record, then the RTS smoother. Body-frame IMU increments expected
     (apply :attr:`NavConfig.body_from_imu` before). ``progress(stage, fraction)`` is optional.
     With ``chain_rate_hz`` and/or ``chain_times`` the smoothed solution carries its error chain
-    (:class:`mmsba.nav.smoother.SmootherChain`) at :func:`chain_epoch_indices`."""
+    (:class:`mmsba.nav.smoother.SmootherChain`) at :func:`chain_epoch_indices`; ``chain_times`` (e.g.
+    the camera exposures) also become output epochs (at their nearest IMU sample), so that the
+    trajectory need not be interpolated over the 1/epoch_rate_hz spacing there."""
     g = gnss.select(np.isin(gnss.q, cfg.gnss_accept_q))
     if len(g) == 0:
         raise ValueError("no usable GNSS fixes")
+    if cfg.gnss_float_sigma_scale != 1.0:
+        f = np.where(g.q == 2, cfg.gnss_float_sigma_scale**2, 1.0)[:, None, None]
+        g = GnssFixes(g.t, g.r_ecef, g.cov_ecef * f, g.q, g.v_ecef, g.vcov_ecef)
     t_al = imu.t[0] + cfg.align_static_s
     first = int(np.searchsorted(g.t, imu.t[0]))
     first = min(first, len(g) - 1)
@@ -72,7 +77,8 @@ def run_navigation(imu: ImuData, gnss: GnssFixes, cfg: NavConfig,
         raise ValueError(f"alignment must be 'static' or 'motion', not {cfg.alignment!r}")
     s0 = initial_state(r_ant, al.ned_from_body)
     s0.r = s0.r - s0.C @ np.asarray(cfg.lever_arm_antenna_m, float)
-    kf = ForwardFilter(imu, cfg, s0, al, g, pose_updates, static_windows, detect_stops)
+    extra = () if chain_times is None else chain_times
+    kf = ForwardFilter(imu, cfg, s0, al, g, pose_updates, static_windows, detect_stops, epoch_times=extra)
     store = EpochStore(len(kf.idx), kf.n, store_ram_limit_bytes)
     kf.run(store, progress=None if progress is None else (lambda f: progress("filter", f)))
     chain_ep = None

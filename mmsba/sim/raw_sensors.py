@@ -41,6 +41,10 @@ MISALIGNMENT_RAD = {"navigation": 5e-6, "tactical": 1e-4, "mems": 1e-3}
 #: vibration while moving: (frequency Hz, gyro amplitude rad/s, accel amplitude m/s²)
 VIBRATION = ((17.0, np.radians(0.02), 0.05), (23.0, np.radians(0.01), 0.03))
 
+#: the project's nav.toml de-weights float fixes by this: their errors (Gauss–Markov τ = 15 s at 1 Hz
+#: plus a bias) average down over a 20 s pass by ≈ 4× less than white noise would
+FLOAT_SIGMA_SCALE = 4.0
+
 RAW_FILES = {"imu": "imu.csv", "gnss": "gnss.pos", "nav_config": "nav.toml"}
 
 
@@ -81,7 +85,7 @@ def nav_config_for(grade: str, align_static_s: float, overrides: dict | None = N
     """The navigation configuration of a simulated project (paper baseline unless overridden); with
     ``arw_deg_rth`` the filter's ARW is tuned to that value (see :func:`tuned_arw_deg_rth`)."""
     base = dict(imu_grade=grade, lever_arm_antenna_m=list(ANTENNA_LEVER_ARM), time_scale="gps_seconds",
-                zupt=False, nhc=False, align_static_s=align_static_s)
+                zupt=False, nhc=False, align_static_s=align_static_s, gnss_float_sigma_scale=FLOAT_SIGMA_SCALE)
     if arw_deg_rth is not None:
         base["imu"] = {"arw_deg_rth": float(arw_deg_rth)}
     return NavConfig.from_dict(base | dict(overrides or {}))
