@@ -56,7 +56,8 @@ def smoother_nees(sim) -> tuple[float, np.ndarray]:
                                                                                  strict=True)])])
     P = sim.project.trajectory_cov.pose_marginals(true_t[inside], ORIGIN.ecef_from_world.T)
     nees = np.einsum("ki,ki->k", e, np.linalg.solve(P, e[..., None])[..., 0])
-    return float(nees[len(nees) // 2]), nees
+    k = len(nees) // 2
+    return float(nees[k]), nees, e[k] / np.sqrt(np.diag(P[k]))
 
 
 def main() -> None:
@@ -68,7 +69,7 @@ def main() -> None:
     ap.add_argument("--indoor-minutes", type=float, default=10.0)
     args = ap.parse_args()
     rng = np.random.default_rng(12345)
-    mid, pooled_sm = [], []
+    mid, pooled_sm, zmids = [], [], []
     per_seed = {k: [] for k in VARIANTS}
     one_point = {k: [] for k in VARIANTS}
     rms, t_sim, t_dg = [], [], []
@@ -77,8 +78,9 @@ def main() -> None:
         sim = run_simulation(SimOptions("survey", seed, indoor_minutes=args.indoor_minutes, sensors={
             "imu_grade": args.grade, "nav": {"zupt": args.zupt, "nhc": args.nhc}}))
         t_sim.append(time.perf_counter() - t0)
-        m, allk = smoother_nees(sim)
+        m, allk, zmid = smoother_nees(sim)
         mid.append(m)
+        zmids.append(zmid)
         pooled_sm.append(allk)
         truth_cal = SystemCalibration({c: CameraCalibration(p) for c, p in sim.rig.body_from_cam.items()}, "truth")
         cal = stand_in_calibration(truth_cal, 0.01, 0.02, seed=10 + seed)
@@ -116,6 +118,10 @@ def main() -> None:
     print("| quantity | value | 95 % interval | inside |\n|---|---|---|---|")
     print(f"| smoother 6-DOF NEES/6 at the outage middle (one per seed, chi2 {6 * N} dof) | {np.mean(mid) / 6:.2f} | "
           f"[{lo6:.2f}, {hi6:.2f}] | {'yes' if lo6 < np.mean(mid) / 6 < hi6 else 'NO'} |")
+    zm = np.sqrt(np.mean(np.square(zmids), axis=0))
+    print(f"| smoother RMS normalised error at the outage middle, E N U roll pitch heading (world axes) | "
+          f"{' '.join(f'{v:.2f}' for v in zm)} | chi2 {N} dof: [{np.sqrt(chi2.ppf(0.025, N) / N):.2f}, "
+          f"{np.sqrt(chi2.ppf(0.975, N) / N):.2f}] | — |")
     boot = [np.mean(np.concatenate([pooled_sm[i] for i in rng.integers(N, size=N)])) / 6 for _ in range(2000)]
     print(f"| smoother NEES/6, all {len(pooled)} outage exposures (seed bootstrap) | {pooled.mean():.2f} | "
           f"[{np.percentile(boot, 2.5):.2f}, {np.percentile(boot, 97.5):.2f}] | — |")

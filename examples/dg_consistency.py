@@ -34,7 +34,8 @@ def main(seeds):
     for seed in seeds:
         sim = run_simulation(SimOptions("survey", seed, indoor_minutes=0.0))
         truth_cal = SystemCalibration({c: CameraCalibration(p) for c, p in sim.rig.body_from_cam.items()}, "truth")
-        perfect = georeference(replace(sim.project, trajectory=sim.true_trajectory), truth_cal, sim.rig.cameras)
+        perfect = georeference(replace(sim.project, trajectory=sim.true_trajectory, trajectory_cov=None), truth_cal,
+                               sim.rig.cameras)
         e0, n0 = errors(perfect, sim)
         pred0 = np.sqrt(np.mean(np.einsum("pii->p", perfect.points.cov_image)))
         cal = stand_in_calibration(truth_cal, 0.01, 0.02, seed=10 + seed)

@@ -51,13 +51,16 @@ def errors(sim, cal):
     return out
 
 
-def test_two_step_recovers_truth_within_2cm_and_002deg():
+def test_two_step_recovers_truth_within_2cm_and_005deg():
     sim, _, cal, res = calibrate(0)
     assert set(cal.cameras) == {f"cam{k}" for k in range(1, 7)}
     for cid, (dl, dopk, ang) in errors(sim, cal).items():
         s = cal.cameras[cid].sigma
         assert np.all(np.abs(dl) < 0.02), (cid, dl)
-        assert np.degrees(ang) < 0.02, (cid, np.degrees(ang))
+        # the POS comes from the navigation filter: its heading on this mostly static mission (stated
+        # sigma ~0.024 deg, nearly constant over the mission) bounds the boresight; the 3-sigma checks
+        # below are the honesty test
+        assert np.degrees(ang) < 0.05, (cid, np.degrees(ang))
         assert np.all(np.abs(dl) < 3 * s[:3]) and np.all(np.abs(dopk) < 3 * s[3:]), cid
         assert res[cid].outliers == []
         # Table 2 spread is what the simulated noise explains: POS 2-3 cm per axis, EOP 5 mm
@@ -74,7 +77,7 @@ def test_swapped_lever_arm_and_boresight_recovered_for_every_camera():
         s = cal.cameras[cid].sigma
         assert np.all(np.abs(dl) < 3 * s[:3]), (cid, dl, s[:3])
         assert np.all(np.abs(dopk) < 3 * s[3:]), (cid, dopk, s[3:])
-        assert np.degrees(ang) < 0.02, cid
+        assert np.degrees(ang) < 0.05, cid
     np.testing.assert_allclose(cal.cameras["cam6"].lever_arm, lever["cam6"], atol=0.02)
     np.testing.assert_allclose(cal.cameras["cam1"].lever_arm, lever["cam1"], atol=0.02)
 

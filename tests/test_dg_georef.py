@@ -41,7 +41,8 @@ def nees_vs_truth(result, sim) -> np.ndarray:
 
 @pytest.fixture(scope="module")
 def sims():
-    return [run_simulation(SimOptions("survey", seed, indoor_minutes=0.0)) for seed in (0, 1, 2)]
+    # no trigger jitter: these tests check the geometry against the true trajectory at the image times
+    return [run_simulation(SimOptions("survey", seed, indoor_minutes=0.0, trigger_jitter_s=0.0)) for seed in (0, 1, 2)]
 
 
 def test_perfect_geometry_errors_at_image_noise_level(sims):
@@ -49,7 +50,7 @@ def test_perfect_geometry_errors_at_image_noise_level(sims):
     points, so 3 n * mean NEES is chi-square with 3 n dof; RMS matches the image-only prediction."""
     nees, sq, pred = [], [], []
     for sim in sims:
-        proj = replace(sim.project, trajectory=sim.true_trajectory)
+        proj = replace(sim.project, trajectory=sim.true_trajectory, trajectory_cov=None)
         r = georeference(proj, truth_calibration(sim), sim.rig.cameras,
                          DGOptions(IntersectOptions(), check_roles=("check", "control")))
         assert r.summary["counts"]["intersected"] == len(sim.truth_points)
@@ -69,15 +70,19 @@ def test_perfect_geometry_errors_at_image_noise_level(sims):
 
 @pytest.fixture(scope="module")
 def pos_runs(sims):
-    """Simulated POS errors and a stand-in calibration with errors drawn from its stated sigmas."""
+    """Trajectories from the navigation filter (errors not drawn from any model DG assumes; DG uses the
+    smoother's error chain) and a stand-in calibration with errors drawn from its stated sigmas; the
+    "independent" run drops the chain and treats the exposures' errors as independent."""
     out = []
     for k, sim in enumerate(sims):
         cal = stand_in_calibration(truth_calibration(sim), 0.01, 0.02, seed=10 + k)
         runs = {}
-        for name, it in {"on": IntersectOptions(),
-                         "off": IntersectOptions(propagate_trajectory=False, propagate_calibration=False),
-                         "independent": IntersectOptions(tau_pos_s=0.0, tau_att_s=0.0)}.items():
-            runs[name] = georeference(sim.project, cal, sim.rig.cameras, DGOptions(it, ("check", "control")))
+        for name, (it, chain) in {
+                "on": (IntersectOptions(), True),
+                "off": (IntersectOptions(propagate_trajectory=False, propagate_calibration=False), True),
+                "independent": (IntersectOptions(tau_pos_s=0.0, tau_att_s=0.0), False)}.items():
+            runs[name] = georeference(sim.project, cal, sim.rig.cameras,
+                                      DGOptions(it, ("check", "control"), use_trajectory_chain=chain))
         out.append((sim, runs))
     return out
 
@@ -181,7 +186,7 @@ def test_single_ray_points_use_the_ground_option(sims):
     obs = sim.project.observations
     first = [k for k, p in enumerate(obs.point_ids) if p == "K001"][:1]
     keep = np.array([p != "K001" or k in first for k, p in enumerate(obs.point_ids)])
-    proj = replace(sim.project, observations=obs.subset(keep), trajectory=sim.true_trajectory)
+    proj = replace(sim.project, observations=obs.subset(keep), trajectory=sim.true_trajectory, trajectory_cov=None)
     X0 = sim.truth_points.xyz[sim.truth_points.ids.index("K001")]
     r = georeference(proj, truth_calibration(sim), sim.rig.cameras,
                      DGOptions(IntersectOptions(), ground_height_m=float(X0[2])))

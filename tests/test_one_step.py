@@ -49,7 +49,8 @@ def test_one_step_recovers_truth(sim):
         truth = sim.rig.body_from_cam[cid]
         dl = c.lever_arm - truth.t
         d_opk = calibration_from_body_from_cam(c.body_from_cam)[1] - calibration_from_body_from_cam(truth)[1]
-        assert np.all(np.abs(dl) < 0.02) and np.degrees(angle_between(c.body_from_cam.R, truth.R)) < 0.02, cid
+        # boresight bounded by the filter-made POS heading (sigma ~0.024 deg here), see test_boresight
+        assert np.all(np.abs(dl) < 0.02) and np.degrees(angle_between(c.body_from_cam.R, truth.R)) < 0.05, cid
         assert np.all(np.abs(dl) < 3 * c.sigma[:3]) and np.all(np.abs(d_opk) < 3 * c.sigma[3:]), cid
 
 

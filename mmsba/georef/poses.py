@@ -156,7 +156,7 @@ def chain_parameter_covariance(chain: TrajectoryCovariance, trajectory: Trajecto
     inside = (chain.t >= trajectory.t_start) & (chain.t <= trajectory.t_end)
     if inside.any():
         gap = np.linalg.norm(frame.enu_from_ecef(chain.r_ecef[inside]) - trajectory._pos(chain.t[inside]), axis=1)
-        if gap.max() > 0.05:
+        if gap.max() > 1e-3:
             raise ValueError(f"the trajectory's error chain ({chain.source or 'trajectory_cov.npz'}) does not "
                              f"belong to this trajectory: body positions differ by up to {gap.max():.2f} m")
     C = chain.pose_covariance(times, frame.ecef_from_world.T)
