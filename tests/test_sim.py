@@ -75,12 +75,15 @@ def test_field_shipped_matches_generator_and_spec():
 
 
 def test_same_seed_same_files(tmp_path):
-    a = run_simulation(SimOptions("calibration", seed=11))
-    b = run_simulation(SimOptions("calibration", seed=11))
-    c = run_simulation(SimOptions("calibration", seed=12))
+    # a short open-sky survey: raw IMU/GNSS, the navigation filter and the measurements, all seeded
+    kw = dict(indoor_minutes=0.0, exposure_interval_s=4.0)
+    a = run_simulation(SimOptions("survey", seed=11, **kw))
+    b = run_simulation(SimOptions("survey", seed=11, **kw))
+    c = run_simulation(SimOptions("survey", seed=12, **kw))
     write_simulation(a, tmp_path / "a")
     write_simulation(b, tmp_path / "b")
-    for name in ("observations.csv", "trajectory.csv", "cameras.json", "images.csv"):
+    for name in ("observations.csv", "trajectory.csv", "cameras.json", "images.csv", "imu.csv", "gnss.pos",
+                 "nav.toml", "trajectory_cov.npz"):
         assert (tmp_path / "a/project" / name).read_bytes() == (tmp_path / "b/project" / name).read_bytes()
     assert not np.array_equal(a.project.observations.xy[:10], c.project.observations.xy[:10])
 

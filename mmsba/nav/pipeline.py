@@ -53,9 +53,10 @@ def run_navigation(imu: ImuData, gnss: GnssFixes, cfg: NavConfig,
     filter over the whole IMU record, then the RTS smoother. Body-frame IMU increments expected
     (apply :attr:`NavConfig.body_from_imu` before). ``progress(stage, fraction)`` is optional.
     With ``chain_rate_hz`` and/or ``chain_times`` the smoothed solution carries its error chain
-    (:class:`mmsba.nav.smoother.SmootherChain`) at :func:`chain_epoch_indices`; ``chain_times`` (e.g.
-    the camera exposures) also become output epochs (at their nearest IMU sample), so that the
-    trajectory need not be interpolated over the 1/epoch_rate_hz spacing there."""
+    (:class:`mmsba.nav.smoother.SmootherChain`) at :func:`chain_epoch_indices`; the IMU samples on
+    either side of each of ``chain_times`` (e.g. the camera exposures) also become output epochs, so
+    the trajectory is interpolated over one IMU interval there, not over 1/epoch_rate_hz (a cart's
+    attitude changes too fast for that at the µrad level of a navigation-grade solution)."""
     g = gnss.select(np.isin(gnss.q, cfg.gnss_accept_q))
     if len(g) == 0:
         raise ValueError("no usable GNSS fixes")
@@ -77,7 +78,10 @@ def run_navigation(imu: ImuData, gnss: GnssFixes, cfg: NavConfig,
         raise ValueError(f"alignment must be 'static' or 'motion', not {cfg.alignment!r}")
     s0 = initial_state(r_ant, al.ned_from_body)
     s0.r = s0.r - s0.C @ np.asarray(cfg.lever_arm_antenna_m, float)
-    extra = () if chain_times is None else chain_times
+    extra = ()
+    if chain_times is not None:  # the two IMU samples around each time, so it is never interpolated far
+        h = 0.5 * float(np.median(imu.dt))
+        extra = np.concatenate([np.asarray(chain_times, float) - h, np.asarray(chain_times, float) + h])
     kf = ForwardFilter(imu, cfg, s0, al, g, pose_updates, static_windows, detect_stops, epoch_times=extra)
     store = EpochStore(len(kf.idx), kf.n, store_ram_limit_bytes)
     kf.run(store, progress=None if progress is None else (lambda f: progress("filter", f)))
