@@ -50,11 +50,17 @@ class NavConfig:
     body_from_imu_rpy_deg: list = field(default_factory=list)
     #: added to IMU time tags, s (the real drive's upstream processing uses -0.125).
     imu_time_offset_s: float = 0.0
+    #: time of the inputs and outputs: "week_seconds" (seconds of the GPS week, as the files) or
+    #: "gps_seconds" (since the GPS epoch: the GNSS file's week added; what simulated projects use).
+    time_scale: str = "week_seconds"
     #: GNSS: receiver sigmas are multiplied by this, and the minimum is added in quadrature, m.
     gnss_sigma_scale: float = 1.0
     gnss_sigma_min_m: float = 0.005
     #: RTKLIB quality flags accepted (1 fix, 2 float, 5 single).
     gnss_accept_q: tuple = (1, 2)
+    #: float fixes (Q = 2): sigmas multiplied by this as well (their errors are time-correlated and
+    #: biased by multipath, which white measurement noise does not describe).
+    gnss_float_sigma_scale: float = 1.0
     #: GNSS withheld in these [t0, t1] GPS-second windows (outage experiments).
     gnss_outages: list = field(default_factory=list)
     #: GNSS antenna velocity updates (when the file has velocities); sigmas scaled like positions.

@@ -25,16 +25,45 @@ class NavResult:
     alignment_rpy: np.ndarray
 
 
+def chain_epoch_indices(t: np.ndarray, regular: np.ndarray, rate_hz: float | None,
+                        times=None) -> np.ndarray:
+    """Epochs (indices into ``t``) at which the smoother keeps its error chain: the first regular
+    epoch of every 1/``rate_hz`` interval (none when ``rate_hz`` is None or 0), the epoch nearest to
+    each of ``times`` (e.g. the exposures), and the first and last."""
+    t = np.asarray(t, float)
+    sel = [np.array([0, len(t) - 1])]
+    if rate_hz:
+        reg = np.flatnonzero(regular)
+        bins = np.floor((t[reg] - t[0]) * rate_hz + 1e-9).astype(np.int64)
+        sel.append(reg[np.concatenate([[True], np.diff(bins) > 0])])
+    if times is not None and len(times):
+        tt = np.asarray(times, float)
+        tt = tt[(tt >= t[0]) & (tt <= t[-1])]
+        k = np.clip(np.searchsorted(t, tt), 1, len(t) - 1)
+        k -= (tt - t[k - 1]) < (t[k] - tt)
+        sel.append(k)
+    return np.unique(np.concatenate(sel)).astype(int)
+
+
 def run_navigation(imu: ImuData, gnss: GnssFixes, cfg: NavConfig,
                    pose_updates: list[PoseUpdate] | None = None, static_windows=(),
                    detect_stops: bool = True, smooth: bool = True, store_ram_limit_bytes: float = 1.0e9,
-                   progress: Callable[[str, float], None] | None = None) -> NavResult:
+                   progress: Callable[[str, float], None] | None = None,
+                   chain_rate_hz: float | None = None, chain_times=None) -> NavResult:
     """Align at the start (the vehicle must be at rest for ``cfg.align_static_s``), run the forward
     filter over the whole IMU record, then the RTS smoother. Body-frame IMU increments expected
-    (apply :attr:`NavConfig.body_from_imu` before). ``progress(stage, fraction)`` is optional."""
+    (apply :attr:`NavConfig.body_from_imu` before). ``progress(stage, fraction)`` is optional.
+    With ``chain_rate_hz`` and/or ``chain_times`` the smoothed solution carries its error chain
+    (:class:`mmsba.nav.smoother.SmootherChain`) at :func:`chain_epoch_indices`; the IMU samples on
+    either side of each of ``chain_times`` (e.g. the camera exposures) also become output epochs, so
+    the trajectory is interpolated over one IMU interval there, not over 1/epoch_rate_hz (a cart's
+    attitude changes too fast for that at the µrad level of a navigation-grade solution)."""
     g = gnss.select(np.isin(gnss.q, cfg.gnss_accept_q))
     if len(g) == 0:
         raise ValueError("no usable GNSS fixes")
+    if cfg.gnss_float_sigma_scale != 1.0:
+        f = np.where(g.q == 2, cfg.gnss_float_sigma_scale**2, 1.0)[:, None, None]
+        g = GnssFixes(g.t, g.r_ecef, g.cov_ecef * f, g.q, g.v_ecef, g.vcov_ecef)
     t_al = imu.t[0] + cfg.align_static_s
     first = int(np.searchsorted(g.t, imu.t[0]))
     first = min(first, len(g) - 1)
@@ -50,13 +79,20 @@ def run_navigation(imu: ImuData, gnss: GnssFixes, cfg: NavConfig,
         raise ValueError(f"alignment must be 'static' or 'motion', not {cfg.alignment!r}")
     s0 = initial_state(r_ant, al.ned_from_body)
     s0.r = s0.r - s0.C @ np.asarray(cfg.lever_arm_antenna_m, float)
-    kf = ForwardFilter(imu, cfg, s0, al, g, pose_updates, static_windows, detect_stops)
+    extra = ()
+    if chain_times is not None:  # the two IMU samples around each time, so it is never interpolated far
+        h = 0.5 * float(np.median(imu.dt))
+        extra = np.concatenate([np.asarray(chain_times, float) - h, np.asarray(chain_times, float) + h])
+    kf = ForwardFilter(imu, cfg, s0, al, g, pose_updates, static_windows, detect_stops, epoch_times=extra)
     store = EpochStore(len(kf.idx), kf.n, store_ram_limit_bytes)
     kf.run(store, progress=None if progress is None else (lambda f: progress("filter", f)))
+    chain_ep = None
+    if chain_rate_hz or chain_times is not None:
+        chain_ep = chain_epoch_indices(store.t, kf.is_regular, chain_rate_hz, chain_times)
     try:
         fwd = forward_solution(store)
-        sm = rts_smooth(store, None if progress is None else (lambda f: progress("smoother", f))) if smooth \
-            else None
+        sm = rts_smooth(store, None if progress is None else (lambda f: progress("smoother", f)),
+                        chain_epochs=chain_ep) if smooth else None
     finally:
         store.close()
     return NavResult(fwd, sm, kf.stats, al.rpy.copy())
@@ -99,13 +135,20 @@ def _load_imu(path, cfg: NavConfig, config_source) -> tuple[ImuData, ImuRates, d
 
 def navigate_files(imu_path, gnss_path, cfg: NavConfig, out_path,
                    progress: Callable[[str, float], None] | None = None,
-                   config_source="navigation config") -> dict:
-    """Files in, ``trajectory.csv`` (smoothed) and ``<stem>_forward.csv`` plus ``<stem>.json`` summary
-    out, as one set: written aside and moved into place together at the end, the summary (which lists
-    the set's files with sizes and sha256) last (:func:`mmsba.io.run_folder.staged_files`). Inputs are
-    checked against each other first (:mod:`mmsba.nav.input_checks`): what they refuse is a
-    NavInputError; lines left out are counted in the summary's ``input_checks`` and listed in its
-    ``input_warnings``. Returns the summary."""
+                   config_source="navigation config", chain_rate_hz: float | None = 1.0, chain_times=None,
+                   pose_updates=None) -> dict:
+    """Files in, ``trajectory.csv`` (smoothed), its error chain ``<stem>_cov.npz`` (at ``chain_rate_hz``
+    and at the epochs nearest ``chain_times``, e.g. exposures; None and None: not written) and
+    ``<stem>_forward.csv`` plus ``<stem>.json`` summary out, as one set: written aside and moved into
+    place together at the end, the summary (which lists the set's files with sizes and sha256) last
+    (:func:`mmsba.io.run_folder.staged_files`). Inputs are checked against each other first
+    (:mod:`mmsba.nav.input_checks`): what they refuse is a NavInputError; lines left out are counted in
+    the summary's ``input_checks`` and listed in its ``input_warnings``. ``pose_updates``: a poses.csv
+    path (times checked against the IMU span, in the output time scale) or a list of
+    :class:`PoseUpdate`. Returns the summary.
+
+    Times: seconds of the GPS week as in the files, or, with ``cfg.time_scale = "gps_seconds"``,
+    seconds since the GPS epoch (the week of the IMU file added to IMU and GNSS times alike)."""
     import time
     from pathlib import Path
 
@@ -116,31 +159,59 @@ def navigate_files(imu_path, gnss_path, cfg: NavConfig, out_path,
     out_path = Path(out_path)
     fwd_path = out_path.with_name(out_path.stem + "_forward.csv")
     json_path = out_path.with_suffix(".json")
-    with staged_files(out_path, json_path) as tmp:  # the three files appear together, the summary last
-        summary = _navigate(imu_path, gnss_path, cfg, out_path, fwd_path, tmp, progress, config_source)
+    with staged_files(out_path, json_path) as tmp:  # the files appear together, the summary last
+        summary = _navigate(imu_path, gnss_path, cfg, out_path, fwd_path, tmp, progress, config_source,
+                            chain_rate_hz, chain_times, pose_updates)
         summary["wall_time_s"] = time.perf_counter() - t_wall
         write_json_summary(tmp / json_path.name, summary)
     return summary
 
 
-def _navigate(imu_path, gnss_path, cfg: NavConfig, out_path, fwd_path, tmp, progress, config_source) -> dict:
-    """Check the inputs, navigate and write both trajectories into the staging folder ``tmp``; returns
-    the summary."""
+def _navigate(imu_path, gnss_path, cfg: NavConfig, out_path, fwd_path, tmp, progress, config_source,
+              chain_rate_hz, chain_times, pose_updates) -> dict:
+    """Check the inputs, navigate and write both trajectories and the error chain into the staging
+    folder ``tmp``; returns the summary."""
+    from pathlib import Path
+
     from mmsba.io.atomic import finite_or_none
+    from mmsba.io.trajectory_cov import sidecar_path
     from mmsba.nav.input_checks import check_gnss
-    from mmsba.nav.output import trajectory_table, write_trajectory_csv
-    from mmsba.nav.readers import read_rtklib_pos
+    from mmsba.nav.output import trajectory_table, write_trajectory_cov, write_trajectory_csv
+    from mmsba.nav.readers import WEEK, read_rtklib_pos
 
     imu, rates, imu_report, warnings = _load_imu(imu_path, cfg, config_source)
     pos, gnss_report, gnss_warnings = check_gnss(read_rtklib_pos(gnss_path), imu, rates.week, gnss_path, imu_path,
                                                  cfg)
     warnings += gnss_warnings
-    res = run_navigation(imu, pos.fixes, cfg, progress=progress)
+    fixes = pos.fixes
+    if cfg.time_scale == "gps_seconds":
+        offset = rates.week * WEEK
+        imu = ImuData(imu.t + offset, imu.dtheta, imu.dvel)
+        fixes = GnssFixes(fixes.t + offset, fixes.r_ecef, fixes.cov_ecef, fixes.q, fixes.v_ecef, fixes.vcov_ecef)
+    elif cfg.time_scale != "week_seconds":
+        raise ValueError(f"time_scale must be 'week_seconds' or 'gps_seconds', not {cfg.time_scale!r}")
+    poses_path = None
+    if pose_updates is not None and not isinstance(pose_updates, list):
+        from mmsba.io.poses import read_poses
+        from mmsba.nav.measurements import pose_updates_from_table
+
+        poses_path = str(pose_updates)
+        pose_updates = pose_updates_from_table(read_poses(pose_updates, time_span=(float(imu.t[0]), float(imu.t[-1]))))
+    res = run_navigation(imu, fixes, cfg, pose_updates=pose_updates, progress=progress, chain_rate_hz=chain_rate_hz,
+                         chain_times=chain_times)
     write_trajectory_csv(tmp / out_path.name, trajectory_table(res.smoothed))
+    cov_path = None
+    if res.smoothed.chain is not None:
+        cov_path = sidecar_path(out_path)
+        write_trajectory_cov(tmp / cov_path.name, res.smoothed,
+                             f"mmsba nav: {Path(imu_path).name} + {Path(gnss_path).name}")
     write_trajectory_csv(tmp / fwd_path.name, trajectory_table(res.forward))
     _, _, _, _, sig_p, sig_a = res.smoothed.local_level()
     summary = {
         "imu": str(imu_path), "gnss": str(gnss_path), "trajectory": str(out_path),
+        "trajectory_cov": None if cov_path is None else str(cov_path),
+        "chain_epochs": 0 if res.smoothed.chain is None else len(res.smoothed.chain.t),
+        "time_scale": cfg.time_scale,
         "trajectory_forward": str(fwd_path), "gps_week": pos.week,
         "t_start": float(imu.t[0]), "t_end": float(imu.t[-1]), "imu_samples": len(imu),
         "epochs": res.stats.n_epochs, "gnss_updates": res.stats.n_gnss,
