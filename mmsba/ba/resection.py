@@ -24,6 +24,31 @@ class ResectionReport:
     failed: dict[int, str] = field(default_factory=dict)
 
 
+def ransac_cam_from_world(xy: np.ndarray, xyz: np.ndarray, camera: pycolmap.Camera, max_error_px: float = 12.0,
+                          seed: int = 0) -> tuple[Rigid3, np.ndarray] | None:
+    """LO-RANSAC P3P + refinement (pycolmap) of one image on >= 3 points: (cam_from_world, inlier mask) or
+    None. ``xy`` (N, 2) px, ``xyz`` (N, 3) mapping frame, m. With 3 points the P3P solution is one of up
+    to four; callers that know a predicted pose settle the ambiguity themselves."""
+    est = pycolmap.AbsolutePoseEstimationOptions()
+    est.ransac.max_error = max_error_px
+    est.ransac.random_seed = seed
+    ref = pycolmap.AbsolutePoseRefinementOptions()
+    ref.gradient_tolerance = 1e-10
+    ans = pycolmap.estimate_and_refine_absolute_pose(np.asarray(xy, float), np.asarray(xyz, float), camera, est, ref)
+    if ans is None:
+        return None
+    return Rigid3.from_pycolmap(ans["cam_from_world"]), np.asarray(ans["inlier_mask"], bool)
+
+
+def spread_ratio(xyz: np.ndarray) -> float:
+    """Second over first singular value of centred points (N, 3): near 0 when they lie on a line."""
+    xyz = np.asarray(xyz, float)
+    if len(xyz) < 2:
+        return 0.0
+    sv = np.linalg.svd(xyz - xyz.mean(axis=0), compute_uv=False)
+    return float(sv[1] / sv[0]) if sv[0] > 0 else 0.0
+
+
 def resect_images(data: FieldData, max_error_px: float = 12.0, min_points: int = 4, seed: int = 0,
                   min_spread_ratio: float = 0.1, min_inlier_ratio: float = 0.5) -> ResectionReport:
     """RANSAC resection (P3P + LO + refinement, pycolmap) of every image on its control points.
@@ -35,11 +60,6 @@ def resect_images(data: FieldData, max_error_px: float = 12.0, min_points: int =
     pmap = data.point_map()
     obs = data.observations
     cams = data.cameras
-    est = pycolmap.AbsolutePoseEstimationOptions()
-    est.ransac.max_error = max_error_px
-    est.ransac.random_seed = seed
-    ref = pycolmap.AbsolutePoseRefinementOptions()
-    ref.gradient_tolerance = 1e-10
     out = ResectionReport()
     for im in data.images:
         sel = [
@@ -51,11 +71,11 @@ def resect_images(data: FieldData, max_error_px: float = 12.0, min_points: int =
             out.failed[im.image_id] = f"{len(sel)} control points (< {min_points})"
             continue
         xyz = np.array([pmap[int(obs.point_id[k])].xyz for k in sel])
-        ans = pycolmap.estimate_and_refine_absolute_pose(obs.xy[sel], xyz, cams[im.camera_id], est, ref)
+        ans = ransac_cam_from_world(obs.xy[sel], xyz, cams[im.camera_id], max_error_px, seed)
         if ans is None:
             out.failed[im.image_id] = "RANSAC found no pose"
             continue
-        mask = np.asarray(ans["inlier_mask"], bool)
+        cam_from_world, mask = ans
         n_in = int(mask.sum())
         if n_in < min_points:
             out.failed[im.image_id] = f"{n_in} inliers (< {min_points})"
@@ -64,11 +84,11 @@ def resect_images(data: FieldData, max_error_px: float = 12.0, min_points: int =
             out.failed[im.image_id] = (f"{n_in} of {len(sel)} control points agree with the pose "
                                        f"(< {min_inlier_ratio:.0%})")
             continue
-        sv = np.linalg.svd(xyz[mask] - xyz[mask].mean(axis=0), compute_uv=False)
-        if sv[1] < min_spread_ratio * sv[0]:
-            out.failed[im.image_id] = f"control points nearly collinear (spread ratio {sv[1] / sv[0]:.3f})"
+        ratio = spread_ratio(xyz[mask])
+        if ratio < min_spread_ratio:
+            out.failed[im.image_id] = f"control points nearly collinear (spread ratio {ratio:.3f})"
             continue
-        out.cam_from_world[im.image_id] = Rigid3.from_pycolmap(ans["cam_from_world"])
+        out.cam_from_world[im.image_id] = cam_from_world
         out.inliers[im.image_id] = n_in
     return out
 

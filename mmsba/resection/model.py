@@ -1,0 +1,227 @@
+"""Resection of one rig exposure as a generalized camera: the body pose from control-point measurements.
+
+Unknown: ``world_from_body`` (mapping frame ENU, m; FRD body). Throughout this package a pose
+perturbation is the 6-vector ``d = [dp (m), eps (rad)]`` acting as
+
+    p' = p + dp,   R' = exp([eps x]) R      (eps: rotation vector in mapping-frame axes, left side)
+
+and covariances are over ``[dp, eps]`` in mapping-frame axes (position first); the error of an
+estimate is ``d`` with ``truth = perturb(estimate, d)``. The model of a measurement
+of control point X in camera c is ``x = proj_c(cam_from_body_c * body_from_world * X)``.
+
+Error sources, all first order, all in one covariance of the measurements (so the generalized least
+squares estimate, its covariance and the chi-square of its residuals see them all):
+
+* image noise: sigma_px per measurement (independent);
+* the control survey: 3x3 per point (a point seen in two images of the exposure correlates them);
+* the calibration: 6 parameters per camera (lever arm x, y, z m; boresight omega, phi, kappa rad of
+  body_from_photo) with calibration.json's covariance and cross-covariances. For a single camera they
+  pass straight into the body pose (Woodbury: Cov = image part + calibration part); across cameras
+  they also show in the residuals.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import numpy as np
+
+from mmsba.geometry.rigid import Rigid3, body_from_cam_from_calibration, calibration_from_body_from_cam
+from mmsba.geometry.rotations import exp_so3, log_so3
+from mmsba.georef.camera_proj import Projector
+
+#: steps of the central differences: position (m), rotation (rad), control point (m), calibration (m, rad)
+H_POS, H_ROT, H_X, H_CAL = 1e-4, 1e-7, 1e-4, 1e-7
+
+
+def perturb(world_from_body: Rigid3, d: np.ndarray) -> Rigid3:
+    """The pose moved by ``d = [dp, eps]``: ``(exp([eps x]) R, p + dp)`` (mapping frame)."""
+    d = np.asarray(d, float)
+    return Rigid3(exp_so3(d[3:]) @ world_from_body.R, world_from_body.t + d[:3])
+
+
+def pose_difference(a: Rigid3, b: Rigid3) -> np.ndarray:
+    """``d`` with ``a = perturb(b, d)``: [a.t - b.t, log(a.R b.R^T)] (m, rad)."""
+    return np.concatenate([a.t - b.t, log_so3(a.R @ b.R.T)])
+
+
+@dataclass
+class ExposureData:
+    """The control-point measurements of one exposure: per measurement the camera id, pixel xy (2,),
+    sigma_px and the index of its control point into ``X`` (P, 3) m with survey covariances ``X_cov``
+    (P, 3, 3) m²; ``body_from_cam`` per camera id and the calibration covariance ``cal_cov`` over the
+    stacked 6-vectors of ``cameras`` (6C, 6C) or None (calibration taken as exact)."""
+
+    camera_ids: np.ndarray
+    xy: np.ndarray
+    sigma_px: np.ndarray
+    point: np.ndarray
+    X: np.ndarray
+    X_cov: np.ndarray
+    cameras: list[str]
+    body_from_cam: dict[str, Rigid3]
+    cal_cov: np.ndarray | None
+
+    def __len__(self) -> int:
+        return len(self.xy)
+
+    def subset(self, keep: np.ndarray) -> ExposureData:
+        keep = np.asarray(keep, bool)
+        return ExposureData(self.camera_ids[keep], self.xy[keep], self.sigma_px[keep], self.point[keep], self.X,
+                            self.X_cov, self.cameras, self.body_from_cam, self.cal_cov)
+
+
+class ExposureModel:
+    """Projections and numerical Jacobians of an exposure's measurements w.r.t. pose, points, calibration."""
+
+    def __init__(self, data: ExposureData, projector: Projector):
+        self.d = data
+        self.proj = projector
+        self._cal0 = {c: np.concatenate(calibration_from_body_from_cam(data.body_from_cam[c])) for c in data.cameras}
+
+    def predict(self, world_from_body: Rigid3, X: np.ndarray | None = None,
+                body_from_cam: dict[str, Rigid3] | None = None) -> np.ndarray:
+        """Predicted pixels (N, 2)."""
+        d = self.d
+        X = d.X if X is None else X
+        bfc = d.body_from_cam if body_from_cam is None else body_from_cam
+        Xb = world_from_body.inverse().apply(X[d.point])
+        Xc = np.empty_like(Xb)
+        for c in np.unique(d.camera_ids):
+            sel = d.camera_ids == c
+            Xc[sel] = bfc[c].inverse().apply(Xb[sel])
+        return self.proj.project(d.camera_ids, Xc)
+
+    def jacobian_pose(self, pose: Rigid3) -> np.ndarray:
+        """(2N, 6) d pixels / d [dp, eps]."""
+        J = np.empty((2 * len(self.d), 6))
+        for k in range(6):
+            h = H_POS if k < 3 else H_ROT
+            e = np.zeros(6)
+            e[k] = h
+            J[:, k] = ((self.predict(perturb(pose, e)) - self.predict(perturb(pose, -e))) / (2 * h)).ravel()
+        return J
+
+    def jacobian_points(self, pose: Rigid3) -> np.ndarray:
+        """(2N, 3P) d pixels / d control coordinates."""
+        d = self.d
+        J = np.zeros((2 * len(d), 3 * len(d.X)))
+        for k in range(3):
+            e = np.zeros(3)
+            e[k] = H_X
+            diff = (self.predict(pose, d.X + e) - self.predict(pose, d.X - e)) / (2 * H_X)
+            for i, p in enumerate(d.point):
+                J[2 * i:2 * i + 2, 3 * p + k] = diff[i]
+        return J
+
+    def jacobian_calibration(self, pose: Rigid3) -> np.ndarray:
+        """(2N, 6C) d pixels / d (lever arm, boresight omega phi kappa) of each camera in ``cameras``."""
+        d = self.d
+        J = np.zeros((2 * len(d), 6 * len(d.cameras)))
+        for ci, c in enumerate(d.cameras):
+            rows = np.repeat(d.camera_ids == c, 2)
+            if not rows.any():
+                continue
+            for k in range(6):
+                e = np.zeros(6)
+                e[k] = H_CAL
+                plus, minus = dict(d.body_from_cam), dict(d.body_from_cam)
+                a, b = self._cal0[c] + e, self._cal0[c] - e
+                plus[c] = body_from_cam_from_calibration(a[:3], *a[3:])
+                minus[c] = body_from_cam_from_calibration(b[:3], *b[3:])
+                J[:, 6 * ci + k] = ((self.predict(pose, body_from_cam=plus)
+                                     - self.predict(pose, body_from_cam=minus)) / (2 * H_CAL)).ravel() * rows
+        return J
+
+    def measurement_covariance(self, pose: Rigid3) -> tuple[np.ndarray, dict[str, np.ndarray]]:
+        """(2N, 2N) covariance of the pixels from image noise + control survey + calibration, and the
+        three parts separately (for the error budget)."""
+        d = self.d
+        img = np.diag(np.repeat(d.sigma_px**2, 2))
+        JX = self.jacobian_points(pose)
+        SX = np.zeros((3 * len(d.X), 3 * len(d.X)))
+        for p in range(len(d.X)):
+            SX[3 * p:3 * p + 3, 3 * p:3 * p + 3] = d.X_cov[p]
+        ctl = JX @ SX @ JX.T
+        parts = {"image": img, "control": ctl}
+        if d.cal_cov is not None:
+            Jc = self.jacobian_calibration(pose)
+            parts["calibration"] = Jc @ d.cal_cov @ Jc.T
+        return sum(parts.values()), parts
+
+
+@dataclass
+class PoseFit:
+    """A generalized least-squares body pose: ``world_from_body``, covariance (6, 6) over [dp, eps]
+    (mapping frame; m², m·rad, rad²), its parts by error source, chi-square of the residuals with
+    ``redundancy`` = 2N - 6, the normalised residuals (w-test, N) per measurement and the whitened
+    pixel residuals (2N,)."""
+
+    world_from_body: Rigid3
+    cov: np.ndarray
+    cov_parts: dict[str, np.ndarray]
+    chi2: float
+    redundancy: int
+    w_test: np.ndarray
+    residual_px: np.ndarray
+    converged: bool
+    iterations: int
+
+
+def fit_pose(model: ExposureModel, start: Rigid3, max_iter: int = 30, tol_m: float = 1e-6,
+             tol_rad: float = 1e-9) -> PoseFit:
+    """Gauss–Newton from ``start`` with the full measurement covariance (re-linearised in the first
+    iterations and at the solution); converged when a step is below ``tol_m`` and ``tol_rad``."""
+    d = model.d
+    obs = d.xy.ravel()
+    pose = start
+    converged = False
+    it = 0
+    for it in range(1, max_iter + 1):  # noqa: B007
+        pred = model.predict(pose).ravel()
+        J = model.jacobian_pose(pose)
+        if not (np.all(np.isfinite(pred)) and np.all(np.isfinite(J))):
+            break
+        if it <= 3:
+            S, _ = model.measurement_covariance(pose)
+            Si = np.linalg.inv(S)
+        N = J.T @ Si @ J
+        try:
+            step = np.linalg.solve(N, J.T @ Si @ (obs - pred))
+        except np.linalg.LinAlgError:
+            break
+        pose = perturb(pose, step)
+        if np.linalg.norm(step[:3]) < tol_m and np.linalg.norm(step[3:]) < tol_rad:
+            converged = True
+            break
+    pred = model.predict(pose).ravel()
+    r = obs - pred
+    J = model.jacobian_pose(pose)
+    if not (np.all(np.isfinite(r)) and np.all(np.isfinite(J))):  # a point behind a camera
+        nan = np.full((6, 6), np.inf)
+        return PoseFit(pose, nan, {}, np.inf, 2 * len(d) - 6, np.full(len(d), np.nan), np.where(np.isfinite(r), r, 0.0),
+                       False, it)
+    S, parts = model.measurement_covariance(pose)
+    Si = np.linalg.inv(S)
+    N = J.T @ Si @ J
+    try:
+        cov = np.linalg.inv(N)
+    except np.linalg.LinAlgError:
+        cov = np.full((6, 6), np.inf)
+        converged = False
+    K = cov @ J.T @ Si
+    cov_parts = {k: K @ v @ K.T for k, v in parts.items()}
+    chi2 = float(r @ Si @ r)
+    # covariance of the residuals and the per-measurement (2-dof) normalised residual
+    Qr = S - J @ cov @ J.T
+    w = np.zeros(len(d))
+    for i in range(len(d)):
+        b = slice(2 * i, 2 * i + 2)
+        ri = (Si @ r)[b]
+        Qi = (Si @ Qr @ Si)[b, b]
+        try:
+            w[i] = float(ri @ np.linalg.pinv(Qi, rcond=1e-9) @ ri)
+        except np.linalg.LinAlgError:
+            w[i] = np.nan
+    return PoseFit(pose, 0.5 * (cov + cov.T), cov_parts, chi2, 2 * len(d) - 6, w,
+                   r / np.repeat(d.sigma_px, 2), converged and bool(np.all(np.isfinite(cov))), it)

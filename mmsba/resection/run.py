@@ -1,0 +1,336 @@
+"""Control-point feedback, the resection side: IMU (body) poses with 6x6 covariances from the images that
+see control points (the paper's Section 4, Figure 14).
+
+Per rig exposure (images with one exposure time) the body pose ``world_from_body`` is estimated as a
+generalized camera (:mod:`mmsba.resection.model`): every control-point measurement of every camera of
+the exposure enters through that camera's ``body_from_cam`` (lever arm and boresight), so images with
+1–2 control points help too; ``per_image=True`` resects each image alone instead. Check points are
+never used. Start values: the pose predicted by the project's trajectory and, for every image with >= 3
+control points, pycolmap's LO-RANSAC P3P turned into a body pose (``world_from_body = world_from_cam *
+cam_from_body``); each is refined by generalized least squares and the lowest chi-square wins, ties
+(the P3P ambiguity of 3 points) going to the solution nearest the prediction.
+
+Tests (false-alarm rate ``alpha``), in this order; the first failure rejects the exposure:
+redundancy (2N - 6 >= ``min_redundancy``); iterative data snooping (the measurement with the largest
+normalised residual is dropped while the chi-square of the residuals fails and redundancy remains);
+the global chi-square; collinear control points; weak geometry (sigmas or the condition of the pose
+covariance's correlation matrix); disagreement with the predicted pose beyond what both covariances
+allow (chi-square, 6 dof).
+"""
+
+from __future__ import annotations
+
+from dataclasses import asdict, dataclass, field
+from pathlib import Path
+
+import numpy as np
+from scipy.stats import chi2 as chi2_dist
+
+from mmsba.ba.resection import ransac_cam_from_world, spread_ratio
+from mmsba.geometry.rigid import Rigid3
+from mmsba.georef.camera_proj import Projector
+from mmsba.georef.poses import SAME_EXPOSURE_S, _attitude_jacobian
+from mmsba.io.calibration import SystemCalibration, read_calibration
+from mmsba.io.cameras import CameraModel, read_cameras
+from mmsba.io.project import Project, load_project
+from mmsba.resection.model import ExposureData, ExposureModel, PoseFit, fit_pose, pose_difference
+from mmsba.trajectory import Trajectory
+
+#: the start of every exposure rejection reason (the JSON summary counts by these)
+REASONS = ("no converged pose", "redundancy", "chi2", "control points nearly collinear", "weak geometry",
+           "disagrees with the predicted pose")
+
+
+@dataclass
+class ResectOptions:
+    """Options of the resection; ``alpha`` is the false-alarm rate of every chi-square test."""
+
+    alpha: float = 0.001
+    min_redundancy: int = 2
+    min_spread_ratio: float = 0.1
+    max_sigma_pos_m: float = 2.0
+    max_sigma_att_deg: float = 2.0
+    max_condition: float = 1e6
+    prediction_test: bool = True
+    per_image: bool = False
+    control_covariance: bool = True
+    calibration_covariance: bool = True
+    ransac_max_error_px: float = 12.0
+    seed: int = 0
+
+
+@dataclass
+class PoseEstimate:
+    """One resected body pose: mapping-frame ``world_from_body``, ``cov`` (6, 6) over [dp, eps] in
+    mapping-frame axes (see :mod:`mmsba.resection.model`) and its parts by error source."""
+
+    exposure_id: str
+    time: float
+    image_ids: list[str]
+    camera_ids: list[str]
+    world_from_body: Rigid3
+    cov: np.ndarray
+    cov_parts: dict[str, np.ndarray]
+    n_points: int
+    n_measurements: int
+    redundancy: int
+    chi2: float
+    prediction_d2: float
+
+
+@dataclass
+class Rejection:
+    """A rejected exposure (``kind='exposure'``) or a measurement dropped by data snooping
+    (``kind='measurement'``, with its image and point)."""
+
+    exposure_id: str
+    time: float
+    kind: str
+    reason: str
+    image_ids: list[str]
+    point_id: str = ""
+
+
+@dataclass
+class ResectionResult:
+    poses: list[PoseEstimate]
+    rejections: list[Rejection]
+    counts: dict = field(default_factory=dict)
+
+
+def _groups(project: Project, per_image: bool) -> list[tuple[str, float, list[int]]]:
+    """(exposure id, time, image indices) in time order; one group per image when ``per_image``."""
+    t = project.images.time
+    order = np.argsort(t, kind="stable")
+    groups: list[tuple[str, float, list[int]]] = []
+    for i in order:
+        if per_image or not groups or t[i] - groups[-1][1] > SAME_EXPOSURE_S:
+            groups.append(("", float(t[i]), []))
+        groups[-1][2].append(int(i))
+    return [(project.images.ids[g[0]] if per_image else f"E{k:05d}", tm, g) for k, (_, tm, g) in enumerate(groups)]
+
+
+def _cal_covariance(cal: SystemCalibration, cams: list[str]) -> np.ndarray | None:
+    """Joint calibration covariance (6C, 6C) of ``cams`` with cross terms; None if any is unknown."""
+    if any(cal.cameras[c].covariance is None for c in cams):
+        return None
+    C = np.zeros((6 * len(cams), 6 * len(cams)))
+    for i, a in enumerate(cams):
+        C[6 * i:6 * i + 6, 6 * i:6 * i + 6] = cal.cameras[a].covariance
+        for j in range(i + 1, len(cams)):
+            x = cal.cross_covariance(a, cams[j])
+            if x is not None:
+                C[6 * i:6 * i + 6, 6 * j:6 * j + 6] = x
+                C[6 * j:6 * j + 6, 6 * i:6 * i + 6] = x.T
+    return C
+
+
+def predicted_pose(traj: Trajectory, time: float, name: str) -> tuple[Rigid3, np.ndarray | None]:
+    """Trajectory pose at ``time`` and its covariance over [dp, eps] (mapping frame) from the sigmas
+    (components taken as uncorrelated), or None when the trajectory has no sigmas."""
+    s = traj.interpolate([time], [name])
+    pose = s.rigid(0)
+    if s.sigma is None:
+        return pose, None
+    Ja = _attitude_jacobian(traj, s.position, s.rpy)[0]  # (3, 6): eps / (E, N, U, roll, pitch, heading)
+    J = np.zeros((6, 6))
+    J[:3, :3] = np.eye(3)
+    J[3:] = Ja
+    return pose, J @ np.diag(s.sigma[0] ** 2) @ J.T
+
+
+class _Resector:
+    def __init__(self, project: Project, cal: SystemCalibration, cameras: dict[str, CameraModel],
+                 opt: ResectOptions):
+        self.p, self.cal, self.opt = project, cal, opt
+        self.proj = Projector(cameras)
+        self.pycams = {c: m.to_pycolmap() for c, m in cameras.items()}
+        cp = project.control_points
+        self.cp_index = {pid: i for i, pid in enumerate(cp.ids) if cp.role[i] == "control"}
+        obs = project.observations
+        self.obs_by_image: dict[str, list[int]] = {}
+        for k, (im, pid) in enumerate(zip(obs.image_ids, obs.point_ids, strict=True)):
+            if pid in self.cp_index:
+                self.obs_by_image.setdefault(im, []).append(k)
+        self.sigma_px = project.sigma_px()
+        self.traj = Trajectory(project.trajectory, project.field.frame)
+
+    def data(self, images: list[int]) -> tuple[ExposureData, list[str], list[str]]:
+        p, obs = self.p, self.p.observations
+        rows = [k for i in images for k in self.obs_by_image.get(p.images.ids[i], [])]
+        pids = sorted({obs.point_ids[k] for k in rows})
+        pidx = {q: j for j, q in enumerate(pids)}
+        cpi = [self.cp_index[q] for q in pids]
+        X = p.control_points.xyz[cpi]
+        sig = p.control_points.sigma[cpi] if self.opt.control_covariance else np.zeros((len(cpi), 3))
+        cams = sorted({p.images.camera_ids[i] for i in images})
+        cam_of = {p.images.ids[i]: p.images.camera_ids[i] for i in images}
+        cal_cov = _cal_covariance(self.cal, cams) if self.opt.calibration_covariance else None
+        d = ExposureData(np.array([cam_of[obs.image_ids[k]] for k in rows], dtype=object),
+                         obs.xy[rows].reshape(-1, 2), self.sigma_px[rows],
+                         np.array([pidx[obs.point_ids[k]] for k in rows], int),
+                         X.reshape(-1, 3), sig[:, :, None] ** 2 * np.eye(3), cams,
+                         {c: self.cal.cameras[c].body_from_cam for c in cams}, cal_cov)
+        return d, [obs.image_ids[k] for k in rows], [obs.point_ids[k] for k in rows]
+
+    def starts(self, d: ExposureData, predicted: Rigid3) -> list[Rigid3]:
+        out = [predicted]
+        for c in d.cameras:
+            sel = d.camera_ids == c
+            if sel.sum() < 3:
+                continue
+            ans = ransac_cam_from_world(d.xy[sel], d.X[d.point[sel]], self.pycams[c], self.opt.ransac_max_error_px,
+                                        self.opt.seed)
+            if ans is not None:
+                out.append(ans[0].inverse() * d.body_from_cam[c].inverse())
+        return out
+
+    def best_fit(self, model: ExposureModel, starts: list[Rigid3], pred: Rigid3, pred_cov) -> PoseFit | None:
+        fits = [f for f in (fit_pose(model, s) for s in starts) if f.converged and np.all(np.isfinite(f.cov))]
+        if not fits:
+            return None
+        best = min(f.chi2 for f in fits)
+        ties = [f for f in fits if f.chi2 <= best + 0.5]
+        return min(ties, key=lambda f: self.prediction_d2(f, pred, pred_cov, fallback=True))
+
+    @staticmethod
+    def prediction_d2(f: PoseFit, pred: Rigid3, pred_cov, fallback: bool = False) -> float:
+        d = pose_difference(f.world_from_body, pred)
+        C = f.cov + (pred_cov if pred_cov is not None else 0.0)
+        try:
+            return float(d @ np.linalg.solve(C, d))
+        except np.linalg.LinAlgError:
+            return float(d @ d) if fallback else np.inf
+
+    def exposure(self, eid: str, time: float, images: list[int]) -> tuple[PoseEstimate | None, list[Rejection]]:
+        opt, p = self.opt, self.p
+        d, im_of, pt_of = self.data(images)
+        names = sorted(set(im_of))
+        rej: list[Rejection] = []
+        pred, pred_cov = predicted_pose(self.traj, time, names[0])
+        model = ExposureModel(d, self.proj)
+        fit = self.best_fit(model, self.starts(d, pred), pred, pred_cov)
+        if fit is None:
+            return None, [Rejection(eid, time, "exposure", "no converged pose", names)]
+        keep = np.ones(len(d), bool)
+        while fit.redundancy > 0 and fit.chi2 > chi2_dist.ppf(1 - opt.alpha, fit.redundancy):
+            if fit.redundancy - 2 < opt.min_redundancy:
+                break
+            worst = int(np.nanargmax(fit.w_test))
+            idx = np.flatnonzero(keep)[worst]
+            res_sig = np.hypot(*fit.residual_px[2 * worst:2 * worst + 2])
+            rej.append(Rejection(eid, time, "measurement", f"data snooping: normalised residual "
+                                 f"{fit.w_test[worst]:.1f} (chi2 2 dof), residual {res_sig:.1f} sigma",
+                                 [im_of[idx]], pt_of[idx]))
+            keep[idx] = False
+            model = ExposureModel(d.subset(keep), self.proj)
+            refit = fit_pose(model, fit.world_from_body)
+            if not (refit.converged and np.all(np.isfinite(refit.cov))):
+                return None, rej + [Rejection(eid, time, "exposure", "no converged pose after data snooping", names)]
+            fit = refit
+        used = model.d
+        n_pts = len(np.unique(used.point))
+        reason = None
+        sig = np.sqrt(np.diag(fit.cov))
+        d2 = self.prediction_d2(fit, pred, pred_cov)
+        if fit.redundancy < opt.min_redundancy:
+            reason = f"redundancy {fit.redundancy} < {opt.min_redundancy} ({n_pts} control points)"
+        elif fit.redundancy > 0 and fit.chi2 > chi2_dist.ppf(1 - opt.alpha, fit.redundancy):
+            reason = f"chi2 {fit.chi2:.1f} > {chi2_dist.ppf(1 - opt.alpha, fit.redundancy):.1f} ({fit.redundancy} dof)"
+        elif (ratio := spread_ratio(used.X[np.unique(used.point)])) < opt.min_spread_ratio:
+            reason = f"control points nearly collinear (spread ratio {ratio:.3f})"
+        elif sig[:3].max() > opt.max_sigma_pos_m or np.degrees(sig[3:].max()) > opt.max_sigma_att_deg:
+            reason = (f"weak geometry: sigma position {sig[:3].max():.3f} m, "
+                      f"attitude {np.degrees(sig[3:].max()):.3f} deg")
+        else:
+            corr = fit.cov / np.outer(sig, sig)
+            cond = float(np.linalg.cond(corr))
+            if cond > opt.max_condition:
+                reason = f"weak geometry: condition of the pose correlation {cond:.2e}"
+            elif opt.prediction_test and pred_cov is not None and d2 > chi2_dist.ppf(1 - opt.alpha, 6):
+                reason = (f"disagrees with the predicted pose: chi2 {d2:.1f} > "
+                          f"{chi2_dist.ppf(1 - opt.alpha, 6):.1f} (6 dof)")
+        if reason is not None:
+            return None, rej + [Rejection(eid, time, "exposure", reason, names)]
+        cams = sorted({p.images.camera_ids[p.images.index()[n]] for n in names})
+        return PoseEstimate(eid, time, names, cams, fit.world_from_body, fit.cov, fit.cov_parts, n_pts, len(used),
+                            fit.redundancy, fit.chi2, d2), rej
+
+
+def resect_project(project: Project, calibration: SystemCalibration | str | Path,
+                   cameras: dict[str, CameraModel] | str | Path | None = None,
+                   options: ResectOptions | None = None) -> ResectionResult:
+    """Resect every exposure (or image, ``per_image``) that sees >= 3 distinct control points."""
+    opt = options or ResectOptions()
+    if project.trajectory is None:
+        raise ValueError(f"project {project.folder} has no trajectory.csv: the resection needs the predicted pose")
+    cal = calibration if isinstance(calibration, SystemCalibration) else read_calibration(calibration)
+    cams = project.cameras if cameras is None else cameras if isinstance(cameras, dict) else read_cameras(cameras)
+    used = set(project.images.camera_ids)
+    missing = sorted((used - set(cams)) | (used - set(cal.cameras)))
+    if missing:
+        raise ValueError(f"no intrinsics or calibration for camera(s) {', '.join(missing)}")
+    r = _Resector(project, cal, cams, opt)
+    poses, rejections = [], []
+    few = 0
+    for eid, t, imgs in _groups(project, opt.per_image):
+        obs = project.observations
+        n = len({obs.point_ids[k] for i in imgs for k in r.obs_by_image.get(project.images.ids[i], [])})
+        if n < 3:
+            few += n > 0
+            continue
+        pe, rj = r.exposure(eid, t, imgs)
+        rejections += rj
+        if pe is not None:
+            poses.append(pe)
+    counts = {"exposures_with_1_2_control_points": few, "resected": len(poses),
+              "rejected": sum(1 for x in rejections if x.kind == "exposure"),
+              "measurements_dropped": sum(1 for x in rejections if x.kind == "measurement")}
+    reasons: dict[str, int] = {}
+    for x in rejections:
+        if x.kind == "exposure":
+            key = next((k for k in REASONS if x.reason.startswith(k)), "other")
+            reasons[key] = reasons.get(key, 0) + 1
+    counts["rejected_by_reason"] = reasons
+    return ResectionResult(poses, rejections, counts)
+
+
+def run_resect(project_dir: str | Path, calibration_path: str | Path, cameras_path: str | Path | None,
+               out_path: str | Path, options: ResectOptions | None = None) -> ResectionResult:
+    """Files in, ``poses.csv`` + ``<stem>_rejections.csv`` + ``<stem>.json`` + ``<stem>.md`` + run.json out."""
+    from mmsba.io.atomic import write_json, write_text
+    from mmsba.io.csvtable import write_csv
+    from mmsba.io.poses import pose_table, write_poses
+    from mmsba.provenance import record_run
+
+    opt = options or ResectOptions()
+    project = load_project(project_dir)
+    res = resect_project(project, calibration_path, cameras_path, opt)
+    out_path = Path(out_path)
+    out_path.parent.mkdir(parents=True, exist_ok=True)
+    write_poses(out_path, pose_table(res.poses, project.field.frame))
+    rj = res.rejections
+    rej_path = out_path.with_name(out_path.stem + "_rejections.csv")
+    write_csv(rej_path, {"exposure_id": [x.exposure_id for x in rj], "time": [x.time for x in rj],
+                         "kind": [x.kind for x in rj], "image_ids": [";".join(x.image_ids) for x in rj],
+                         "point_id": [x.point_id for x in rj], "reason": [x.reason for x in rj]})
+    sig = np.array([np.sqrt(np.diag(p.cov)) for p in res.poses]).reshape(-1, 6)
+    summary = {"project": str(project_dir), "calibration": str(calibration_path),
+               "cameras": str(cameras_path) if cameras_path else None, "poses": str(out_path),
+               "rejections": str(rej_path), "options": asdict(opt), "counts": res.counts,
+               "median_sigma_enu_m": np.median(sig[:, :3], 0).tolist() if len(sig) else None,
+               "median_sigma_att_deg": np.degrees(np.median(sig[:, 3:], 0)).tolist() if len(sig) else None}
+    write_json(out_path.with_suffix(".json"), summary)
+    c = res.counts
+    write_text(out_path.with_suffix(".md"), "\n".join([
+        f"# Resection of {project.name}", "",
+        f"- resected: {c['resected']}, rejected: {c['rejected']} ({c['rejected_by_reason']}), "
+        f"measurements dropped by data snooping: {c['measurements_dropped']}",
+        f"- exposures with only 1–2 distinct control points (not resected): {c['exposures_with_1_2_control_points']}",
+        f"- median sigmas E, N, U (m): {summary['median_sigma_enu_m']}; "
+        f"attitude (deg): {summary['median_sigma_att_deg']}",
+        ""]))
+    record_run(out_path.parent, "resect", {"project": str(project_dir), "calibration": str(calibration_path),
+                                           "cameras": str(cameras_path) if cameras_path else None,
+                                           "out": str(out_path), **asdict(opt)})
+    return res
