@@ -14,6 +14,8 @@ GnssOpt = Annotated[Path, typer.Option("--gnss", exists=True, dir_okay=False, he
 ConfigOpt = Annotated[Path | None, typer.Option("--config", exists=True, dir_okay=False,
                                                 help="TOML navigation config (mmsba.nav.config.NavConfig)")]
 OutOpt = Annotated[Path, typer.Option("--out", help="output trajectory.csv")]
+PosesOpt = Annotated[Path | None, typer.Option("--pose-updates", exists=True, dir_okay=False,
+                                               help="poses.csv of `mmsba resect`: body pose updates (6x6 cov)")]
 
 
 def register(app: typer.Typer) -> None:
@@ -21,10 +23,12 @@ def register(app: typer.Typer) -> None:
 
     @app.command("nav")
     def nav(imu: ImuOpt, gnss: GnssOpt, config: ConfigOpt = None,
-            out: OutOpt = Path("trajectory.csv")) -> None:
+            out: OutOpt = Path("trajectory.csv"), pose_updates: PosesOpt = None) -> None:
         """Strapdown INS + loosely coupled EKF + RTS smoother.
 
-        Writes OUT (smoothed, with sigmas), OUT_forward.csv and a JSON summary OUT.json.
+        Writes OUT (smoothed, with sigmas), OUT_forward.csv and a JSON summary OUT.json. With
+        --pose-updates, the resected body poses enter the filter as innovation-gated position + attitude
+        updates at their exposure times (counts and rejections in OUT.json).
 
         Example (the real drive; raw IMU CSV with its .tag beside it):
 
@@ -36,6 +40,7 @@ def register(app: typer.Typer) -> None:
         from rich.console import Console
         from rich.progress import Progress
 
+        from mmsba.io.errors import InputError
         from mmsba.nav.config import NavConfig
         from mmsba.nav.pipeline import navigate_files
 
@@ -50,7 +55,10 @@ def register(app: typer.Typer) -> None:
                         tasks[stage] = bar.add_task(stage, total=1.0)
                     bar.update(tasks[stage], completed=frac)
 
-                summary = navigate_files(imu, gnss, cfg, out, progress)
+                summary = navigate_files(imu, gnss, cfg, out, progress, pose_updates)
+        except InputError as e:
+            console.print(f"[red]mmsba nav failed:[/red] {e}")
+            raise typer.Exit(code=2) from None
         except (ValueError, OSError) as e:
             console.print(f"[red]mmsba nav failed:[/red] {e}")
             raise typer.Exit(code=1) from None

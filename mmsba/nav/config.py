@@ -62,6 +62,8 @@ class NavConfig:
     gnss_velocity_sigma_min_mps: float = 0.02
     #: innovation gate on GNSS (normalised, chi-square with 3 dof); 0 disables.
     gnss_gate_chi2: float = 0.0
+    #: false-alarm rate of the chi-square innovation gate on pose updates (3 or 6 dof); 0 disables.
+    pose_gate_alpha: float = 0.001
     #: zero-velocity (ZUPT) and zero-angular-rate (ZARU) updates at detected stops.
     zupt: bool = True
     zupt_sigma_mps: float = 0.005

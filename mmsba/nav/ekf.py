@@ -27,9 +27,10 @@ from dataclasses import dataclass, field
 
 import numpy as np
 import pymap3d
+from scipy.stats import chi2 as chi2_dist
 
 from mmsba.geometry.frames import ecef_from_enu_rotation
-from mmsba.geometry.rotations import ENU_FROM_NED, log_so3, skew
+from mmsba.geometry.rotations import ENU_FROM_NED, exp_so3, log_so3, skew
 from mmsba.nav.alignment import Alignment
 from mmsba.nav.config import NavConfig
 from mmsba.nav.earth import OMEGA_IE, OMEGA_IE_ECEF, gravity_gradient_ecef
@@ -89,6 +90,9 @@ class FilterStats:
     n_nhc: int = 0
     n_nhc_rejected: int = 0
     n_pose: int = 0
+    n_pose_rejected: int = 0
+    #: per pose update: (time s, NIS, accepted by the chi-square gate)
+    pose_innovations: list = field(default_factory=list)
     gnss_nis_mean: float = float("nan")
     #: per GNSS update: (time s, innovation E, N, U m — predicted minus measured antenna, NIS)
     gnss_innovations: list = field(default_factory=list)
@@ -324,23 +328,20 @@ class ForwardFilter:
                         + np.eye(3) * cfg.gnss_velocity_sigma_min_mps**2
                     self._update(y, H, R, dx_total)
                 g_ptr += 1
-            # generic pose updates
+            # pose updates (control-point feedback): position + attitude at the exact exposure time
             while p_ptr < len(p_by_epoch) and p_by_epoch[p_ptr] == e:
                 pu = self.poses[p_ptr]
-                tau = pu.time - t_e
-                ys, Hs = [], []
-                if pu.r_ecef is not None:
-                    H = self._H(3)
-                    H[:, IP] = np.eye(3)
-                    ys.append(s.r + s.v * tau - pu.r_ecef)
-                    Hs.append(H)
-                if pu.C_ecef_from_body is not None:
-                    H = self._H(3)
-                    H[:, IA] = np.eye(3)
-                    ys.append(log_so3(s.C @ pu.C_ecef_from_body.T))
-                    Hs.append(H)
-                self._update(np.concatenate(ys), np.vstack(Hs), pu.cov, dx_total)
-                self.stats.n_pose += 1
+                y, H = pose_innovation(s, pu, pu.time - t_e, sums[6:9] / T, self.n)
+                S = H @ self.P @ H.T + pu.cov
+                nis = float(y @ np.linalg.solve(S, y))
+                gate = chi2_dist.ppf(1 - cfg.pose_gate_alpha, len(y)) if cfg.pose_gate_alpha > 0 else np.inf
+                accepted = nis <= gate
+                self.stats.pose_innovations.append((pu.time, nis, bool(accepted)))
+                if accepted:
+                    self._update(y, H, pu.cov, dx_total)
+                    self.stats.n_pose += 1
+                else:
+                    self.stats.n_pose_rejected += 1
                 p_ptr += 1
             if self.is_regular[e]:
                 if self.static[e] and float(np.linalg.norm(s.v)) < cfg.static_max_speed_mps:
@@ -390,6 +391,40 @@ class ForwardFilter:
         return store
 
 
+def _inverse_left_jacobian(phi) -> np.ndarray:
+    """Inverse left Jacobian of SO(3) at rotation vector ``phi``: d log(exp([δ×]) exp([φ×])) / dδ."""
+    th = float(np.linalg.norm(phi))
+    S = skew(phi)
+    if th < 1e-6:
+        return np.eye(3) - 0.5 * S + S @ S / 12.0
+    return np.eye(3) - 0.5 * S + (1 / th**2 - (1 + np.cos(th)) / (2 * th * np.sin(th))) * S @ S
+
+
+def pose_innovation(s: NavState, pu: PoseUpdate, tau: float, w_body, n: int) -> tuple[np.ndarray, np.ndarray]:
+    """Innovation y (predicted minus measured) and Jacobian H (m, n) of a pose update taken ``tau`` s after
+    the epoch of nominal state ``s``, the body turning at ``w_body`` (rad/s, body axes, w.r.t. inertial).
+
+    The state is carried to the exposure time to first order: ``r + v tau`` and
+    ``exp(-[w_ie x] tau) C exp([w_body x] tau)``. With δx = estimate − truth, ``C_est = exp([ψ×]) C_true``
+    and the measurement error ``R_true = exp([ε×]) R_meas``, the attitude innovation
+    ``log(C_pred R_measᵀ) ≈ ψ + ε``: ``H = J_l⁻¹(y)`` (≈ I) on ψ, ``R = Cov(ε)``; position ``H = [I, τI]``."""
+    ys, Hs = [], []
+    if pu.r_ecef is not None:
+        H = np.zeros((3, n))
+        H[:, IP] = np.eye(3)
+        H[:, IV] = tau * np.eye(3)
+        ys.append(s.r + s.v * tau - pu.r_ecef)
+        Hs.append(H)
+    if pu.C_ecef_from_body is not None:
+        C_pred = exp_so3(-OMEGA_IE_ECEF * tau) @ s.C @ exp_so3(np.asarray(w_body, float) * tau)
+        y = log_so3(C_pred @ pu.C_ecef_from_body.T)
+        H = np.zeros((3, n))
+        H[:, IA] = _inverse_left_jacobian(y)  # d log(exp(ψ) D) / dψ at the current innovation
+        ys.append(y)
+        Hs.append(H)
+    return np.concatenate(ys), np.vstack(Hs)
+
+
 def initial_state(r_ecef, ned_from_body) -> NavState:
     """A nominal state at rest at ECEF position ``r_ecef`` (m) with attitude ``ned_from_body``."""
     lat, lon, _ = pymap3d.ecef2geodetic(*np.asarray(r_ecef, float))
@@ -397,4 +432,4 @@ def initial_state(r_ecef, ned_from_body) -> NavState:
     return NavState(r_ecef, np.zeros(3), C)
 
 
-__all__ = ["EpochStore", "FilterStats", "ForwardFilter", "initial_state", "OMEGA_IE"]
+__all__ = ["EpochStore", "FilterStats", "ForwardFilter", "initial_state", "pose_innovation", "OMEGA_IE"]

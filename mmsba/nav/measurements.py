@@ -98,3 +98,22 @@ class PoseUpdate:
         for i, b in enumerate(blocks):
             cov[3 * i:3 * i + 3, 3 * i:3 * i + 3] = b
         return PoseUpdate(float(time), r, C, cov)
+
+
+def pose_updates_from_table(table) -> list[PoseUpdate]:
+    """Pose updates from a :class:`mmsba.io.poses.PoseTable` (poses.csv): body position and attitude
+    with the full 6x6 covariance, rotated from the local ENU frame at each body position into ECEF."""
+    from mmsba.geometry.rotations import ENU_FROM_NED, rpy_to_matrix
+
+    out = []
+    for i in range(len(table)):
+        lat, lon, h = float(table.lat_deg[i]), float(table.lon_deg[i]), float(table.h[i])
+        R = ecef_from_enu_rotation(lat, lon)
+        r = np.array(pymap3d.geodetic2ecef(lat, lon, h), float)
+        C = R @ ENU_FROM_NED @ rpy_to_matrix(*table.rpy[i])
+        B = np.zeros((6, 6))
+        B[:3, :3] = R
+        B[3:, 3:] = R
+        cov = B @ table.cov[i] @ B.T
+        out.append(PoseUpdate(float(table.time[i]), r, C, 0.5 * (cov + cov.T)))
+    return out

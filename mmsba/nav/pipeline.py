@@ -61,6 +61,18 @@ def run_navigation(imu: ImuData, gnss: GnssFixes, cfg: NavConfig,
     return NavResult(fwd, sm, kf.stats, al.rpy.copy())
 
 
+def pose_update_summary(stats: FilterStats, path: str | None, n_given: int) -> dict:
+    """Pose-update counts for the nav summary: given, applied, rejected by the innovation gate (listed
+    with their time and NIS), and the mean NIS of the applied ones."""
+    inn = stats.pose_innovations
+    applied = [n for _, n, ok in inn if ok]
+    return {"pose_updates_file": path, "pose_updates_given": n_given, "pose_updates": stats.n_pose,
+            "pose_updates_rejected": stats.n_pose_rejected,
+            "pose_updates_outside_imu": n_given - len(inn),
+            "pose_rejected": [{"time": t, "nis": n} for t, n, ok in inn if not ok],
+            "pose_nis_mean": float(np.mean(applied)) if applied else float("nan")}
+
+
 def load_imu(path, cfg: NavConfig) -> ImuData:
     """Read an IMU file into body-frame increments: the rtklibexplorer GPS-time CSV (header with
     ``gps_sow_s``) or the raw CSV with its ``.tag`` time-tag file beside it; applies
@@ -82,9 +94,11 @@ def load_imu(path, cfg: NavConfig) -> ImuData:
 
 
 def navigate_files(imu_path, gnss_path, cfg: NavConfig, out_path,
-                   progress: Callable[[str, float], None] | None = None) -> dict:
+                   progress: Callable[[str, float], None] | None = None,
+                   pose_updates=None) -> dict:
     """Files in, ``trajectory.csv`` (smoothed) and ``<stem>_forward.csv`` plus ``<stem>.json`` summary
-    out. Returns the summary."""
+    out. ``pose_updates``: a poses.csv path (times checked against the IMU span) or a list of
+    :class:`PoseUpdate`. Returns the summary."""
     import time
     from pathlib import Path
 
@@ -95,7 +109,14 @@ def navigate_files(imu_path, gnss_path, cfg: NavConfig, out_path,
     out_path = Path(out_path)
     imu = load_imu(imu_path, cfg)
     pos = read_rtklib_pos(gnss_path)
-    res = run_navigation(imu, pos.fixes, cfg, progress=progress)
+    poses_path = None
+    if pose_updates is not None and not isinstance(pose_updates, list):
+        from mmsba.io.poses import read_poses
+        from mmsba.nav.measurements import pose_updates_from_table
+
+        poses_path = str(pose_updates)
+        pose_updates = pose_updates_from_table(read_poses(pose_updates, time_span=(float(imu.t[0]), float(imu.t[-1]))))
+    res = run_navigation(imu, pos.fixes, cfg, pose_updates=pose_updates, progress=progress)
     write_trajectory_csv(out_path, trajectory_table(res.smoothed))
     fwd_path = out_path.with_name(out_path.stem + "_forward.csv")
     write_trajectory_csv(fwd_path, trajectory_table(res.forward))
@@ -107,6 +128,7 @@ def navigate_files(imu_path, gnss_path, cfg: NavConfig, out_path,
         "epochs": res.stats.n_epochs, "gnss_updates": res.stats.n_gnss,
         "gnss_rejected": res.stats.n_gnss_rejected, "zupt_updates": res.stats.n_zupt,
         "nhc_updates": res.stats.n_nhc, "gnss_nis_mean": res.stats.gnss_nis_mean,
+        **pose_update_summary(res.stats, poses_path, len(pose_updates or [])),
         "alignment_rpy_deg": np.degrees(res.alignment_rpy).tolist(),
         "smoothed_sigma_enu_m_max": sig_p.max(0).tolist(),
         "smoothed_sigma_rpy_deg_max": np.degrees(sig_a.max(0)).tolist(),
