@@ -26,12 +26,13 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from mmsba.geometry.rigid import Rigid3, body_from_cam_from_calibration, calibration_from_body_from_cam
-from mmsba.geometry.rotations import exp_so3, log_so3
+from mmsba.geometry.rigid import Rigid3
+from mmsba.geometry.rotations import exp_so3, log_so3, skew
 from mmsba.georef.camera_proj import Projector
+from mmsba.georef.poses import calibration_jacobian
 
-#: steps of the central differences: position (m), rotation (rad), control point (m), calibration (m, rad)
-H_POS, H_ROT, H_X, H_CAL = 1e-4, 1e-7, 1e-4, 1e-7
+#: steps of the central differences: position (m), rotation (rad), control point (m)
+H_POS, H_ROT, H_X = 1e-4, 1e-7, 1e-4
 
 
 def perturb(world_from_body: Rigid3, d: np.ndarray) -> Rigid3:
@@ -77,7 +78,7 @@ class ExposureModel:
     def __init__(self, data: ExposureData, projector: Projector):
         self.d = data
         self.proj = projector
-        self._cal0 = {c: np.concatenate(calibration_from_body_from_cam(data.body_from_cam[c])) for c in data.cameras}
+        self._cal_J = {c: calibration_jacobian(data.body_from_cam[c]) for c in data.cameras}
 
     def predict(self, world_from_body: Rigid3, X: np.ndarray | None = None,
                 body_from_cam: dict[str, Rigid3] | None = None) -> np.ndarray:
@@ -114,26 +115,29 @@ class ExposureModel:
                 J[2 * i:2 * i + 2, 3 * p + k] = diff[i]
         return J
 
-    def jacobian_calibration(self, pose: Rigid3) -> np.ndarray:
-        """(2N, 6C) d pixels / d (lever arm, boresight omega phi kappa) of each camera in ``cameras``."""
+    def jacobian_calibration(self, pose: Rigid3, J_pose: np.ndarray | None = None) -> np.ndarray:
+        """(2N, 6C) d pixels / d (lever arm, boresight omega phi kappa) of each camera in ``cameras``.
+
+        A body-frame change (dθ, dl) of camera c's body_from_cam moves its world_from_cam as the body
+        pose change ``eps = R_wb dθ``, ``dp = R_wb dl + [a×] R_wb dθ`` (a = R_wb lever arm) would, so
+        the columns follow from the pose Jacobian of c's rows."""
         d = self.d
+        J_pose = self.jacobian_pose(pose) if J_pose is None else J_pose
         J = np.zeros((2 * len(d), 6 * len(d.cameras)))
+        R = pose.R
         for ci, c in enumerate(d.cameras):
             rows = np.repeat(d.camera_ids == c, 2)
             if not rows.any():
                 continue
-            for k in range(6):
-                e = np.zeros(6)
-                e[k] = H_CAL
-                plus, minus = dict(d.body_from_cam), dict(d.body_from_cam)
-                a, b = self._cal0[c] + e, self._cal0[c] - e
-                plus[c] = body_from_cam_from_calibration(a[:3], *a[3:])
-                minus[c] = body_from_cam_from_calibration(b[:3], *b[3:])
-                J[:, 6 * ci + k] = ((self.predict(pose, body_from_cam=plus)
-                                     - self.predict(pose, body_from_cam=minus)) / (2 * H_CAL)).ravel() * rows
+            M = np.zeros((6, 6))  # [dp, eps] from [dθ, dl]
+            M[:3, :3] = skew(R @ d.body_from_cam[c].t) @ R
+            M[:3, 3:] = R
+            M[3:, :3] = R
+            J[rows, 6 * ci:6 * ci + 6] = J_pose[rows] @ M @ self._cal_J[c]
         return J
 
-    def measurement_covariance(self, pose: Rigid3) -> tuple[np.ndarray, dict[str, np.ndarray]]:
+    def measurement_covariance(self, pose: Rigid3, J_pose: np.ndarray | None = None
+                               ) -> tuple[np.ndarray, dict[str, np.ndarray]]:
         """(2N, 2N) covariance of the pixels from image noise + control survey + calibration, and the
         three parts separately (for the error budget)."""
         d = self.d
@@ -145,7 +149,7 @@ class ExposureModel:
         ctl = JX @ SX @ JX.T
         parts = {"image": img, "control": ctl}
         if d.cal_cov is not None:
-            Jc = self.jacobian_calibration(pose)
+            Jc = self.jacobian_calibration(pose, J_pose)
             parts["calibration"] = Jc @ d.cal_cov @ Jc.T
         return sum(parts.values()), parts
 
@@ -183,7 +187,7 @@ def fit_pose(model: ExposureModel, start: Rigid3, max_iter: int = 30, tol_m: flo
         if not (np.all(np.isfinite(pred)) and np.all(np.isfinite(J))):
             break
         if it <= 3:
-            S, _ = model.measurement_covariance(pose)
+            S, _ = model.measurement_covariance(pose, J)
             Si = np.linalg.inv(S)
         N = J.T @ Si @ J
         try:
@@ -201,7 +205,7 @@ def fit_pose(model: ExposureModel, start: Rigid3, max_iter: int = 30, tol_m: flo
         nan = np.full((6, 6), np.inf)
         return PoseFit(pose, nan, {}, np.inf, 2 * len(d) - 6, np.full(len(d), np.nan), np.where(np.isfinite(r), r, 0.0),
                        False, it)
-    S, parts = model.measurement_covariance(pose)
+    S, parts = model.measurement_covariance(pose, J)
     Si = np.linalg.inv(S)
     N = J.T @ Si @ J
     try:

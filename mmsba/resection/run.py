@@ -208,6 +208,9 @@ class _Resector:
         names = sorted(set(im_of))
         rej: list[Rejection] = []
         pred, pred_cov = predicted_pose(self.traj, time, names[0])
+        if (ratio := spread_ratio(d.X)) < opt.min_spread_ratio:
+            return None, [Rejection(eid, time, "exposure", f"control points nearly collinear (spread ratio "
+                                    f"{ratio:.3f})", names)]
         model = ExposureModel(d, self.proj)
         fit = self.best_fit(model, self.starts(d, pred), pred, pred_cov)
         if fit is None:

@@ -1,0 +1,278 @@
+"""`mmsba resect` on simulated survey images against the truth: body-pose NEES (image noise + control
+survey + an injected calibration error with its stated covariance), data snooping of a blunder,
+collinear control points, the P3P ambiguity settled by the predicted pose, rig vs single-image
+resection, and poses.csv round trip and bad input."""
+
+from dataclasses import replace
+
+import numpy as np
+import pytest
+from scipy.stats import chi2
+
+from mmsba.geometry.rigid import body_from_cam_from_calibration, calibration_from_body_from_cam
+from mmsba.io.calibration import CameraCalibration, SystemCalibration
+from mmsba.io.errors import InputError
+from mmsba.io.poses import pose_table, read_poses, write_poses
+from mmsba.io.trajectory import read_trajectory
+from mmsba.resection import ResectOptions, resect_project
+from mmsba.resection.model import ExposureModel, fit_pose, perturb, pose_difference
+from mmsba.resection.run import _groups, _Resector, predicted_pose
+from mmsba.sim.scenario import run_simulation, SimOptions
+from mmsba.trajectory import Trajectory
+
+CAL_SIGMA = np.r_[np.full(3, 0.005), np.full(3, np.radians(0.01))]  # stated (and injected) calibration sigmas
+
+
+def _calibration(sim, rng):
+    """True body_from_cam plus an error drawn from the stated covariance (the upstream stage's output)."""
+    cams = {}
+    for c, T in sim.rig.body_from_cam.items():
+        lever, opk = calibration_from_body_from_cam(T)
+        p = np.r_[lever, opk] + rng.normal(0, CAL_SIGMA)
+        cams[c] = CameraCalibration(body_from_cam_from_calibration(p[:3], *p[3:]), np.diag(CAL_SIGMA**2))
+    return SystemCalibration(cams, "injected")
+
+
+def _small(sim, n_exposures=40):
+    """The project cut to its first ``n_exposures`` exposures that see control points."""
+    p = sim.project
+    t = np.unique(p.images.time)
+    keep_t = set(t[: 3 * n_exposures])
+    keep = {i for i, tt in zip(p.images.ids, p.images.time, strict=True) if tt in keep_t}
+    obs = p.observations.subset([i in keep for i in p.observations.image_ids])
+    return replace(p, observations=obs)
+
+
+@pytest.fixture(scope="module")
+def sims():
+    return {s: run_simulation(SimOptions(scenario="survey", seed=s, indoor_minutes=1.0, exact_cameras=True))
+            for s in range(2)}
+
+
+def _truth_traj(sim):
+    from mmsba.trajectory import Trajectory as T
+
+    return T(sim.true_trajectory, sim.project.field.frame)
+
+
+def _nees(res, sim):
+    tt = _truth_traj(sim)
+    out = []
+    for pe in res.poses:
+        e = pose_difference(tt.interpolate([pe.time]).rigid(0), pe.world_from_body)
+        out.append(float(e @ np.linalg.solve(pe.cov, e)))
+    return np.array(out)
+
+
+def _pooled_nees(seeds, **opt):
+    vals = []
+    for s in seeds:
+        sim = run_simulation(SimOptions(scenario="survey", seed=s, indoor_minutes=1.0, exact_cameras=True))
+        res = resect_project(_small(sim, 30), _calibration(sim, np.random.default_rng(50 + s)), None,
+                             ResectOptions(**opt))
+        vals.append(_nees(res, sim))
+    return np.concatenate(vals)
+
+
+@pytest.mark.slow
+def test_body_pose_nees_pooled_over_seeds_is_inside_its_chi2_interval():
+    v = _pooled_nees(range(20))
+    lo, hi = chi2.ppf([0.025, 0.975], 6 * len(v)) / len(v)
+    print(f"pooled NEES {v.mean():.2f} over {len(v)} poses, 95% interval [{lo:.2f}, {hi:.2f}]")
+    # poses of one seed share its calibration and control-survey errors: widen by 15 % for that
+    assert 0.85 * lo < v.mean() < 1.15 * hi, (v.mean(), lo, hi)
+
+
+def test_nees_of_one_seed_and_leaving_out_the_calibration_covariance_is_overconfident(sims):
+    sim = sims[0]
+    cal = _calibration(sim, np.random.default_rng(7))
+    p = _small(sim, 30)
+    full = _nees(resect_project(p, cal, None, ResectOptions()), sim)
+    none = _nees(resect_project(p, cal, None, ResectOptions(calibration_covariance=False, control_covariance=False,
+                                                             prediction_test=False, alpha=1e-12)), sim)
+    assert len(full) >= 15
+    assert 2 < full.mean() < 12, full.mean()
+    assert none.mean() > 1.5 * full.mean(), (none.mean(), full.mean())
+
+
+def test_a_blunder_is_dropped_by_data_snooping_and_the_pose_stays_right(sims):
+    sim = sims[1]
+    p = _small(sim, 30)
+    cal = _calibration(sim, np.random.default_rng(8))
+    base = resect_project(p, cal, None, ResectOptions())
+    # the exposure with the most measurements; blunder one of them by 25 px
+    pe = max(base.poses, key=lambda x: x.n_measurements)
+    obs = p.observations
+    k = next(i for i, im in enumerate(obs.image_ids) if im in pe.image_ids
+             and obs.point_ids[i] in set(np.array(p.control_points.ids)[p.control_points.mask("control")]))
+    xy = obs.xy.copy()
+    xy[k] += [25.0, -10.0]
+    bad = replace(p, observations=replace(obs, xy=xy))
+    res = resect_project(bad, cal, None, ResectOptions())
+    dropped = [(x.image_ids[0], x.point_id) for x in res.rejections if x.kind == "measurement"]
+    assert (obs.image_ids[k], obs.point_ids[k]) in dropped
+    got = next(x for x in res.poses if x.exposure_id == pe.exposure_id)
+    e = pose_difference(_truth_traj(sim).interpolate([got.time]).rigid(0), got.world_from_body)
+    assert e @ np.linalg.solve(got.cov, e) < chi2.ppf(0.999, 6)
+    # without snooping the chi-square test rejects the exposure instead of accepting a biased pose
+    res2 = resect_project(bad, cal, None, ResectOptions(min_redundancy=1000))
+    assert pe.exposure_id not in {x.exposure_id for x in res2.poses}
+
+
+def _one_image_project(sim, image_id, X, xy):
+    """A project whose only control measurements are ``xy`` of points ``X`` in ``image_id``."""
+    from mmsba.io.control_points import ControlPoints
+    from mmsba.io.images import Observations
+
+    p = sim.project
+    ids = [f"L{j}" for j in range(len(X))]
+    cp = ControlPoints(ids, np.asarray(X), np.full((len(X), 3), 0.002), ["control"] * len(X))
+    obs = Observations([image_id] * len(X), ids, np.asarray(xy), np.full(len(X), np.nan))
+    return replace(p, control_points=cp, observations=obs)
+
+
+def _true_cam(sim, image_id):
+    i = sim.project.images.index()[image_id]
+    return sim.true_world_from_cam[i], sim.project.images.camera_ids[i]
+
+
+def test_collinear_control_points_are_rejected(sims):
+    sim = sims[0]
+    im = sim.project.images.ids[10]
+    wfc, cid = _true_cam(sim, im)
+    cam = sim.rig.cameras[cid]
+    s = np.linspace(-1.5, 1.5, 6)
+    X_cam = np.column_stack([s, 0.3 * s, np.full(6, 7.0)])  # a row of targets along one line, 7 m away
+    X = wfc.apply(X_cam)
+    xy = cam.project(X_cam) + np.random.default_rng(1).normal(0, 0.5, (6, 2))
+    p = _one_image_project(sim, im, X, xy)
+    cal = SystemCalibration({c: CameraCalibration(T, np.diag(CAL_SIGMA**2)) for c, T in sim.rig.body_from_cam.items()})
+    res = resect_project(p, cal, None, ResectOptions(per_image=True))
+    assert not res.poses
+    assert any(x.reason.startswith(("control points nearly collinear", "weak geometry")) for x in res.rejections)
+    # the same targets spread over a plane are accepted
+    X_cam[:, 1] = np.array([0.8, -0.9, 0.7, -0.6, 0.9, -0.8])
+    res = resect_project(_one_image_project(sim, im, wfc.apply(X_cam), cam.project(X_cam)), cal, None,
+                         ResectOptions(per_image=True))
+    assert len(res.poses) == 1
+
+
+def test_p3p_ambiguity_is_settled_by_the_predicted_pose(sims):
+    sim = sims[0]
+    im = sim.project.images.ids[12]
+    wfc, cid = _true_cam(sim, im)
+    cam = sim.rig.cameras[cid]
+    X_cam = np.array([[-2.0, -1.0, 7.0], [2.5, -0.5, 6.0], [0.3, 1.8, 8.0]])
+    p = _one_image_project(sim, im, wfc.apply(X_cam), cam.project(X_cam))
+    cal = SystemCalibration({c: CameraCalibration(T, np.diag(CAL_SIGMA**2)) for c, T in sim.rig.body_from_cam.items()})
+    r = _Resector(p, cal, sim.rig.cameras, ResectOptions(per_image=True, min_redundancy=0))
+    eid, t, imgs = next(g for g in _groups(p, True) if g[0] == im)
+    d, _, _ = r.data(imgs)
+    pred, pred_cov = predicted_pose(r.traj, t, im)
+    model = ExposureModel(d, r.proj)
+    truth = _truth_traj(sim).interpolate([t]).rigid(0)
+    # other exact solutions of the 3-point problem, found from far starts
+    rng = np.random.default_rng(0)
+    others = []
+    for _ in range(40):
+        f = fit_pose(model, perturb(truth, np.r_[rng.normal(0, 2.0, 3), rng.normal(0, 0.6, 3)]))
+        if f.converged and f.chi2 < 1e-6 and np.linalg.norm(pose_difference(f.world_from_body, truth)[:3]) > 0.3:
+            others.append(f.world_from_body)
+    assert others, "the 3-point problem should have a second solution"
+    best = r.best_fit(model, [others[0], pred], pred, pred_cov)
+    assert np.linalg.norm(pose_difference(best.world_from_body, truth)[:3]) < 0.05
+    best = r.best_fit(model, [pred, others[0]], pred, pred_cov)  # order does not matter
+    assert np.linalg.norm(pose_difference(best.world_from_body, truth)[:3]) < 0.05
+    # and the whole run with redundancy 0 allowed gives that pose
+    res = resect_project(p, cal, sim.rig.cameras, ResectOptions(per_image=True, min_redundancy=0))
+    assert len(res.poses) == 1 and res.poses[0].redundancy == 0
+    assert np.linalg.norm(pose_difference(res.poses[0].world_from_body, truth)[:3]) < 0.05
+
+
+def test_rig_resection_beats_each_single_image_and_agrees_with_them(sims):
+    sim = sims[1]
+    p = _small(sim, 30)
+    cal = _calibration(sim, np.random.default_rng(9))
+    rig = resect_project(p, cal, None, ResectOptions())
+    single = resect_project(p, cal, None, ResectOptions(per_image=True))
+    by_time = {}
+    for s in single.poses:
+        by_time.setdefault(s.time, []).append(s)
+    n = 0
+    for r in rig.poses:
+        singles = by_time.get(r.time, [])
+        if len(singles) < 2:
+            continue
+        n += 1
+        for s in singles:
+            assert np.trace(r.cov[:3, :3]) < np.trace(s.cov[:3, :3])
+            d = pose_difference(s.world_from_body, r.world_from_body)
+            # the rig estimate uses the single one's data: difference covariance ~ Cs - Cr
+            assert d @ np.linalg.pinv(s.cov - r.cov, rcond=1e-8) @ d < chi2.ppf(0.9999, 6)
+    assert n >= 3
+    assert len(rig.poses) >= len({s.time for s in single.poses})
+
+
+def test_poses_csv_round_trip_and_bad_input(sims, tmp_path):
+    sim = sims[0]
+    p = _small(sim, 15)
+    res = resect_project(p, _calibration(sim, np.random.default_rng(3)), None, ResectOptions())
+    tab = pose_table(res.poses, p.field.frame)
+    path = tmp_path / "poses.csv"
+    write_poses(path, tab)
+    traj = Trajectory(read_trajectory_table(sim), p.field.frame)
+    back = read_poses(path, p.images, (traj.t_start, traj.t_end))
+    np.testing.assert_allclose(back.cov, tab.cov, rtol=1e-12, atol=1e-18)
+    np.testing.assert_allclose(back.rpy, tab.rpy, atol=1e-12)
+    lines = path.read_text().splitlines()
+
+    def bad(row_edit, **kw):
+        rows = [lines[0], row_edit(lines[1].split(",")), *lines[2:]]
+        f = tmp_path / "bad.csv"
+        f.write_text("\n".join(rows) + "\n")
+        with pytest.raises(InputError) as e:
+            read_poses(f, p.images, (traj.t_start, traj.t_end))
+        assert e.value.line == 2 and "bad.csv" in str(e.value)
+        return str(e.value)
+
+    def unknown(c):
+        c[2] = "nosuchimage"
+        return ",".join(c)
+
+    def late(c):
+        c[1] = repr(traj.t_end + 100.0)
+        return ",".join(c)
+
+    def not_pd(c):
+        c[14] = "-1e-4"  # cov_E_E
+        return ",".join(c)
+
+    assert "unknown image id" in bad(unknown)
+    assert "exposure time" in bad(late) or "outside" in bad(late)
+    assert "positive definite" in bad(not_pd)
+
+
+def read_trajectory_table(sim):
+    return sim.project.trajectory
+
+
+def test_calibration_jacobian_matches_brute_force_differences(sims):
+    sim = sims[0]
+    cal = _calibration(sim, np.random.default_rng(2))
+    p = _small(sim, 10)
+    r = _Resector(p, cal, sim.rig.cameras, ResectOptions())
+    eid, t, imgs = next(g for g in _groups(p, False) if len(r.data(g[2])[0].cameras) >= 2)
+    d, _, _ = r.data(imgs)
+    pose, _ = predicted_pose(r.traj, t, eid)
+    m = ExposureModel(d, r.proj)
+    J = m.jacobian_calibration(pose)
+    for ci, c in enumerate(d.cameras):
+        p0 = np.concatenate(calibration_from_body_from_cam(d.body_from_cam[c]))
+        for k in range(6):
+            e = np.zeros(6)
+            e[k] = 1e-7
+            a, b = dict(d.body_from_cam), dict(d.body_from_cam)
+            a[c] = body_from_cam_from_calibration((p0 + e)[:3], *(p0 + e)[3:])
+            b[c] = body_from_cam_from_calibration((p0 - e)[:3], *(p0 - e)[3:])
+            num = (m.predict(pose, body_from_cam=a) - m.predict(pose, body_from_cam=b)).ravel() / 2e-7
+            np.testing.assert_allclose(J[:, 6 * ci + k], num, atol=1e-3 * max(1.0, np.abs(num).max()))
