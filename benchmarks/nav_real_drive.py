@@ -1,9 +1,11 @@
 """Real drive (../shared/data/rtklibexplorer_drive_0708): cut GNSS in windows of 30 s and 60 s, run the
 forward filter and the smoother, and compare with the held-back RTK fixes (max and RMS per window).
 
-    PYTHONPATH=. python benchmarks/nav_real_drive.py [--data DIR] [--out DIR]
+    PYTHONPATH=. python benchmarks/nav_real_drive.py [--data DIR] [--out DIR] [--pose-fixes]
 
-Prints a table and saves ``nav_real_drive.png`` and ``nav_real_drive.json`` in --out.
+Prints a table and saves ``nav_real_drive.png`` and ``nav_real_drive.json`` in --out. With
+``--pose-fixes`` it also runs control-point-feedback-like pose fixes every 10 s inside the windows
+(:func:`pose_fix_benchmark`) and saves ``nav_real_drive_pose_fixes.json``.
 """
 
 from __future__ import annotations
@@ -28,12 +30,84 @@ DEFAULT_DATA = HERE.parent.parent / "shared" / "data" / "rtklibexplorer_drive_07
 WINDOWS = [(70, 30), (150, 60), (250, 30), (320, 60), (420, 30), (470, 60)]
 
 
+def pose_fixes(full, fixes, lever, windows, every_s=10.0, sigma_pos_m=0.05, sigma_att_deg=0.05, seed=0):
+    """Body pose fixes every ``every_s`` inside each window: the RTK antenna fix at that epoch minus the
+    lever arm, and the attitude of the full-GNSS smoothed solution, both disturbed by seeded noise of
+    ``sigma_pos_m`` (per axis) and ``sigma_att_deg`` (per axis). The stated 6x6 covariance is that noise
+    plus the references' own: the RTK fix covariance and the smoothed attitude covariance."""
+    from mmsba.geometry.rotations import exp_so3
+    from mmsba.nav.evaluate import interpolate_solution
+    from mmsba.nav.measurements import PoseUpdate
+
+    rng = np.random.default_rng(seed)
+    out = []
+    for t0, t1 in windows:
+        for tm in np.arange(t0 + every_s, t1 - 1.0, every_s):
+            k = int(np.argmin(np.abs(fixes.t - tm)))
+            if abs(fixes.t[k] - tm) > 0.5:
+                continue
+            t = float(fixes.t[k])
+            _, C = interpolate_solution(full, [t])
+            j = int(np.argmin(np.abs(full.t - t)))
+            cov = np.zeros((6, 6))
+            cov[:3, :3] = fixes.cov_ecef[k] + np.eye(3) * sigma_pos_m**2
+            cov[3:, 3:] = full.cov_att[j] + np.eye(3) * np.radians(sigma_att_deg) ** 2
+            e = np.r_[rng.normal(0, sigma_pos_m, 3), rng.normal(0, np.radians(sigma_att_deg), 3)]
+            r = fixes.r_ecef[k] - C[0] @ np.asarray(lever, float) + e[:3]
+            out.append(PoseUpdate(t, r, exp_so3(e[3:]) @ C[0], cov))
+    return out
+
+
+def pose_fix_benchmark(imu, pos, cfg, windows, every_s=10.0, sigma_pos_m=0.05, sigma_att_deg=0.05, seed=0,
+                       min_distance_s=5.0, full=None, cut=None) -> dict:
+    """Navigate with GNSS cut in ``windows`` without and with pose fixes; score the smoothed antenna
+    position against the held-back RTK fixes only at epochs >= ``min_distance_s`` from every pose fix:
+    max horizontal error without/with, and the NEES per horizontal axis (error over the solution's sigma
+    combined with the RTK fix's) with fixes."""
+    from mmsba.geometry.frames import ecef_from_enu_rotation
+    from mmsba.nav.evaluate import interpolate_solution, pymap3d_geodetic
+
+    fixes = pos.fixes.select(pos.fixes.q == 1)
+    lever = np.asarray(cfg.lever_arm_antenna_m, float)
+    full = full or run_navigation(imu, pos.fixes, cfg)
+    cfg_cut = dataclasses.replace(cfg, gnss_outages=windows)
+    cut = cut or run_navigation(imu, pos.fixes, cfg_cut)
+    ups = pose_fixes(full.smoothed, fixes, lever, windows, every_s, sigma_pos_m, sigma_att_deg, seed)
+    fed = run_navigation(imu, pos.fixes, cfg_cut, pose_updates=ups)
+    t_fix = np.array([u.time for u in ups])
+    inside = np.zeros(len(fixes), bool)
+    for t0, t1 in windows:
+        inside |= (fixes.t >= t0) & (fixes.t <= t1)
+    far = np.min(np.abs(fixes.t[:, None] - t_fix[None, :]), axis=1) >= min_distance_s if len(t_fix) else inside
+    m = inside & far
+    t = fixes.t[m]
+    lat, lon, _ = pymap3d_geodetic(fixes.r_ecef[m])
+    R = ecef_from_enu_rotation(lat, lon)
+    res = {}
+    for name, sol in (("without", cut.smoothed), ("with", fed.smoothed)):
+        r, C = interpolate_solution(sol, t)
+        d = np.einsum("nji,nj->ni", R, r + C @ lever - fixes.r_ecef[m])
+        j = np.clip(np.searchsorted(sol.t, t), 0, len(sol.t) - 1)
+        cov = np.swapaxes(R, 1, 2) @ (sol.cov_r[j] + fixes.cov_ecef[m]) @ R
+        z = d[:, :2] / np.sqrt(np.stack([cov[:, 0, 0], cov[:, 1, 1]], -1))
+        res[name] = {"horizontal_max_m": float(np.linalg.norm(d[:, :2], axis=1).max()),
+                     "horizontal_rms_m": float(np.sqrt(np.mean(np.sum(d[:, :2] ** 2, 1)))),
+                     "nees_per_horizontal_axis": float(np.mean(z**2)), "nees_E_N": np.mean(z**2, 0).tolist()}
+    res["ratio_max_horizontal"] = res["without"]["horizontal_max_m"] / res["with"]["horizontal_max_m"]
+    res |= {"scored_epochs": int(m.sum()), "pose_fixes": len(ups), "pose_applied": fed.stats.n_pose,
+            "pose_rejected": fed.stats.n_pose_rejected, "every_s": every_s, "sigma_pos_m": sigma_pos_m,
+            "sigma_att_deg": sigma_att_deg, "seed": seed, "min_distance_s": min_distance_s}
+    return res
+
+
 def main(argv=None) -> int:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--data", type=Path, default=DEFAULT_DATA)
     ap.add_argument("--out", type=Path, default=Path("bench_out"))
     ap.add_argument("--shift", type=float, default=0.0, help="shift all windows by this many seconds")
     ap.add_argument("--config", type=Path, default=HERE / "configs" / "rtklibexplorer_drive_0708.toml")
+    ap.add_argument("--pose-fixes", action="store_true", help="also run pose fixes every 10 s in the windows")
+    ap.add_argument("--seed", type=int, default=0, help="seed of the pose-fix noise")
     a = ap.parse_args(argv)
     if not (a.data / "imu_1934.csv.tag").exists():
         print(f"real drive data not found in {a.data}", file=sys.stderr)
@@ -59,6 +133,15 @@ def main(argv=None) -> int:
               f" {r.fwd_3d_max:7.3f} | {r.smo_h_max:13.3f} {r.smo_h_rms:6.3f} {r.smo_3d_max:7.3f} |"
               f" {rr.smo_h_rms:8.3f}")
     a.out.mkdir(parents=True, exist_ok=True)
+    if a.pose_fixes:
+        pf = pose_fix_benchmark(imu, pos, cfg, windows, seed=a.seed, full=full, cut=cut)
+        print(f"pose fixes every {pf['every_s']:.0f} s ({pf['pose_applied']} applied, {pf['pose_rejected']} gated; "
+              f"noise {pf['sigma_pos_m']} m, {pf['sigma_att_deg']} deg): max horizontal error on "
+              f"{pf['scored_epochs']} epochs >= {pf['min_distance_s']:.0f} s from a fix "
+              f"{pf['without']['horizontal_max_m']:.3f} m without, {pf['with']['horizontal_max_m']:.3f} m with "
+              f"({pf['ratio_max_horizontal']:.1f}x); NEES per horizontal axis with fixes "
+              f"{pf['with']['nees_per_horizontal_axis']:.2f} (E, N {pf['with']['nees_E_N']})")
+        write_json_summary(a.out / "nav_real_drive_pose_fixes.json", pf)
     write_json_summary(a.out / "nav_real_drive.json", {
         "windows_s_after_start": WINDOWS, "rows": [dataclasses.asdict(r) for r in rows],
         "with_gnss_rows": [dataclasses.asdict(r) for r in ref], "wall_s": wall,

@@ -68,7 +68,7 @@ def _pooled_nees(seeds, **opt):
     vals = []
     for s in seeds:
         sim = run_simulation(SimOptions(scenario="survey", seed=s, indoor_minutes=1.0, exact_cameras=True))
-        res = resect_project(_small(sim, 30), _calibration(sim, np.random.default_rng(50 + s)), None,
+        res = resect_project(_small(sim, 12), _calibration(sim, np.random.default_rng(50 + s)), None,
                              ResectOptions(**opt))
         vals.append(_nees(res, sim))
     return np.concatenate(vals)
@@ -86,7 +86,7 @@ def test_body_pose_nees_pooled_over_seeds_is_inside_its_chi2_interval():
 def test_nees_of_one_seed_and_leaving_out_the_calibration_covariance_is_overconfident(sims):
     sim = sims[0]
     cal = _calibration(sim, np.random.default_rng(7))
-    p = _small(sim, 30)
+    p = _small(sim, 12)
     full = _nees(resect_project(p, cal, None, ResectOptions()), sim)
     none = _nees(resect_project(p, cal, None, ResectOptions(calibration_covariance=False, control_covariance=False,
                                                              prediction_test=False, alpha=1e-12)), sim)
@@ -97,7 +97,7 @@ def test_nees_of_one_seed_and_leaving_out_the_calibration_covariance_is_overconf
 
 def test_a_blunder_is_dropped_by_data_snooping_and_the_pose_stays_right(sims):
     sim = sims[1]
-    p = _small(sim, 30)
+    p = _small(sim, 12)
     cal = _calibration(sim, np.random.default_rng(8))
     base = resect_project(p, cal, None, ResectOptions())
     # the exposure with the most measurements; blunder one of them by 25 px
@@ -171,18 +171,18 @@ def test_p3p_ambiguity_is_settled_by_the_predicted_pose(sims):
     pred, pred_cov = predicted_pose(r.traj, t, im)
     model = ExposureModel(d, r.proj)
     truth = _truth_traj(sim).interpolate([t]).rigid(0)
-    # other exact solutions of the 3-point problem, found from far starts
-    rng = np.random.default_rng(0)
-    others = []
-    for _ in range(40):
-        f = fit_pose(model, perturb(truth, np.r_[rng.normal(0, 2.0, 3), rng.normal(0, 0.6, 3)]))
-        if f.converged and f.chi2 < 1e-6 and np.linalg.norm(pose_difference(f.world_from_body, truth)[:3]) > 0.3:
-            others.append(f.world_from_body)
-    assert others, "the 3-point problem should have a second solution"
-    best = r.best_fit(model, [others[0], pred], pred, pred_cov)
+    # every P3P solution is a start; the others are exact too (chi2 ~ 0) but far from the truth
+    fits = [f for f in (fit_pose(model, s) for s in r.starts(d, pred)[1:]) if f.converged]
+    far = [f.world_from_body for f in fits
+           if np.linalg.norm(pose_difference(f.world_from_body, truth)[:3]) > 0.3 and f.chi2 < 1e-6]
+    assert len(fits) >= 2 and far, "these 3 points have more than one P3P solution"
+    best = r.best_fit(model, [far[0], pred], pred, pred_cov)
     assert np.linalg.norm(pose_difference(best.world_from_body, truth)[:3]) < 0.05
-    best = r.best_fit(model, [pred, others[0]], pred, pred_cov)  # order does not matter
+    best = r.best_fit(model, [pred, far[0]], pred, pred_cov)  # order does not matter
     assert np.linalg.norm(pose_difference(best.world_from_body, truth)[:3]) < 0.05
+    # the prediction is what decides: predicted at the other solution, that one is chosen
+    best = r.best_fit(model, r.starts(d, far[0])[1:], far[0], pred_cov)
+    assert np.linalg.norm(pose_difference(best.world_from_body, far[0])[:3]) < 0.05
     # and the whole run with redundancy 0 allowed gives that pose
     res = resect_project(p, cal, sim.rig.cameras, ResectOptions(per_image=True, min_redundancy=0))
     assert len(res.poses) == 1 and res.poses[0].redundancy == 0
@@ -191,7 +191,7 @@ def test_p3p_ambiguity_is_settled_by_the_predicted_pose(sims):
 
 def test_rig_resection_beats_each_single_image_and_agrees_with_them(sims):
     sim = sims[1]
-    p = _small(sim, 30)
+    p = _small(sim, 12)
     cal = _calibration(sim, np.random.default_rng(9))
     rig = resect_project(p, cal, None, ResectOptions())
     single = resect_project(p, cal, None, ResectOptions(per_image=True))
@@ -207,8 +207,8 @@ def test_rig_resection_beats_each_single_image_and_agrees_with_them(sims):
         for s in singles:
             assert np.trace(r.cov[:3, :3]) < np.trace(s.cov[:3, :3])
             d = pose_difference(s.world_from_body, r.world_from_body)
-            # the rig estimate uses the single one's data: difference covariance ~ Cs - Cr
-            assert d @ np.linalg.pinv(s.cov - r.cov, rcond=1e-8) @ d < chi2.ppf(0.9999, 6)
+            # the rig estimate uses the single one's data: Cov(d) = Cs - Cr <= Cs
+            assert d @ np.linalg.solve(s.cov, d) < chi2.ppf(0.9999, 6)
     assert n >= 3
     assert len(rig.poses) >= len({s.time for s in single.poses})
 

@@ -40,6 +40,22 @@ def ransac_cam_from_world(xy: np.ndarray, xyz: np.ndarray, camera: pycolmap.Came
     return Rigid3.from_pycolmap(ans["cam_from_world"]), np.asarray(ans["inlier_mask"], bool)
 
 
+def p3p_solutions(xy: np.ndarray, xyz: np.ndarray, camera: pycolmap.Camera) -> list[Rigid3]:
+    """Every cam_from_world solution (up to four) of the 3-point problem (OpenCV's solveP3P on the
+    undistorted normalised image coordinates): the ambiguity a single P3P RANSAC pick hides."""
+    import cv2
+
+    uv = np.asarray(camera.cam_from_img(np.asarray(xy, float).reshape(-1, 2)), float)
+    X0 = np.asarray(xyz, float).mean(axis=0)  # centred: keeps float32 precision inside OpenCV
+    n, rvecs, tvecs = cv2.solveP3P((np.asarray(xyz, float) - X0).reshape(3, 1, 3), uv.reshape(3, 1, 2), np.eye(3),
+                                   None, cv2.SOLVEPNP_P3P)
+    out = []
+    for rv, tv in zip(rvecs[:n], tvecs[:n], strict=True):
+        R = cv2.Rodrigues(np.asarray(rv, float))[0]
+        out.append(Rigid3(R, np.asarray(tv, float).ravel() - R @ X0))
+    return out
+
+
 def spread_ratio(xyz: np.ndarray) -> float:
     """Second over first singular value of centred points (N, 3): near 0 when they lie on a line."""
     xyz = np.asarray(xyz, float)

@@ -195,7 +195,8 @@ def fit_pose(model: ExposureModel, start: Rigid3, max_iter: int = 30, tol_m: flo
         except np.linalg.LinAlgError:
             break
         pose = perturb(pose, step)
-        if np.linalg.norm(step[:3]) < tol_m and np.linalg.norm(step[3:]) < tol_rad:
+        # converged: a step far below the pose's own sigma (Mahalanobis length) or below the tolerances
+        if float(step @ N @ step) < 1e-10 or (np.linalg.norm(step[:3]) < tol_m and np.linalg.norm(step[3:]) < tol_rad):
             converged = True
             break
     pred = model.predict(pose).ravel()

@@ -5,8 +5,9 @@ Per rig exposure (images with one exposure time) the body pose ``world_from_body
 generalized camera (:mod:`mmsba.resection.model`): every control-point measurement of every camera of
 the exposure enters through that camera's ``body_from_cam`` (lever arm and boresight), so images with
 1–2 control points help too; ``per_image=True`` resects each image alone instead. Check points are
-never used. Start values: the pose predicted by the project's trajectory and, for every image with >= 3
-control points, pycolmap's LO-RANSAC P3P turned into a body pose (``world_from_body = world_from_cam *
+never used. Start values: the pose predicted by the project's trajectory and, for every image with >= 4
+control points, pycolmap's LO-RANSAC P3P (every P3P solution, OpenCV, for an image with exactly 3) turned
+into a body pose (``world_from_body = world_from_cam *
 cam_from_body``); each is refined by generalized least squares and the lowest chi-square wins, ties
 (the P3P ambiguity of 3 points) going to the solution nearest the prediction.
 
@@ -26,7 +27,7 @@ from pathlib import Path
 import numpy as np
 from scipy.stats import chi2 as chi2_dist
 
-from mmsba.ba.resection import ransac_cam_from_world, spread_ratio
+from mmsba.ba.resection import p3p_solutions, ransac_cam_from_world, spread_ratio
 from mmsba.geometry.rigid import Rigid3
 from mmsba.georef.camera_proj import Projector
 from mmsba.georef.poses import SAME_EXPOSURE_S, _attitude_jacobian
@@ -179,10 +180,13 @@ class _Resector:
             sel = d.camera_ids == c
             if sel.sum() < 3:
                 continue
-            ans = ransac_cam_from_world(d.xy[sel], d.X[d.point[sel]], self.pycams[c], self.opt.ransac_max_error_px,
-                                        self.opt.seed)
-            if ans is not None:
-                out.append(ans[0].inverse() * d.body_from_cam[c].inverse())
+            if sel.sum() == 3:  # every P3P solution: the predicted pose picks among them
+                sols = p3p_solutions(d.xy[sel], d.X[d.point[sel]], self.pycams[c])
+            else:
+                ans = ransac_cam_from_world(d.xy[sel], d.X[d.point[sel]], self.pycams[c],
+                                            self.opt.ransac_max_error_px, self.opt.seed)
+                sols = [] if ans is None else [ans[0]]
+            out += [s.inverse() * d.body_from_cam[c].inverse() for s in sols]
         return out
 
     def best_fit(self, model: ExposureModel, starts: list[Rigid3], pred: Rigid3, pred_cov) -> PoseFit | None:
