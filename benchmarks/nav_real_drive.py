@@ -5,7 +5,8 @@ forward filter and the smoother, and compare with the held-back RTK fixes (max a
 
 Prints a table and saves ``nav_real_drive.png`` and ``nav_real_drive.json`` in --out. With
 ``--pose-fixes`` it also runs control-point-feedback-like pose fixes every 10 s inside the windows
-(:func:`pose_fix_benchmark`) and saves ``nav_real_drive_pose_fixes.json``.
+(:func:`pose_fix_benchmark`, config ``configs/rtklibexplorer_drive_0708_feedback.toml``) and saves
+``nav_real_drive_pose_fixes.json``.
 """
 
 from __future__ import annotations
@@ -107,6 +108,8 @@ def main(argv=None) -> int:
     ap.add_argument("--shift", type=float, default=0.0, help="shift all windows by this many seconds")
     ap.add_argument("--config", type=Path, default=HERE / "configs" / "rtklibexplorer_drive_0708.toml")
     ap.add_argument("--pose-fixes", action="store_true", help="also run pose fixes every 10 s in the windows")
+    ap.add_argument("--pose-config", type=Path, default=HERE / "configs" / "rtklibexplorer_drive_0708_feedback.toml",
+                    help="nav config of the pose-fix runs (with and without fixes)")
     ap.add_argument("--seed", type=int, default=0, help="seed of the pose-fix noise")
     a = ap.parse_args(argv)
     if not (a.data / "imu_1934.csv.tag").exists():
@@ -134,7 +137,8 @@ def main(argv=None) -> int:
               f" {rr.smo_h_rms:8.3f}")
     a.out.mkdir(parents=True, exist_ok=True)
     if a.pose_fixes:
-        pf = pose_fix_benchmark(imu, pos, cfg, windows, seed=a.seed, full=full, cut=cut)
+        pf = pose_fix_benchmark(imu, pos, NavConfig.from_toml(a.pose_config), windows, seed=a.seed)
+        pf["config"] = str(a.pose_config)
         print(f"pose fixes every {pf['every_s']:.0f} s ({pf['pose_applied']} applied, {pf['pose_rejected']} gated; "
               f"noise {pf['sigma_pos_m']} m, {pf['sigma_att_deg']} deg): max horizontal error on "
               f"{pf['scored_epochs']} epochs >= {pf['min_distance_s']:.0f} s from a fix "

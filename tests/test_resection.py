@@ -13,11 +13,10 @@ from mmsba.geometry.rigid import body_from_cam_from_calibration, calibration_fro
 from mmsba.io.calibration import CameraCalibration, SystemCalibration
 from mmsba.io.errors import InputError
 from mmsba.io.poses import pose_table, read_poses, write_poses
-from mmsba.io.trajectory import read_trajectory
 from mmsba.resection import ResectOptions, resect_project
-from mmsba.resection.model import ExposureModel, fit_pose, perturb, pose_difference
+from mmsba.resection.model import ExposureModel, fit_pose, pose_difference
 from mmsba.resection.run import _groups, _Resector, predicted_pose
-from mmsba.sim.scenario import run_simulation, SimOptions
+from mmsba.sim.scenario import SimOptions, run_simulation
 from mmsba.trajectory import Trajectory
 
 CAL_SIGMA = np.r_[np.full(3, 0.005), np.full(3, np.radians(0.01))]  # stated (and injected) calibration sigmas
@@ -50,9 +49,7 @@ def sims():
 
 
 def _truth_traj(sim):
-    from mmsba.trajectory import Trajectory as T
-
-    return T(sim.true_trajectory, sim.project.field.frame)
+    return Trajectory(sim.true_trajectory, sim.project.field.frame)
 
 
 def _nees(res, sim):
