@@ -84,9 +84,16 @@ def test_nees_of_one_seed_and_leaving_out_the_calibration_covariance_is_overconf
     sim = sims[0]
     cal = _calibration(sim, np.random.default_rng(7))
     p = _small(sim, 12)
-    full = _nees(resect_project(p, cal, None, ResectOptions()), sim)
+    full_res = resect_project(p, cal, None, ResectOptions(shared_control="independent"))
+    full = _nees(full_res, sim)
     none = _nees(resect_project(p, cal, None, ResectOptions(calibration_covariance=False, control_covariance=False,
                                                              prediction_test=False, alpha=1e-12)), sim)
+    # the default inflates each pose's control part by the number of poses sharing its points
+    infl = resect_project(p, cal, None, ResectOptions())
+    assert max(x.control_sharing for x in infl.poses) > 2
+    for a, b in zip(infl.poses, full_res.poses, strict=True):
+        assert np.all(np.linalg.eigvalsh(a.cov - b.cov) > -1e-12)
+        np.testing.assert_allclose(a.cov - b.cov, (a.control_sharing - 1) * b.cov_parts["control"], atol=1e-15)
     assert len(full) >= 15
     assert 2 < full.mean() < 12, full.mean()
     assert none.mean() > 1.5 * full.mean(), (none.mean(), full.mean())
@@ -190,8 +197,8 @@ def test_rig_resection_beats_each_single_image_and_agrees_with_them(sims):
     sim = sims[1]
     p = _small(sim, 12)
     cal = _calibration(sim, np.random.default_rng(9))
-    rig = resect_project(p, cal, None, ResectOptions())
-    single = resect_project(p, cal, None, ResectOptions(per_image=True))
+    rig = resect_project(p, cal, None, ResectOptions(shared_control="independent"))
+    single = resect_project(p, cal, None, ResectOptions(per_image=True, shared_control="independent"))
     by_time = {}
     for s in single.poses:
         by_time.setdefault(s.time, []).append(s)
@@ -241,7 +248,7 @@ def test_poses_csv_round_trip_and_bad_input(sims, tmp_path):
         return ",".join(c)
 
     def not_pd(c):
-        c[14] = "-1e-4"  # cov_E_E
+        c[lines[0].split(",").index("cov_E_E")] = "-1e-4"
         return ",".join(c)
 
     assert "unknown image id" in bad(unknown)

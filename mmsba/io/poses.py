@@ -2,7 +2,7 @@
 `mmsba nav --pose-updates`.
 
 Columns: ``exposure_id, time, image_ids, camera_ids, lat, lon, h, roll, pitch, heading, n_points,
-n_measurements, redundancy, chi2`` then 21 covariance columns ``cov_<a>_<b>`` (upper triangle, row by
+n_measurements, redundancy, chi2, control_sharing`` then 21 covariance columns ``cov_<a>_<b>`` (upper triangle, row by
 row, ``a, b`` in ``E N U aE aN aU``).
 
 * time GPS s; image_ids / camera_ids ``;``-separated; lat/lon degrees, h ellipsoidal m of the body
@@ -26,7 +26,7 @@ from mmsba.io.errors import InputError
 AXES = ["E", "N", "U", "aE", "aN", "aU"]
 COV_COLUMNS = [f"cov_{AXES[i]}_{AXES[j]}" for i in range(6) for j in range(i, 6)]
 COLUMNS = ["exposure_id", "time", "image_ids", "camera_ids", "lat", "lon", "h", "roll", "pitch", "heading"]
-INFO = ["n_points", "n_measurements", "redundancy", "chi2"]
+INFO = ["n_points", "n_measurements", "redundancy", "chi2", "control_sharing"]
 
 
 @dataclass
@@ -62,7 +62,8 @@ def pose_table(poses, frame: MappingFrame) -> PoseTable:
     B[:, :3, :3] = L
     B[:, 3:, 3:] = L
     cov = B @ np.array([p.cov for p in poses]).reshape(n, 6, 6) @ np.swapaxes(B, -1, -2)
-    info = np.array([[p.n_points, p.n_measurements, p.redundancy, p.chi2] for p in poses], float).reshape(n, 4)
+    info = np.array([[p.n_points, p.n_measurements, p.redundancy, p.chi2, p.control_sharing] for p in poses],
+                    float).reshape(n, len(INFO))
     return PoseTable([p.exposure_id for p in poses], np.array([p.time for p in poses], float),
                      [list(p.image_ids) for p in poses], [list(p.camera_ids) for p in poses],
                      geo[:, 0], geo[:, 1], geo[:, 2], rpy, 0.5 * (cov + np.swapaxes(cov, -1, -2)), info)
@@ -73,7 +74,7 @@ def write_poses(path: str | Path, t: PoseTable) -> None:
     cols = {"exposure_id": t.exposure_ids, "time": t.time, "image_ids": [";".join(x) for x in t.image_ids],
             "camera_ids": [";".join(x) for x in t.camera_ids], "lat": t.lat_deg, "lon": t.lon_deg, "h": t.h,
             "roll": deg[:, 0], "pitch": deg[:, 1], "heading": deg[:, 2]}
-    cols |= {c: (t.info[:, k].astype(int) if k < 3 else t.info[:, k]) for k, c in enumerate(INFO)}
+    cols |= {c: (t.info[:, k] if c == "chi2" else t.info[:, k].astype(int)) for k, c in enumerate(INFO)}
     iu = np.triu_indices(6)
     for k, c in enumerate(COV_COLUMNS):
         cols[c] = t.cov[:, iu[0][k], iu[1][k]]
@@ -117,4 +118,4 @@ def read_poses(path: str | Path, images=None, time_span: tuple[float, float] | N
             raise InputError(t.path, "covariance is not positive definite", t.line_of(i), "cov_E_E") from None
     info = np.column_stack([t.number(c, default=np.nan) if t.has(c) else np.full(len(t), np.nan) for c in INFO])
     return PoseTable(t.ids("exposure_id"), time, image_ids, camera_ids, lat, t.number("lon"), t.number("h"),
-                     np.radians(t.numbers(["roll", "pitch", "heading"])), cov, info.reshape(len(t), 4), t.lines)
+                     np.radians(t.numbers(["roll", "pitch", "heading"])), cov, info.reshape(len(t), len(INFO)), t.lines)

@@ -56,6 +56,10 @@ class ResectOptions:
     per_image: bool = False
     control_covariance: bool = True
     calibration_covariance: bool = True
+    #: errors of a control point shared by k accepted poses: "inflate" multiplies each pose's control
+    #: part of the covariance by its k (the largest over its points), so that k updates fused as if
+    #: independent carry that error once; "independent" leaves it (overconfident after fusion)
+    shared_control: str = "inflate"
     ransac_max_error_px: float = 12.0
     seed: int = 0
 
@@ -77,6 +81,9 @@ class PoseEstimate:
     redundancy: int
     chi2: float
     prediction_d2: float
+    #: accepted poses that share a control point with this one (1 = none); the control part of ``cov``
+    #: is multiplied by it when ``shared_control='inflate'``
+    control_sharing: int = 1
 
 
 @dataclass
@@ -264,6 +271,20 @@ class _Resector:
                             fit.redundancy, fit.chi2, d2), rej
 
 
+def _share_control(poses: list[PoseEstimate], r: _Resector, inflate: bool) -> None:
+    """Count, per pose, the accepted poses sharing its control points; inflate the control part."""
+    obs = r.p.observations
+    pts = [{obs.point_ids[k] for im in pe.image_ids for k in r.obs_by_image.get(im, [])} for pe in poses]
+    users: dict[str, int] = {}
+    for s in pts:
+        for q in s:
+            users[q] = users.get(q, 0) + 1
+    for pe, s in zip(poses, pts, strict=True):
+        pe.control_sharing = max((users[q] for q in s), default=1)
+        if inflate and "control" in pe.cov_parts and pe.control_sharing > 1:
+            pe.cov = pe.cov + (pe.control_sharing - 1) * pe.cov_parts["control"]
+
+
 def resect_project(project: Project, calibration: SystemCalibration | str | Path,
                    cameras: dict[str, CameraModel] | str | Path | None = None,
                    options: ResectOptions | None = None) -> ResectionResult:
@@ -290,9 +311,14 @@ def resect_project(project: Project, calibration: SystemCalibration | str | Path
         rejections += rj
         if pe is not None:
             poses.append(pe)
+    if opt.shared_control not in ("inflate", "independent"):
+        raise ValueError(f"shared_control must be 'inflate' or 'independent', not {opt.shared_control!r}")
+    _share_control(poses, r, opt.shared_control == "inflate")
     counts = {"exposures_with_1_2_control_points": few, "resected": len(poses),
               "rejected": sum(1 for x in rejections if x.kind == "exposure"),
-              "measurements_dropped": sum(1 for x in rejections if x.kind == "measurement")}
+              "measurements_dropped": sum(1 for x in rejections if x.kind == "measurement"),
+              "control_sharing_median": float(np.median([p.control_sharing for p in poses])) if poses else None,
+              "shared_control": opt.shared_control}
     reasons: dict[str, int] = {}
     for x in rejections:
         if x.kind == "exposure":
