@@ -280,3 +280,23 @@ def test_calibration_jacobian_matches_brute_force_differences(sims):
             b[c] = body_from_cam_from_calibration((p0 - e)[:3], *(p0 - e)[3:])
             num = (m.predict(pose, body_from_cam=a) - m.predict(pose, body_from_cam=b)).ravel() / 2e-7
             np.testing.assert_allclose(J[:, 6 * ci + k], num, atol=1e-3 * max(1.0, np.abs(num).max()))
+
+
+def test_poses_csv_to_pose_updates_is_the_mapping_frame_pose_in_ecef(sims, tmp_path):
+    """poses.csv holds local-ENU-at-the-body covariances; through the file the filter must get exactly the
+    mapping-frame pose and covariance rotated into ECEF."""
+    from mmsba.nav.measurements import PoseUpdate, pose_updates_from_table
+
+    sim = sims[0]
+    p = _small(sim, 8)
+    res = resect_project(p, _calibration(sim, np.random.default_rng(4)), None, ResectOptions())
+    write_poses(tmp_path / "poses.csv", pose_table(res.poses, p.field.frame))
+    ups = pose_updates_from_table(read_poses(tmp_path / "poses.csv"))
+    frame = p.field.frame
+    B = np.kron(np.eye(2), frame.ecef_from_world)
+    for pe, u in zip(res.poses, ups, strict=True):
+        ref = PoseUpdate.from_world(frame, pe.time, pe.world_from_body.t, pe.world_from_body.R,
+                                    pe.cov[:3, :3], pe.cov[3:, 3:])
+        np.testing.assert_allclose(u.r_ecef, ref.r_ecef, atol=1e-6)
+        np.testing.assert_allclose(u.C_ecef_from_body, ref.C_ecef_from_body, atol=1e-10)
+        np.testing.assert_allclose(u.cov, B @ pe.cov @ B.T, atol=1e-12 * np.abs(pe.cov).max() + 1e-16, rtol=1e-8)
