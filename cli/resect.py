@@ -23,6 +23,8 @@ def register(app: typer.Typer) -> None:
         prediction_test: bool = typer.Option(True, help="reject poses that disagree with the trajectory's"),
         max_sigma_pos: float = typer.Option(2.0, help="reject poses with a position sigma above this (m)"),
         max_sigma_att: float = typer.Option(2.0, help="reject poses with an attitude sigma above this (deg)"),
+        shared_control: str = typer.Option("inflate", help="control-survey errors shared by n poses: 'inflate' "
+                                                           "(each point's part x n) or 'independent'"),
     ) -> None:
         """Resect every rig exposure that sees >= 3 control points (generalized camera through the lever
         arms and boresights) into an IMU body pose with its 6x6 covariance (image noise, control survey
@@ -35,7 +37,7 @@ def register(app: typer.Typer) -> None:
         with fail_cleanly():
             opt = ResectOptions(alpha=alpha, min_redundancy=min_redundancy, per_image=per_image,
                                 prediction_test=prediction_test, max_sigma_pos_m=max_sigma_pos,
-                                max_sigma_att_deg=max_sigma_att)
+                                max_sigma_att_deg=max_sigma_att, shared_control=shared_control)
             with console.status("resecting"):
                 r = run_resect(project, calibration, cameras, out, opt)
             c = r.counts

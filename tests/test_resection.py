@@ -93,7 +93,8 @@ def test_nees_of_one_seed_and_leaving_out_the_calibration_covariance_is_overconf
     assert max(x.control_sharing for x in infl.poses) > 2
     for a, b in zip(infl.poses, full_res.poses, strict=True):
         assert np.all(np.linalg.eigvalsh(a.cov - b.cov) > -1e-12)
-        np.testing.assert_allclose(a.cov - b.cov, (a.control_sharing - 1) * b.cov_parts["control"], atol=1e-15)
+        np.testing.assert_allclose(sum(b.control_by_point.values()), b.cov_parts["control"], atol=1e-15)
+        assert np.trace(a.cov - b.cov) <= (a.control_sharing - 1) * np.trace(b.cov_parts["control"]) + 1e-15
     assert len(full) >= 15
     assert 2 < full.mean() < 12, full.mean()
     assert none.mean() > 1.5 * full.mean(), (none.mean(), full.mean())

@@ -22,7 +22,7 @@ squares estimate, its covariance and the chi-square of its residuals see them al
 
 from __future__ import annotations
 
-from dataclasses import dataclass
+from dataclasses import dataclass, field
 
 import numpy as np
 
@@ -62,6 +62,7 @@ class ExposureData:
     cameras: list[str]
     body_from_cam: dict[str, Rigid3]
     cal_cov: np.ndarray | None
+    point_ids: list[str] | None = None  # names of the rows of X
 
     def __len__(self) -> int:
         return len(self.xy)
@@ -69,7 +70,7 @@ class ExposureData:
     def subset(self, keep: np.ndarray) -> ExposureData:
         keep = np.asarray(keep, bool)
         return ExposureData(self.camera_ids[keep], self.xy[keep], self.sigma_px[keep], self.point[keep], self.X,
-                            self.X_cov, self.cameras, self.body_from_cam, self.cal_cov)
+                            self.X_cov, self.cameras, self.body_from_cam, self.cal_cov, self.point_ids)
 
 
 class ExposureModel:
@@ -170,6 +171,8 @@ class PoseFit:
     residual_px: np.ndarray
     converged: bool
     iterations: int
+    #: the control part split by control point (index into ``ExposureData.X``): sums to cov_parts["control"]
+    control_by_point: dict = field(default_factory=dict)
 
 
 def fit_pose(model: ExposureModel, start: Rigid3, max_iter: int = 30, tol_m: float = 1e-6,
@@ -216,6 +219,10 @@ def fit_pose(model: ExposureModel, start: Rigid3, max_iter: int = 30, tol_m: flo
         converged = False
     K = cov @ J.T @ Si
     cov_parts = {k: K @ v @ K.T for k, v in parts.items()}
+    # the control part point by point (the survey errors of different points are independent)
+    KJ = K @ model.jacobian_points(pose)
+    control_by_point = {int(q): KJ[:, 3 * q:3 * q + 3] @ d.X_cov[q] @ KJ[:, 3 * q:3 * q + 3].T
+                        for q in np.unique(d.point)}
     chi2 = float(r @ Si @ r)
     # covariance of the residuals and the per-measurement (2-dof) normalised residual
     Qr = S - J @ cov @ J.T
@@ -229,4 +236,4 @@ def fit_pose(model: ExposureModel, start: Rigid3, max_iter: int = 30, tol_m: flo
         except np.linalg.LinAlgError:
             w[i] = np.nan
     return PoseFit(pose, 0.5 * (cov + cov.T), cov_parts, chi2, 2 * len(d) - 6, w,
-                   r / np.repeat(d.sigma_px, 2), converged and bool(np.all(np.isfinite(cov))), it)
+                   r / np.repeat(d.sigma_px, 2), converged and bool(np.all(np.isfinite(cov))), it, control_by_point)

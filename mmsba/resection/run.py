@@ -56,9 +56,9 @@ class ResectOptions:
     per_image: bool = False
     control_covariance: bool = True
     calibration_covariance: bool = True
-    #: errors of a control point shared by k accepted poses: "inflate" multiplies each pose's control
-    #: part of the covariance by its k (the largest over its points), so that k updates fused as if
-    #: independent carry that error once; "independent" leaves it (overconfident after fusion)
+    #: errors of a control point shared by n accepted poses: "inflate" multiplies that point's part of
+    #: each pose's control covariance by n, so that n updates fused as if independent carry that error
+    #: once; "independent" leaves it (honest per pose, overconfident after fusion)
     shared_control: str = "inflate"
     ransac_max_error_px: float = 12.0
     seed: int = 0
@@ -81,9 +81,10 @@ class PoseEstimate:
     redundancy: int
     chi2: float
     prediction_d2: float
-    #: accepted poses that share a control point with this one (1 = none); the control part of ``cov``
-    #: is multiplied by it when ``shared_control='inflate'``
+    #: the most accepted poses sharing one of this pose's control points (1 = none)
     control_sharing: int = 1
+    #: the control part of the covariance by control point id (before any inflation)
+    control_by_point: dict = field(default_factory=dict)
 
 
 @dataclass
@@ -178,7 +179,7 @@ class _Resector:
                          obs.xy[rows].reshape(-1, 2), self.sigma_px[rows],
                          np.array([pidx[obs.point_ids[k]] for k in rows], int),
                          X.reshape(-1, 3), sig[:, :, None] ** 2 * np.eye(3), cams,
-                         {c: self.cal.cameras[c].body_from_cam for c in cams}, cal_cov)
+                         {c: self.cal.cameras[c].body_from_cam for c in cams}, cal_cov, pids)
         return d, [obs.image_ids[k] for k in rows], [obs.point_ids[k] for k in rows]
 
     def starts(self, d: ExposureData, predicted: Rigid3) -> list[Rigid3]:
@@ -267,22 +268,24 @@ class _Resector:
         if reason is not None:
             return None, rej + [Rejection(eid, time, "exposure", reason, names)]
         cams = sorted({p.images.camera_ids[p.images.index()[n]] for n in names})
+        by_point = {used.point_ids[q]: c for q, c in fit.control_by_point.items()}
         return PoseEstimate(eid, time, names, cams, fit.world_from_body, fit.cov, fit.cov_parts, n_pts, len(used),
-                            fit.redundancy, fit.chi2, d2), rej
+                            fit.redundancy, fit.chi2, d2, 1, by_point), rej
 
 
-def _share_control(poses: list[PoseEstimate], r: _Resector, inflate: bool) -> None:
-    """Count, per pose, the accepted poses sharing its control points; inflate the control part."""
-    obs = r.p.observations
-    pts = [{obs.point_ids[k] for im in pe.image_ids for k in r.obs_by_image.get(im, [])} for pe in poses]
+def _share_control(poses: list[PoseEstimate], inflate: bool) -> None:
+    """Per control point, the number n of accepted poses using it; with ``inflate`` each pose's
+    covariance gets ``(n - 1)`` times that point's part of its control covariance added, so that n
+    updates fused as independent carry the point's survey error once."""
     users: dict[str, int] = {}
-    for s in pts:
-        for q in s:
+    for pe in poses:
+        for q in pe.control_by_point:
             users[q] = users.get(q, 0) + 1
-    for pe, s in zip(poses, pts, strict=True):
-        pe.control_sharing = max((users[q] for q in s), default=1)
-        if inflate and "control" in pe.cov_parts and pe.control_sharing > 1:
-            pe.cov = pe.cov + (pe.control_sharing - 1) * pe.cov_parts["control"]
+    for pe in poses:
+        pe.control_sharing = max((users[q] for q in pe.control_by_point), default=1)
+        if inflate:
+            for q, c in pe.control_by_point.items():
+                pe.cov = pe.cov + (users[q] - 1) * c
 
 
 def resect_project(project: Project, calibration: SystemCalibration | str | Path,
@@ -313,7 +316,7 @@ def resect_project(project: Project, calibration: SystemCalibration | str | Path
             poses.append(pe)
     if opt.shared_control not in ("inflate", "independent"):
         raise ValueError(f"shared_control must be 'inflate' or 'independent', not {opt.shared_control!r}")
-    _share_control(poses, r, opt.shared_control == "inflate")
+    _share_control(poses, opt.shared_control == "inflate")
     counts = {"exposures_with_1_2_control_points": few, "resected": len(poses),
               "rejected": sum(1 for x in rejections if x.kind == "exposure"),
               "measurements_dropped": sum(1 for x in rejections if x.kind == "measurement"),
