@@ -31,15 +31,17 @@ class SimulatedNav:
 
 
 def navigate_mission(mission, frame: MappingFrame, grade: str = "navigation", seed: int = 0,
-                     rate_hz: float = 200.0, config: NavConfig | None = None) -> SimulatedNav:
-    """Simulate IMU + GNSS for ``mission`` (a mmsba.sim.missions.Mission) and navigate."""
+                     rate_hz: float = 200.0, config: NavConfig | None = None,
+                     pose_updates=None) -> SimulatedNav:
+    """Simulate IMU + GNSS for ``mission`` (a mmsba.sim.missions.Mission) and navigate, with optional
+    ``pose_updates`` (list of PoseUpdate, e.g. resected poses)."""
     if grade not in IMU_GRADES:
         raise ValueError(f"unknown IMU grade '{grade}' ({', '.join(sorted(IMU_GRADES))})")
     m = as_nav_mission(mission, frame)
     imu, _ = add_imu_errors(simulate_ideal_imu(m.traj, frame, rate_hz), IMU_GRADES[grade], seed=seed + 10)
     gnss, _ = simulate_gnss(m.traj, frame, ANTENNA_LEVER_ARM, outages=m.outages, seed=seed + 20)
     cfg = config or NavConfig(imu_grade=grade, lever_arm_antenna_m=ANTENNA_LEVER_ARM)
-    res = run_navigation(imu, gnss, cfg, static_windows=m.stops, detect_stops=False)
+    res = run_navigation(imu, gnss, cfg, pose_updates=pose_updates, static_windows=m.stops, detect_stops=False)
     return SimulatedNav(res, trajectory_table(res.smoothed), errors_against_truth(res.forward, m.traj, frame),
                         errors_against_truth(res.smoothed, m.traj, frame), list(m.outages))
 
