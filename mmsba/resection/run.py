@@ -17,6 +17,9 @@ normalised residual is dropped while the chi-square of the residuals fails and r
 the global chi-square; collinear control points; weak geometry (sigmas or the condition of the pose
 covariance's correlation matrix); disagreement with the predicted pose beyond what both covariances
 allow (chi-square, 6 dof).
+
+Afterwards, with ``shared_control='inflate'`` (default), each pose's control-survey covariance is
+inflated point by point by the number of accepted poses using that point (see docs/feedback.md).
 """
 
 from __future__ import annotations
