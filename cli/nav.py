@@ -16,6 +16,8 @@ GnssOpt = Annotated[Path, typer.Option("--gnss", exists=True, dir_okay=False, he
 ConfigOpt = Annotated[Path | None, typer.Option("--config", exists=True, dir_okay=False,
                                                 help="TOML navigation config (mmsba.nav.config.NavConfig)")]
 OutOpt = Annotated[Path, typer.Option("--out", help="output trajectory.csv")]
+PosesOpt = Annotated[Path | None, typer.Option("--pose-updates", exists=True, dir_okay=False,
+                                               help="poses.csv of `mmsba resect`: body pose updates (6x6 cov)")]
 
 
 def register(app: typer.Typer) -> None:
@@ -23,10 +25,12 @@ def register(app: typer.Typer) -> None:
 
     @app.command("nav")
     def nav(imu: ImuOpt, gnss: GnssOpt, config: ConfigOpt = None,
-            out: OutOpt = Path("trajectory.csv")) -> None:
+            out: OutOpt = Path("trajectory.csv"), pose_updates: PosesOpt = None) -> None:
         """Strapdown INS + loosely coupled EKF + RTS smoother.
 
-        Writes OUT (smoothed, with sigmas), OUT_forward.csv and a JSON summary OUT.json.
+        Writes OUT (smoothed, with sigmas), OUT_forward.csv and a JSON summary OUT.json. With
+        --pose-updates, the resected body poses enter the filter as innovation-gated position + attitude
+        updates at their exposure times (counts and rejections in OUT.json).
 
         Example (the real drive; raw IMU CSV with its .tag beside it):
 
@@ -53,7 +57,8 @@ def register(app: typer.Typer) -> None:
                         tasks[stage] = bar.add_task(stage, total=1.0)
                     bar.update(tasks[stage], completed=frac)
 
-                summary = navigate_files(imu, gnss, cfg, out, progress, config or "navigation config")
+                summary = navigate_files(imu, gnss, cfg, out, progress, config or "navigation config",
+                                         pose_updates=pose_updates)
         for w in summary["input_warnings"]:
             console.print(f"[yellow]warning:[/yellow] {escape(w)}")
         console.print(f"wrote {summary['trajectory']} ({summary['epochs']} epochs, "

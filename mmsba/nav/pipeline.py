@@ -98,6 +98,18 @@ def run_navigation(imu: ImuData, gnss: GnssFixes, cfg: NavConfig,
     return NavResult(fwd, sm, kf.stats, al.rpy.copy())
 
 
+def pose_update_summary(stats: FilterStats, path: str | None, n_given: int) -> dict:
+    """Pose-update counts for the nav summary: given, applied, rejected by the innovation gate (listed
+    with their time and NIS), and the mean NIS of the applied ones."""
+    inn = stats.pose_innovations
+    applied = [n for _, n, ok in inn if ok]
+    return {"pose_updates_file": path, "pose_updates_given": n_given, "pose_updates": stats.n_pose,
+            "pose_updates_rejected": stats.n_pose_rejected,
+            "pose_updates_outside_imu": n_given - len(inn),
+            "pose_rejected": [{"time": t, "nis": n} for t, n, ok in inn if not ok],
+            "pose_nis_mean": float(np.mean(applied)) if applied else None}
+
+
 def read_imu(path) -> ImuRates:
     """Read an IMU file as rates: the rtklibexplorer GPS-time CSV (header with ``gps_sow_s``) or the raw
     CSV with its ``.tag`` time-tag file beside it."""
@@ -218,6 +230,7 @@ def _navigate(imu_path, gnss_path, cfg: NavConfig, out_path, fwd_path, tmp, prog
         "gnss_rejected": res.stats.n_gnss_rejected, "zupt_updates": res.stats.n_zupt,
         "nhc_updates": res.stats.n_nhc,
         "gnss_nis_mean": finite_or_none(res.stats.gnss_nis_mean),  # None: no GNSS update
+        **pose_update_summary(res.stats, poses_path, len(pose_updates or [])),
         "alignment_rpy_deg": np.degrees(res.alignment_rpy).tolist(),
         "smoothed_sigma_enu_m_max": sig_p.max(0).tolist(),
         "smoothed_sigma_rpy_deg_max": np.degrees(sig_a.max(0)).tolist(),
