@@ -31,7 +31,7 @@ def load_run(run_dir: str | Path) -> dict:
     summary = load_json(run_dir / "dg.json", "file not found (not a DG run folder: run `mmsba dg` first)")
     ck = read_csv(run_dir / "checkpoints.csv", CHECK_COLUMNS)
     pts = read_csv(run_dir / "points.csv", ["point_id", "E", "N", "U", "flag"])
-    tr = read_csv(run_dir / "trajectory.csv", ["E", "N", "U"])
+    tr = read_csv(run_dir / "trajectory.csv", ["E", "N", "U"], ["time"])
     im = read_csv(run_dir / "images.csv", ["E", "N", "U"])
     p_ids = pts.text("point_id")
     p_xyz = np.column_stack([pts.number(c, default=np.nan) for c in ("E", "N", "U")])
@@ -48,6 +48,7 @@ def load_run(run_dir: str | Path) -> dict:
         "check_xyz": p_xyz[[pidx[p] for p in c_ids]] if len(ck) else np.empty((0, 3)),
         "points": p_xyz, "point_ids": p_ids, "point_flag": pts.rows["flag"],
         "track": np.column_stack([tr.number(c) for c in ("E", "N", "U")]),
+        "track_t": tr.number("time") if tr.has("time") else np.arange(len(tr), dtype=float),
         "cameras": np.column_stack([im.number(c) for c in ("E", "N", "U")]),
     }
 
