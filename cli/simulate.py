@@ -19,6 +19,8 @@ def register(app: typer.Typer) -> None:
         blunders: float = typer.Option(0.0, help="fraction of measurements made blunders of 3-20 px"),
         indoor_minutes: float = typer.Option(10.0, help="survey: GNSS outage (indoor) duration, 0 = open sky"),
         exposure_interval: float = typer.Option(2.0, help="survey: seconds between exposures"),
+        control_spacing: float = typer.Option(20.0, help="survey: control-point groups (4 points) every ~this "
+                                                         "many metres along each wall"),
         exact_cameras: bool = typer.Option(False, help="write the true intrinsics instead of nominal ones"),
     ) -> None:
         """Simulate a cart mission with a Ladybug-like rig and write it as a project plus truth.
@@ -30,7 +32,8 @@ def register(app: typer.Typer) -> None:
 
         with fail_cleanly():
             opts = dict(noise_px=noise_px, blunder_fraction=blunders, indoor_minutes=indoor_minutes,
-                        exposure_interval_s=exposure_interval, exact_cameras=exact_cameras)
+                        exposure_interval_s=exposure_interval, exact_cameras=exact_cameras,
+                        control_spacing_m=control_spacing)
             with console.status(f"simulating {scenario} (seed {seed})"):
                 sim, proj, truth = run(scenario, seed, out, **opts)
             record_run(out, "simulate", {"scenario": scenario, "seed": seed, **opts})

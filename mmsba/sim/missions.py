@@ -77,12 +77,13 @@ def _corridor_walls(points, half_width: float, height: float) -> list[Wall]:
 
 def survey_mission(seed: int = 0, indoor_minutes: float = 10.0, speed: float = 1.0,
                    exposure_interval_s: float = 2.0, street_length: float = 100.0,
-                   half_width: float = 6.0, t0: float = T0) -> Mission:
+                   half_width: float = 6.0, t0: float = T0, control_spacing_m: float = 20.0) -> Mission:
     """Outdoors along a street, into a building (GNSS outage) around a corridor loop, and back.
 
     ``indoor_minutes = 0`` gives an open-sky survey (the cart turns at the street's end).
     Object distances are about ``half_width`` m. Control points stand in groups of four every
-    ~25 m along the walls (enough for single-image resection), check points between them.
+    ~``control_spacing_m`` m along each wall (enough for single-image resection; the paper: ~20 m),
+    check points between them.
     """
     rng = np.random.default_rng(seed + 7919)
     b = MissionBuilder((-street_length, 0.0), np.radians(90.0), t0=t0, seed=seed)
@@ -117,7 +118,7 @@ def survey_mission(seed: int = 0, indoor_minutes: float = 10.0, speed: float = 1
     n_cp = n_ck = 0
     for k, w in enumerate(walls):
         length = np.linalg.norm(w.b - w.a)
-        groups = max(1, int(length // 25))
+        groups = max(1, int(round(length / control_spacing_m)))
         for g in range(groups):
             centre = (g + 0.5) / groups
             seg = Wall(w.a + (w.b - w.a) * (centre - 2.5 / length), w.a + (w.b - w.a) * (centre + 2.5 / length),

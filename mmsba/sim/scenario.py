@@ -49,6 +49,7 @@ class SimOptions:
     pos_rate_hz: float = 50.0
     indoor_minutes: float = 10.0
     exposure_interval_s: float = 2.0
+    control_spacing_m: float = 20.0  # survey: control-point groups every ~this along each wall
     exact_cameras: bool = False
     measure: dict = field(default_factory=dict)
     rig: dict = field(default_factory=dict)  # keyword arguments of ladybug_rig (lever_arm, boresight_rotvec, ...)
@@ -81,7 +82,8 @@ def run_simulation(opts: SimOptions) -> Simulation:
         scene, listed, field_info = fld.scene, fld.listed, fld.field
     else:
         mission = survey_mission(seed=opts.seed, indoor_minutes=opts.indoor_minutes,
-                                 exposure_interval_s=opts.exposure_interval_s)
+                                 exposure_interval_s=opts.exposure_interval_s,
+                                 control_spacing_m=opts.control_spacing_m)
         scene = mission.scene
         listed = ControlPoints(list(scene.ids), scene.xyz + rng.normal(0, SURVEY_SIGMA_M, scene.xyz.shape),
                                np.full(scene.xyz.shape, SURVEY_SIGMA_M), list(scene.role))
