@@ -1,0 +1,54 @@
+"""`mmsba feedback`: the GNSS-outage workflow with control-point feedback (parsing only; the work is
+:func:`mmsba.pipelines.feedback.run_feedback`)."""
+
+from __future__ import annotations
+
+from pathlib import Path
+
+import typer
+
+from cli.common import console, fail_cleanly
+
+
+def register(app: typer.Typer) -> None:
+    @app.command()
+    def feedback(
+        project: Path = typer.Argument(..., help="project folder whose project.toml names imu, gnss (and nav_config)"),
+        calibration: Path = typer.Option(..., help="calibration.json: lever arms and boresights with covariances"),
+        out: Path = typer.Option(..., help="output folder"),
+        cameras: Path = typer.Option(None, help="cameras.json with the intrinsics to use (default: the project's)"),
+        baselines: str = typer.Option("without,zupt-nhc", help="rows without feedback, comma separated: without "
+                                                               "(pure INS smoothing, Table 4), zupt-nhc"),
+        sweep: str = typer.Option("", help="control-point density sweep: spacings in metres, e.g. 10,20,50"),
+        open_sky: Path = typer.Option(None, help="DG run folder of an open-sky survey, for the with / open-sky ratio"),
+        alpha: float = typer.Option(0.001, help="false-alarm rate of the resection's statistical tests"),
+        per_image: bool = typer.Option(False, help="resect single images (the paper) instead of whole rig "
+                                                   "exposures"),
+        max_range: float = typer.Option(9.0, help="DG: use only rays shorter than this (m), the two nearest at least"),
+        pass_gap: float = typer.Option(20.0, help="DG: use each point's best pass (rays split at gaps above this, s)"),
+    ) -> None:
+        """Navigation without feedback → DG; resection on control points → navigation with the poses as
+        updates → DG; the report with the paper's Tables 4, 5 and 6 side by side.
+
+        Writes OUT/without/, OUT/zupt-nhc/, OUT/with/ (DG run folders), OUT/poses.csv, OUT/trajectory.csv
+        (the corrected trajectory and its error chain), OUT/report/feedback.html, OUT/feedback.json.
+
+        Example: mmsba feedback sim-survey/project --calibration calib/calibration.json \\
+                 --cameras calib/cameras.json --sweep 10,20,50 --out feedback
+        """
+        from dataclasses import replace
+
+        from mmsba.pipelines.feedback import FeedbackOptions, parse_spacings, run_feedback
+
+        with fail_cleanly():
+            opt = FeedbackOptions(baselines=tuple(b.strip() for b in baselines.split(",") if b.strip()),
+                                  sweep_spacings_m=parse_spacings(sweep), open_sky=open_sky)
+            opt.resect = replace(opt.resect, alpha=alpha, per_image=per_image)
+            opt.dg = replace(opt.dg, max_range_m=max_range, pass_gap_s=pass_gap)
+            r = run_feedback(project, calibration, cameras, out, opt, log=lambda m: console.log(m))
+            s = r.summary
+            for key, row in s["rows"].items():
+                rms = row["table3"]["rows"]["RMS"]
+                console.print(f"{row['label']}: {row['table3']['number']} check points, 3D RMS {rms['3D']:.3f} m, "
+                              f"mean NEES {row['nees']['mean_nees']:.2f}")
+            console.print(f"report: {out}/report/feedback.html; summary: {out}/feedback.json")

@@ -1,0 +1,278 @@
+"""The GNSS-outage workflow with control-point feedback (Chu & Chiang, Sections 4–5), as one chain of
+real stages, each reading the files the previous one wrote:
+
+1. navigation without feedback from the project's raw IMU and GNSS (``imu``, ``gnss``, ``nav_config`` in
+   project.toml): the paper's baseline, pure INS smoothing through the outage (no ZUPT, no NHC), and, as
+   separate rows, the same with stop updates and non-holonomic constraints;
+2. DG of every measured point with each of those trajectories (their full pose covariances and error
+   chains), check points against their surveyed coordinates;
+3. resection of every exposure that sees >= 3 control points, predicted from the pure-INS trajectory,
+   into body poses with 6×6 covariances (image noise, control survey, calibration);
+4. navigation again with those poses as EKF updates, then the RTS smoother: the corrected trajectory;
+5. DG with it, and the report (the paper's Tables 4, 5 and 6 beside ours).
+
+``out/`` holds ``nav-<row>/`` (trajectory.csv, its error chain, the nav summary), ``<row>/`` (DG run
+folders as ``mmsba dg`` writes them), ``poses.csv`` (+ rejections, summary), ``trajectory.csv`` (the
+corrected trajectory with its error chain), ``report/`` and ``feedback.json`` / ``feedback.md``.
+A control-point density sweep (``sweep_spacings_m``) thins the control points used by the resection to
+one group every ~S m and repeats steps 3–5 for each S, into ``sweep/<S>m/``.
+"""
+
+from __future__ import annotations
+
+import shutil
+from collections.abc import Callable, Sequence
+from dataclasses import asdict, dataclass, field, replace
+from pathlib import Path
+
+import numpy as np
+
+from mmsba.georef.intersect import IntersectOptions
+from mmsba.georef.run import DGOptions, georeference, write_dg
+from mmsba.io.control_points import ControlPoints
+from mmsba.io.project import Project, load_project
+from mmsba.nav.config import NavConfig
+from mmsba.resection.run import ResectOptions
+
+#: the rows without feedback: name → (label, NavConfig overrides)
+BASELINES = {
+    "without": ("pure INS smoothing (no feedback)", {"zupt": False, "nhc": False}),
+    "zupt-nhc": ("ZUPT + NHC (no feedback)", {"zupt": True, "nhc": True}),
+}
+
+
+def _default_dg() -> DGOptions:
+    # as an operator measures: each point in the near images (<= 9 m) of one pass
+    return DGOptions(IntersectOptions(), pass_gap_s=20.0, max_range_m=9.0, write_ply=False)
+
+
+@dataclass
+class FeedbackOptions:
+    """``baselines``: rows without feedback (keys of :data:`BASELINES`; ``without`` is the paper's Table 4
+    and the trajectory the resection is predicted from); ``feedback_on``: the baseline whose navigation
+    config takes the pose updates (the paper: pure INS smoothing); ``sweep_spacings_m``: control-point
+    spacings (m) of the density sweep (empty: none); ``open_sky``: a DG run folder of an open-sky survey
+    for the with-feedback / open-sky ratio."""
+
+    dg: DGOptions = field(default_factory=_default_dg)
+    resect: ResectOptions = field(default_factory=ResectOptions)
+    baselines: tuple[str, ...] = ("without", "zupt-nhc")
+    feedback_on: str = "without"
+    sweep_spacings_m: tuple[float, ...] = ()
+    open_sky: Path | None = None
+
+
+@dataclass
+class FeedbackResult:
+    summary: dict
+    folder: Path
+
+
+def thin_control(points: ControlPoints, spacing_m: float, group_radius_m: float = 4.0) -> ControlPoints:
+    """Keep the control points of one group every ~``spacing_m`` (m) and mark the others ``unused``.
+
+    Groups: control points within ``group_radius_m`` of each other (a resection needs a group, not a
+    lone point). Groups are taken in order of their E, N coordinates along the route's principal
+    direction and kept when their centroid is at least ``spacing_m`` from every group kept before."""
+    role = list(points.role)
+    idx = np.array([i for i, r in enumerate(role) if r == "control"], int)
+    if spacing_m <= 0 or len(idx) == 0:
+        return points
+    xyz = points.xyz[idx]
+    label = -np.ones(len(idx), int)
+    for i in range(len(idx)):  # single-linkage grouping
+        if label[i] < 0:
+            label[i] = label.max() + 1
+            stack = [i]
+            while stack:
+                j = stack.pop()
+                near = np.flatnonzero((label < 0) & (np.linalg.norm(xyz - xyz[j], axis=1) < group_radius_m))
+                label[near] = label[i]
+                stack += near.tolist()
+    cents = np.array([xyz[label == g].mean(0) for g in range(label.max() + 1)])
+    order = np.lexsort((cents[:, 1], cents[:, 0]))
+    kept: list[int] = []
+    for g in order:
+        if all(np.linalg.norm(cents[g, :2] - cents[k, :2]) >= spacing_m for k in kept):
+            kept.append(int(g))
+    for i, g in zip(idx, label, strict=True):
+        if g not in kept:
+            role[i] = "unused"
+    return ControlPoints(list(points.ids), points.xyz, points.sigma, role)
+
+
+def nav_config(project: Project) -> NavConfig:
+    """The project's navigation config (``nav_config`` in project.toml), or the defaults."""
+    p = project.file("nav_config")
+    return NavConfig.from_toml(p) if p is not None and p.is_file() else NavConfig()
+
+
+def raw_nav_files(project: Project) -> tuple[Path, Path]:
+    """The project's raw IMU and GNSS files; a clear error when project.toml names none."""
+    imu, gnss = project.file("imu"), project.file("gnss")
+    toml = (project.folder or Path(".")) / "project.toml"
+    for key, p in (("imu", imu), ("gnss", gnss)):
+        if p is None:
+            raise ValueError(f"{toml}: [files] names no '{key}' file: the feedback workflow navigates from the "
+                             f"raw IMU and GNSS (simulate a survey, or add imu = ..., gnss = ...)")
+        if not p.is_file():
+            raise FileNotFoundError(f"{toml}: [files] {key} = {p.name}: {p} not found")
+    return imu, gnss
+
+
+def gnss_outages(gnss: Path, min_gap_s: float = 5.0) -> list[tuple[float, float]]:
+    """The GNSS outages of an RTKLIB .pos file: gaps between solutions longer than ``min_gap_s``, as
+    (start, end) in GPS seconds (seconds since the GPS epoch, the project's time scale)."""
+    from mmsba.nav.readers import read_rtklib_pos
+
+    pos = read_rtklib_pos(gnss)
+    t = np.asarray(pos.fixes.t, float) + (pos.week or 0) * 604800.0
+    gap = np.flatnonzero(np.diff(t) > min_gap_s)
+    return [(float(t[i]), float(t[i + 1])) for i in gap]
+
+
+def with_trajectory(project: Project, trajectory_csv: str | Path) -> Project:
+    """The project with another trajectory (trajectory.csv and its error chain beside it, if any)."""
+    from mmsba.io.trajectory import read_trajectory
+    from mmsba.io.trajectory_cov import read_trajectory_cov, sidecar_path
+
+    p = Path(trajectory_csv)
+    side = sidecar_path(p)
+    return replace(project, trajectory=read_trajectory(p),
+                   trajectory_cov=read_trajectory_cov(side) if side.is_file() else None)
+
+
+def _navigate(imu: Path, gnss: Path, cfg: NavConfig, out: Path, pose_updates=None) -> dict:
+    from mmsba.nav.pipeline import navigate_files
+
+    out.mkdir(parents=True, exist_ok=True)
+    return navigate_files(imu, gnss, cfg, out / "trajectory.csv", pose_updates=pose_updates)
+
+
+def _dg(project: Project, cal, cams, opts: DGOptions, out: Path, trajectory: Path, label: str) -> dict:
+    from mmsba.provenance import record_run
+
+    res = georeference(with_trajectory(project, trajectory), cal, cams, opts)
+    write_dg(res, out, opts.write_ply)
+    record_run(out, "feedback dg", {"project": str(project.folder), "trajectory": str(trajectory), "label": label})
+    s = res.summary
+    return {"label": label, "run": str(out), "trajectory": str(trajectory), "table3": s["table3"],
+            "nees": s["nees"], "predicted_rms_3d_m": s.get("predicted_rms_3d_with_survey_m"),
+            "counts": s["counts"]}
+
+
+def _resect(project: Project, cal, cams, opts: ResectOptions, trajectory: Path, out_csv: Path) -> dict:
+    from mmsba.resection.run import write_resection
+
+    res = write_resection(with_trajectory(project, trajectory), cal, cams, out_csv, opts)
+    return {"poses": str(out_csv), "counts": res.counts}
+
+
+def _feedback_chain(project: Project, cal, cams, opt: FeedbackOptions, imu: Path, gnss: Path, cfg: NavConfig,
+                    predicted_from: Path, out: Path, log: Callable[[str], None]) -> dict:
+    """Steps 3–5 into ``out``: resect → nav with pose updates → DG. Returns the rows' summaries."""
+    log("resection of the exposures that see >= 3 control points")
+    rs = _resect(project, cal, cams, opt.resect, predicted_from, out / "poses.csv")
+    if rs["counts"]["resected"] == 0:
+        raise RuntimeError(f"no exposure could be resected ({rs['counts']}): no pose updates for the feedback")
+    log(f"navigation with {rs['counts']['resected']} pose updates")
+    nv = _navigate(imu, gnss, cfg, out / "nav-with", pose_updates=out / "poses.csv")
+    traj = out / "nav-with" / "trajectory.csv"
+    log("direct georeferencing with the corrected trajectory")
+    dg = _dg(project, cal, cams, opt.dg, out / "with", traj, "control-point feedback")
+    return {"resection": rs, "nav": _nav_row(nv), "dg": dg}
+
+
+def _nav_row(s: dict) -> dict:
+    keep = ("trajectory", "epochs", "gnss_updates", "gnss_rejected", "zupt_updates", "nhc_updates",
+            "pose_updates", "pose_rejected", "smoothed_sigma_enu_m_max", "wall_time_s")
+    return {k: s[k] for k in keep if k in s}
+
+
+def run_feedback(project_dir: str | Path, calibration: str | Path, cameras: str | Path | None, out: str | Path,
+                 options: FeedbackOptions | None = None, log: Callable[[str], None] | None = None) -> FeedbackResult:
+    """Run the whole loop (module docstring) into ``out``; returns feedback.json's content."""
+    from mmsba.io.atomic import write_json, write_text
+    from mmsba.io.calibration import read_calibration
+    from mmsba.io.cameras import read_cameras
+    from mmsba.provenance import record_run
+    from mmsba.report.feedback import ReportRow, build_feedback_report
+
+    opt = options or FeedbackOptions()
+    log = log or (lambda _m: None)
+    out = Path(out)
+    project = load_project(project_dir)
+    imu, gnss = raw_nav_files(project)
+    base_cfg = nav_config(project)
+    cal = read_calibration(calibration)
+    cams = project.cameras if cameras is None else read_cameras(cameras)
+    unknown = [b for b in (*opt.baselines, opt.feedback_on) if b not in BASELINES]
+    if unknown:
+        raise ValueError(f"unknown baseline(s) {', '.join(unknown)}: choose from {', '.join(BASELINES)}")
+    if "without" not in opt.baselines:
+        raise ValueError("the baselines must include 'without' (pure INS smoothing, the paper's Table 4)")
+    out.mkdir(parents=True, exist_ok=True)
+    summary: dict = {"project": str(project_dir), "calibration": str(calibration),
+                     "cameras": str(cameras) if cameras else None, "rows": {}, "nav": {}}
+    cfgs = {b: replace(base_cfg, **BASELINES[b][1]) for b in BASELINES}
+    for b in opt.baselines:
+        label = BASELINES[b][0]
+        log(f"navigation: {label}")
+        summary["nav"][b] = _nav_row(_navigate(imu, gnss, cfgs[b], out / f"nav-{b}"))
+        log(f"direct georeferencing: {label}")
+        summary["rows"][b] = _dg(project, cal, cams, opt.dg, out / b, out / f"nav-{b}" / "trajectory.csv", label)
+    predicted = out / "nav-without" / "trajectory.csv"
+    chain = _feedback_chain(project, cal, cams, opt, imu, gnss, cfgs[opt.feedback_on], predicted, out, log)
+    summary["resection"] = chain["resection"]
+    summary["nav"]["with"] = chain["nav"]
+    summary["rows"]["with"] = chain["dg"]
+    for name in ("trajectory.csv", "trajectory_cov.npz"):  # the corrected trajectory, beside the report
+        src = out / "nav-with" / name
+        if src.is_file():
+            shutil.copyfile(src, out / name)
+
+    sweep = []
+    for s in opt.sweep_spacings_m:
+        log(f"density sweep: control every ~{s:g} m")
+        thin = replace(project, control_points=thin_control(project.control_points, s))
+        n_ctrl = sum(r == "control" for r in thin.control_points.role)
+        d = out / "sweep" / f"{s:g}m"
+        c = _feedback_chain(thin, cal, cams, opt, imu, gnss, cfgs[opt.feedback_on], predicted, d, log)
+        t3 = c["dg"]["table3"]
+        sweep.append({"label": BASELINES[opt.feedback_on][0].split(" (")[0] + " + feedback", "spacing_m": s,
+                      "control_points": n_ctrl, "pose_updates": c["resection"]["counts"]["resected"],
+                      "rms_3d_m": t3["rows"]["RMS"]["3D"], "predicted_rms_3d_m": c["dg"]["predicted_rms_3d_m"],
+                      "mean_nees": c["dg"]["nees"]["mean_nees"], "run": c["dg"]["run"]})
+    summary["sweep"] = sweep
+
+    log("report")
+    rows = [ReportRow(b, summary["rows"][b]["label"], out / b) for b in opt.baselines]
+    rows.append(ReportRow("with", "control-point feedback", out / "with"))
+    outages = gnss_outages(gnss)
+    summary["gnss_outages"] = [list(o) for o in outages]
+    rep = build_feedback_report(rows, out / "report", open_sky=opt.open_sky, outages=outages, sweep=sweep or None,
+                                notes=[f"Resection: {chain['resection']['counts']}."])
+    summary["table6"] = rep["table6"]
+    summary["with_over_open_sky_rms_3d"] = rep["with_over_open_sky_rms_3d"]
+    write_json(out / "feedback.json", summary)
+    write_text(out / "feedback.md", (out / "report" / "feedback.md").read_text())
+    record_run(out, "feedback", {"project": str(project_dir), "calibration": str(calibration),
+                                 "cameras": str(cameras) if cameras else None, "baselines": list(opt.baselines),
+                                 "feedback_on": opt.feedback_on, "sweep_spacings_m": list(opt.sweep_spacings_m),
+                                 "resect": asdict(opt.resect)})
+    return FeedbackResult(summary, out)
+
+
+def parse_spacings(text: str) -> tuple[float, ...]:
+    """``"10,20,50"`` → (10.0, 20.0, 50.0); empty → ()."""
+    try:
+        vals = tuple(float(x) for x in text.split(",") if x.strip())
+    except ValueError:
+        raise ValueError(f"--sweep takes comma-separated spacings in metres, e.g. 10,20,50; got {text!r}") from None
+    if any(v <= 0 for v in vals):
+        raise ValueError(f"--sweep spacings must be > 0 m, got {text!r}")
+    return vals
+
+
+__all__: Sequence[str] = ("FeedbackOptions", "FeedbackResult", "run_feedback", "thin_control", "parse_spacings",
+                          "with_trajectory", "BASELINES")
