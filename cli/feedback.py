@@ -47,7 +47,7 @@ def register(app: typer.Typer) -> None:
             opt.dg = replace(opt.dg, max_range_m=max_range, pass_gap_s=pass_gap)
             r = run_feedback(project, calibration, cameras, out, opt, log=lambda m: console.log(m))
             s = r.summary
-            for key, row in s["rows"].items():
+            for row in s["rows"].values():
                 rms = row["table3"]["rows"]["RMS"]
                 console.print(f"{row['label']}: {row['table3']['number']} check points, 3D RMS {rms['3D']:.3f} m, "
                               f"mean NEES {row['nees']['mean_nees']:.2f}")
