@@ -1,0 +1,209 @@
+"""The trajectory's error chain (``trajectory_cov.npz``, beside ``trajectory.csv``): the navigation
+smoother's full error-state covariance at chosen epochs and the composed smoother gains between them,
+from which the joint covariance of the pose errors at any set of times follows.
+
+Error state (the filter's, :mod:`mmsba.nav.ekf`): e = estimate − truth in ECEF axes, SI units; the pose
+part is δr (body origin position, m) and ψ (attitude, rad, left/world-side: C_est = (I + [ψ×]) C_true
+with C = R_ecef_from_body). For epochs i < j the smoothed errors correlate as
+
+    Cov(e_i, e_j) = B_i B_{i+1} … B_{j−1} P_j,
+
+exact for the linearised filter (see :mod:`mmsba.nav.smoother`). :meth:`TrajectoryCovariance.pose_covariance`
+returns the joint covariance of the 6-DOF pose errors ``[δp (3), ε (3)]`` at any times in the
+*mapping frame's* axes: δp = R_world_from_ecef δr (m), ε = R_world_from_ecef ψ (rad, world-side rotation
+vector, R_world_from_body_est = exp([ε×]) R_world_from_body_true); between stored epochs the error is
+interpolated linearly in time (e(t) = (1 − w) e_m + w e_{m+1}), so cross-covariances stay consistent;
+a time within ``SNAP_S`` of a stored epoch takes that epoch's error.
+Format: docs/formats.md.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass, field
+from pathlib import Path
+
+import numpy as np
+
+from mmsba.io.atomic import atomic_open
+from mmsba.io.errors import InputError
+
+FORMAT = "mmsba-trajectory-cov/1"
+#: the filter's error-state names (15 or the first 21)
+STATE_NAMES = ("dr_x", "dr_y", "dr_z", "dv_x", "dv_y", "dv_z", "psi_x", "psi_y", "psi_z",
+               "dbg_x", "dbg_y", "dbg_z", "dba_x", "dba_y", "dba_z",
+               "dsg_x", "dsg_y", "dsg_z", "dsa_x", "dsa_y", "dsa_z")
+POSE_INDEX = (0, 1, 2, 6, 7, 8)
+#: a time this close (s) to a stored epoch takes that epoch's error (the chain is written at the filter
+#: epochs nearest the exposures, at most half the 10 Hz epoch spacing away)
+SNAP_S = 0.06
+ERROR_DEFINITION = ("estimate minus truth, ECEF axes, SI; dr = body-origin position (m), psi = world-side "
+                    "rotation vector (rad): C_est = (I + [psi x]) C_true, C = R_ecef_from_body")
+
+
+def sidecar_path(trajectory_path: str | Path) -> Path:
+    """``…/trajectory.csv`` → ``…/trajectory_cov.npz``."""
+    p = Path(trajectory_path)
+    return p.with_name(p.stem + "_cov.npz")
+
+
+@dataclass
+class TrajectoryCovariance:
+    """The chain: epochs ``t`` (M,) GPS s increasing, ``P`` (M, n, n) smoothed error-state covariances,
+    ``B`` (M − 1, n, n) composed smoother gains, ``r_ecef`` (M, 3) m body positions (reference only)."""
+
+    t: np.ndarray
+    P: np.ndarray
+    B: np.ndarray
+    r_ecef: np.ndarray
+    state_names: tuple = field(default_factory=tuple)
+    source: str = ""
+
+    def __post_init__(self) -> None:
+        if not self.state_names:
+            self.state_names = STATE_NAMES[:self.n]
+
+    @property
+    def n(self) -> int:
+        return int(self.P.shape[1])
+
+    def __len__(self) -> int:
+        return len(self.t)
+
+    def _weights(self, times: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        """Per time the two bracketing epochs (K, 2) and their linear weights (K, 2); a time within
+        :data:`SNAP_S` of a stored epoch takes that epoch alone (weight 1 in the first slot)."""
+        t = self.t
+        if np.any(times < t[0] - 1e-9) or np.any(times > t[-1] + 1e-9):
+            bad = times[(times < t[0] - 1e-9) | (times > t[-1] + 1e-9)][0]
+            raise ValueError(f"time {bad:.3f} s is outside the trajectory covariance chain "
+                             f"({t[0]:.3f} … {t[-1]:.3f} s)")
+        m = np.clip(np.searchsorted(t, times, side="right") - 1, 0, len(t) - 2)
+        w = np.clip((times - t[m]) / (t[m + 1] - t[m]), 0.0, 1.0)
+        slots, wts = np.stack([m, m + 1], 1), np.stack([1.0 - w, w], 1)
+        near = np.where(times - t[m] <= t[m + 1] - times, m, m + 1)
+        snap = np.abs(times - t[near]) <= SNAP_S
+        slots[snap, 0], wts[snap, 0], wts[snap, 1] = near[snap], 1.0, 0.0
+        return slots, wts
+
+    def _rotation(self, world_from_ecef: np.ndarray | None) -> np.ndarray:
+        R = np.eye(3) if world_from_ecef is None else np.asarray(world_from_ecef, float)
+        S = np.zeros((6, self.n))
+        S[0:3, 0:3] = R
+        S[3:6, 6:9] = R
+        return S
+
+    def pose_covariance(self, times, world_from_ecef: np.ndarray | None = None) -> np.ndarray:
+        """Joint covariance (6K, 6K) of the pose errors ``[δp, ε]`` at ``times`` (K,) GPS s, in the axes
+        ``world_from_ecef`` rotates into (a MappingFrame's ``ecef_from_world.T``; ECEF when None).
+        Block (i, j) is Cov(pose error at times[i], pose error at times[j])."""
+        times = np.atleast_1d(np.asarray(times, float))
+        K = len(times)
+        S = self._rotation(world_from_ecef)
+        slots, wts = self._weights(times)
+        used = np.unique(slots[wts > 0.0])
+        U = len(used)
+        C = self.epoch_pose_covariance(used, S).reshape(U, 6, U, 6)
+        pos = np.searchsorted(used, slots)  # (K, 2) into used (a zero weight may point anywhere valid)
+        pos = np.minimum(pos, U - 1)
+        act = [s for s in range(2) if np.any(wts[:, s] > 0)]
+        rows = sum(wts[:, s, None, None, None] * C[pos[:, s]] for s in act)  # (K, 6, U, 6)
+        out = sum(wts[None, None, :, s, None] * rows[:, :, pos[:, s], :] for s in act)  # (K, 6, K, 6)
+        out = out.reshape(6 * K, 6 * K)
+        return 0.5 * (out + out.T)
+
+    def epoch_pose_covariance(self, epochs: np.ndarray, S: np.ndarray | None = None) -> np.ndarray:
+        """Joint covariance (6U, 6U) of ``S e`` (default: the ECEF pose errors) at stored epochs
+        ``epochs`` (sorted indices), by one forward sweep of the chain."""
+        from threadpoolctl import threadpool_limits
+
+        with threadpool_limits(limits=1, user_api="blas"):  # many small products: threads only cost here
+            return self._sweep(np.asarray(epochs, int), self._rotation(None) if S is None else S)
+
+    def _sweep(self, used: np.ndarray, S: np.ndarray) -> np.ndarray:
+        U, n = len(used), self.n
+        C = np.empty((6 * U, 6 * U))
+        L = np.zeros((6 * U, n))  # row block a: S B_{u_a} … B_{u_b − 1}, for the current epoch b
+        for b in range(U):
+            if b > 0:
+                Pi = self.B[used[b - 1]]
+                for k in range(used[b - 1] + 1, used[b]):
+                    Pi = Pi @ self.B[k]
+                L[:6 * b] = L[:6 * b] @ Pi
+            L[6 * b:6 * b + 6] = S
+            col = L[:6 * (b + 1)] @ (self.P[used[b]] @ S.T)  # Cov(e_a, e_b), a <= b
+            C[:6 * (b + 1), 6 * b:6 * b + 6] = col
+            C[6 * b:6 * b + 6, :6 * (b + 1)] = col.T
+        return C
+
+    def pose_marginals(self, times, world_from_ecef: np.ndarray | None = None) -> np.ndarray:
+        """Per-time 6×6 covariances (K, 6, 6) of ``[δp, ε]`` (the diagonal blocks of :meth:`pose_covariance`)."""
+        times = np.atleast_1d(np.asarray(times, float))
+        S = self._rotation(world_from_ecef)
+        slots, w = self._weights(times)
+        m = slots[:, 0]
+        m2 = np.minimum(m + 1, len(self.t) - 1)  # a snapped last epoch has no second slot (weight 0)
+        Pm = S @ self.P[m] @ S.T
+        Pn = S @ self.P[m2] @ S.T
+        C = S @ self.B[np.minimum(m, len(self.t) - 2)] @ self.P[m2] @ S.T
+        a, b = w[:, 0, None, None], w[:, 1, None, None]
+        return a * a * Pm + b * b * Pn + a * b * (C + np.swapaxes(C, 1, 2))
+
+
+def write_trajectory_cov(path: str | Path, chain: TrajectoryCovariance) -> None:
+    """Write the chain as an ``.npz`` (atomic; see docs/formats.md)."""
+    with atomic_open(path, "wb") as f:
+        np.savez(f, format=np.array(FORMAT), time=chain.t, P=chain.P, B=chain.B, r_ecef=chain.r_ecef,
+                 state_names=np.array(chain.state_names), pose_index=np.array(POSE_INDEX),
+                 error_definition=np.array(ERROR_DEFINITION), source=np.array(chain.source))
+
+
+def read_trajectory_cov(path: str | Path) -> TrajectoryCovariance:
+    """Read and validate ``trajectory_cov.npz``: names the file and the array (and epoch) at fault."""
+    path = Path(path)
+    if not path.is_file():
+        raise InputError(path, "file not found")
+    try:
+        z = np.load(path, allow_pickle=False)
+    except (OSError, ValueError) as e:
+        raise InputError(path, f"not a readable .npz file ({e})") from None
+    with z:
+        need = ("format", "time", "P", "B", "r_ecef", "state_names", "pose_index")
+        for k in need:
+            if k not in z.files:
+                raise InputError(path, f"missing array '{k}'", column=k)
+        fmt = str(z["format"])
+        if fmt != FORMAT:
+            raise InputError(path, f"format '{fmt}' is not '{FORMAT}'", column="format")
+        t, P, B, r = (np.asarray(z[k], float) for k in ("time", "P", "B", "r_ecef"))
+        names = tuple(str(s) for s in z["state_names"])
+        pose_index = tuple(int(i) for i in z["pose_index"])
+        source = str(z["source"]) if "source" in z.files else ""
+    M = len(t)
+    if t.ndim != 1 or M < 2:
+        raise InputError(path, "time must be a vector of at least two epochs", column="time")
+    n = P.shape[1] if P.ndim == 3 else -1
+    if P.shape != (M, n, n) or n < 9:
+        raise InputError(path, f"P must be (epochs, n, n) with n >= 9, got {P.shape}", column="P")
+    if B.shape != (M - 1, n, n):
+        raise InputError(path, f"B must be ({M - 1}, {n}, {n}), got {B.shape}", column="B")
+    if r.shape != (M, 3):
+        raise InputError(path, f"r_ecef must be ({M}, 3), got {r.shape}", column="r_ecef")
+    if len(names) != n or pose_index != POSE_INDEX:
+        raise InputError(path, f"state_names must list the {n} states and pose_index be {POSE_INDEX}",
+                         column="state_names")
+    for k, a in (("time", t), ("P", P), ("B", B), ("r_ecef", r)):
+        bad = np.flatnonzero(~np.isfinite(a.reshape(len(a), -1)).all(1))
+        if bad.size:
+            raise InputError(path, f"non-finite values at epoch {bad[0]}", column=k)
+    dt = np.flatnonzero(np.diff(t) <= 0)
+    if dt.size:
+        raise InputError(path, f"time does not increase at epoch {dt[0] + 1}", column="time")
+    asym = np.abs(P - np.swapaxes(P, 1, 2)).max(axis=(1, 2)) > 1e-9 * np.abs(P).max(axis=(1, 2))
+    if asym.any():
+        raise InputError(path, f"P is not symmetric at epoch {np.flatnonzero(asym)[0]}", column="P")
+    pose = P[:, list(POSE_INDEX)][:, :, list(POSE_INDEX)]
+    ev = np.linalg.eigvalsh(pose)
+    neg = np.flatnonzero(ev[:, 0] <= 0)
+    if neg.size:
+        raise InputError(path, f"pose covariance not positive definite at epoch {neg[0]}", column="P")
+    return TrajectoryCovariance(t, P, B, r, names, source)
