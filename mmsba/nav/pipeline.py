@@ -87,6 +87,18 @@ def run_navigation(imu: ImuData, gnss: GnssFixes, cfg: NavConfig,
     return NavResult(fwd, sm, kf.stats, al.rpy.copy())
 
 
+def pose_update_summary(stats: FilterStats, path: str | None, n_given: int) -> dict:
+    """Pose-update counts for the nav summary: given, applied, rejected by the innovation gate (listed
+    with their time and NIS), and the mean NIS of the applied ones."""
+    inn = stats.pose_innovations
+    applied = [n for _, n, ok in inn if ok]
+    return {"pose_updates_file": path, "pose_updates_given": n_given, "pose_updates": stats.n_pose,
+            "pose_updates_rejected": stats.n_pose_rejected,
+            "pose_updates_outside_imu": n_given - len(inn),
+            "pose_rejected": [{"time": t, "nis": n} for t, n, ok in inn if not ok],
+            "pose_nis_mean": float(np.mean(applied)) if applied else float("nan")}
+
+
 def load_imu(path, cfg: NavConfig) -> ImuData:
     """Read an IMU file into body-frame increments: the rtklibexplorer GPS-time CSV (header with
     ``gps_sow_s``) or the raw CSV with its ``.tag`` time-tag file beside it; applies
@@ -109,10 +121,12 @@ def load_imu(path, cfg: NavConfig) -> ImuData:
 
 def navigate_files(imu_path, gnss_path, cfg: NavConfig, out_path,
                    progress: Callable[[str, float], None] | None = None,
-                   chain_rate_hz: float | None = 1.0, chain_times=None) -> dict:
+                   chain_rate_hz: float | None = 1.0, chain_times=None, pose_updates=None) -> dict:
     """Files in, ``trajectory.csv`` (smoothed), its error chain ``trajectory_cov.npz`` (at
     ``chain_rate_hz`` and at the epochs nearest ``chain_times``, e.g. exposures; None and None: not
     written) and ``<stem>_forward.csv`` plus ``<stem>.json`` summary out. Returns the summary.
+    ``pose_updates``: a poses.csv path (times checked against the IMU span, in the output time scale)
+    or a list of :class:`PoseUpdate`.
 
     Times: seconds of the GPS week as in the files, or, with ``cfg.time_scale = "gps_seconds"``,
     seconds since the GPS epoch (the week of the GNSS file added to IMU and GNSS times alike)."""
@@ -134,7 +148,15 @@ def navigate_files(imu_path, gnss_path, cfg: NavConfig, out_path,
         fixes = GnssFixes(fixes.t + offset, fixes.r_ecef, fixes.cov_ecef, fixes.q, fixes.v_ecef, fixes.vcov_ecef)
     elif cfg.time_scale != "week_seconds":
         raise ValueError(f"time_scale must be 'week_seconds' or 'gps_seconds', not {cfg.time_scale!r}")
-    res = run_navigation(imu, fixes, cfg, progress=progress, chain_rate_hz=chain_rate_hz, chain_times=chain_times)
+    poses_path = None
+    if pose_updates is not None and not isinstance(pose_updates, list):
+        from mmsba.io.poses import read_poses
+        from mmsba.nav.measurements import pose_updates_from_table
+
+        poses_path = str(pose_updates)
+        pose_updates = pose_updates_from_table(read_poses(pose_updates, time_span=(float(imu.t[0]), float(imu.t[-1]))))
+    res = run_navigation(imu, fixes, cfg, pose_updates=pose_updates, progress=progress, chain_rate_hz=chain_rate_hz,
+                         chain_times=chain_times)
     write_trajectory_csv(out_path, trajectory_table(res.smoothed))
     cov_path = None
     if res.smoothed.chain is not None:
@@ -153,6 +175,7 @@ def navigate_files(imu_path, gnss_path, cfg: NavConfig, out_path,
         "epochs": res.stats.n_epochs, "gnss_updates": res.stats.n_gnss,
         "gnss_rejected": res.stats.n_gnss_rejected, "zupt_updates": res.stats.n_zupt,
         "nhc_updates": res.stats.n_nhc, "gnss_nis_mean": res.stats.gnss_nis_mean,
+        **pose_update_summary(res.stats, poses_path, len(pose_updates or [])),
         "alignment_rpy_deg": np.degrees(res.alignment_rpy).tolist(),
         "smoothed_sigma_enu_m_max": sig_p.max(0).tolist(),
         "smoothed_sigma_rpy_deg_max": np.degrees(sig_a.max(0)).tolist(),
