@@ -160,6 +160,17 @@ def load_project(folder: str | Path) -> Project:
     )
 
 
+def with_trajectory(project: Project, trajectory_csv: str | Path) -> Project:
+    """The project with another trajectory: ``trajectory_csv`` and its error chain beside it
+    (:func:`mmsba.io.trajectory_cov.sidecar_path`), when there is one (else no chain)."""
+    from dataclasses import replace
+
+    p = Path(trajectory_csv)
+    side = sidecar_path(p)
+    return replace(project, trajectory=read_trajectory(p),
+                   trajectory_cov=read_trajectory_cov(side) if side.is_file() else None)
+
+
 def save_project(folder: str | Path, project: Project, extra: dict | None = None,
                  extra_files: dict[str, str] | None = None) -> Path:
     """Write every part of ``project`` into ``folder`` with a project.toml naming them; ``extra_files``

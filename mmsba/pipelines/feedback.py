@@ -30,7 +30,7 @@ import numpy as np
 from mmsba.georef.intersect import IntersectOptions
 from mmsba.georef.run import DGOptions, georeference, write_dg
 from mmsba.io.control_points import ControlPoints
-from mmsba.io.project import Project, load_project
+from mmsba.io.project import Project, load_project, with_trajectory
 from mmsba.nav.config import NavConfig
 from mmsba.resection.run import ResectOptions
 
@@ -131,17 +131,6 @@ def gnss_outages(gnss: Path, min_gap_s: float = 5.0) -> list[tuple[float, float]
     return [(float(t[i]), float(t[i + 1])) for i in gap]
 
 
-def with_trajectory(project: Project, trajectory_csv: str | Path) -> Project:
-    """The project with another trajectory (trajectory.csv and its error chain beside it, if any)."""
-    from mmsba.io.trajectory import read_trajectory
-    from mmsba.io.trajectory_cov import read_trajectory_cov, sidecar_path
-
-    p = Path(trajectory_csv)
-    side = sidecar_path(p)
-    return replace(project, trajectory=read_trajectory(p),
-                   trajectory_cov=read_trajectory_cov(side) if side.is_file() else None)
-
-
 def _navigate(imu: Path, gnss: Path, cfg: NavConfig, out: Path, pose_updates=None) -> dict:
     from mmsba.nav.pipeline import navigate_files
 
@@ -162,21 +151,24 @@ def _dg(project: Project, cal, cams, opts: DGOptions, out: Path, trajectory: Pat
 
 
 def _resect(project: Project, cal, cams, opts: ResectOptions, trajectory: Path, out_csv: Path) -> dict:
-    from mmsba.resection.run import write_resection
+    from mmsba.resection.run import run_resect
 
-    res = write_resection(with_trajectory(project, trajectory), cal, cams, out_csv, opts)
+    res = run_resect(project, cal, cams, out_csv, opts, trajectory=trajectory)
     return {"poses": str(out_csv), "counts": res.counts}
 
 
-def _feedback_chain(project: Project, cal, cams, opt: FeedbackOptions, imu: Path, gnss: Path, cfg: NavConfig,
+def _feedback_chain(project: Project, inputs: tuple, opt: FeedbackOptions, imu: Path, gnss: Path, cfg: NavConfig,
                     predicted_from: Path, out: Path, log: Callable[[str], None]) -> dict:
-    """Steps 3–5 into ``out``: resect → nav with pose updates → DG. Returns the rows' summaries."""
+    """Steps 3–5 into ``out``: resect → nav with pose updates → DG. ``inputs``: (calibration path,
+    cameras path or None, calibration, cameras). Returns the rows' summaries."""
+    cal_path, cams_path, cal, cams = inputs
     log("resection of the exposures that see >= 3 control points")
-    rs = _resect(project, cal, cams, opt.resect, predicted_from, out / "poses.csv")
+    poses = out / "resection" / "poses.csv"
+    rs = _resect(project, cal_path, cams_path, opt.resect, predicted_from, poses)
     if rs["counts"]["resected"] == 0:
         raise RuntimeError(f"no exposure could be resected ({rs['counts']}): no pose updates for the feedback")
     log(f"navigation with {rs['counts']['resected']} pose updates")
-    nv = _navigate(imu, gnss, cfg, out / "nav-with", pose_updates=out / "poses.csv")
+    nv = _navigate(imu, gnss, cfg, out / "nav-with", pose_updates=poses)
     traj = out / "nav-with" / "trajectory.csv"
     log("direct georeferencing with the corrected trajectory")
     dg = _dg(project, cal, cams, opt.dg, out / "with", traj, "control-point feedback")
@@ -222,7 +214,8 @@ def run_feedback(project_dir: str | Path, calibration: str | Path, cameras: str 
         log(f"direct georeferencing: {label}")
         summary["rows"][b] = _dg(project, cal, cams, opt.dg, out / b, out / f"nav-{b}" / "trajectory.csv", label)
     predicted = out / "nav-without" / "trajectory.csv"
-    chain = _feedback_chain(project, cal, cams, opt, imu, gnss, cfgs[opt.feedback_on], predicted, out, log)
+    inputs = (Path(calibration), Path(cameras) if cameras else None, cal, cams)
+    chain = _feedback_chain(project, inputs, opt, imu, gnss, cfgs[opt.feedback_on], predicted, out, log)
     summary["resection"] = chain["resection"]
     summary["nav"]["with"] = chain["nav"]
     summary["rows"]["with"] = chain["dg"]
@@ -237,7 +230,7 @@ def run_feedback(project_dir: str | Path, calibration: str | Path, cameras: str 
         thin = replace(project, control_points=thin_control(project.control_points, s))
         n_ctrl = sum(r == "control" for r in thin.control_points.role)
         d = out / "sweep" / f"{s:g}m"
-        c = _feedback_chain(thin, cal, cams, opt, imu, gnss, cfgs[opt.feedback_on], predicted, d, log)
+        c = _feedback_chain(thin, inputs, opt, imu, gnss, cfgs[opt.feedback_on], predicted, d, log)
         t3 = c["dg"]["table3"]
         sweep.append({"label": BASELINES[opt.feedback_on][0].split(" (")[0] + " + feedback", "spacing_m": s,
                       "control_points": n_ctrl, "pose_updates": c["resection"]["counts"]["resected"],
@@ -275,4 +268,4 @@ def parse_spacings(text: str) -> tuple[float, ...]:
 
 
 __all__: Sequence[str] = ("FeedbackOptions", "FeedbackResult", "run_feedback", "thin_control", "parse_spacings",
-                          "with_trajectory", "BASELINES")
+                          "BASELINES")

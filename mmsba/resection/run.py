@@ -33,7 +33,7 @@ from mmsba.georef.camera_proj import Projector
 from mmsba.georef.poses import SAME_EXPOSURE_S, _attitude_jacobian
 from mmsba.io.calibration import SystemCalibration, read_calibration
 from mmsba.io.cameras import CameraModel, read_cameras
-from mmsba.io.project import Project, load_project
+from mmsba.io.project import Project, load_project, with_trajectory
 from mmsba.resection.model import ExposureData, ExposureModel, PoseFit, fit_pose, pose_difference
 from mmsba.trajectory import Trajectory
 
@@ -302,16 +302,22 @@ def resect_project(project: Project, calibration: SystemCalibration | str | Path
     return ResectionResult(poses, rejections, counts)
 
 
-def run_resect(project_dir: str | Path, calibration_path: str | Path, cameras_path: str | Path | None,
-               out_path: str | Path, options: ResectOptions | None = None) -> ResectionResult:
-    """Files in, ``poses.csv`` + ``<stem>_rejections.csv`` + ``<stem>.json`` + ``<stem>.md`` + run.json out."""
+def run_resect(project_dir: str | Path | Project, calibration_path: str | Path | SystemCalibration,
+               cameras_path: str | Path | dict[str, CameraModel] | None, out_path: str | Path,
+               options: ResectOptions | None = None, trajectory: str | Path | None = None) -> ResectionResult:
+    """Files in, ``poses.csv`` + ``<stem>_rejections.csv`` + ``<stem>.json`` + ``<stem>.md`` + run.json out.
+    ``project_dir`` may be a loaded project; ``trajectory``: another trajectory.csv (with its error chain
+    beside it) to predict the poses from, instead of the project's."""
     from mmsba.io.atomic import write_json, write_text
     from mmsba.io.csvtable import write_csv
     from mmsba.io.poses import pose_table, write_poses
     from mmsba.provenance import record_run
 
     opt = options or ResectOptions()
-    project = load_project(project_dir)
+    project = project_dir if isinstance(project_dir, Project) else load_project(project_dir)
+    if trajectory is not None:
+        project = with_trajectory(project, trajectory)
+    project_dir = project.folder if isinstance(project_dir, Project) else project_dir
     res = resect_project(project, calibration_path, cameras_path, opt)
     out_path = Path(out_path)
     out_path.parent.mkdir(parents=True, exist_ok=True)
