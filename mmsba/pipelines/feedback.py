@@ -41,6 +41,10 @@ BASELINES = {
 }
 
 
+#: relative tolerance of the thinning spacing ("a group every ~S m": surveyed groups are not exactly S apart)
+SPACING_TOLERANCE = 0.1
+
+
 def _default_dg() -> DGOptions:
     # as an operator measures: each point in the near images (<= 9 m) of one pass
     return DGOptions(IntersectOptions(), pass_gap_s=20.0, max_range_m=9.0, write_ply=False)
@@ -72,8 +76,8 @@ def thin_control(points: ControlPoints, spacing_m: float, group_radius_m: float 
     """Keep the control points of one group every ~``spacing_m`` (m) and mark the others ``unused``.
 
     Groups: control points within ``group_radius_m`` of each other (a resection needs a group, not a
-    lone point). Groups are taken in order of their E, N coordinates along the route's principal
-    direction and kept when their centroid is at least ``spacing_m`` from every group kept before."""
+    lone point). Groups are taken in order of their E, N coordinates and kept when their centroid is at
+    least ``spacing_m`` (less :data:`SPACING_TOLERANCE`) from every group kept before."""
     role = list(points.role)
     idx = np.array([i for i, r in enumerate(role) if r == "control"], int)
     if spacing_m <= 0 or len(idx) == 0:
@@ -93,7 +97,7 @@ def thin_control(points: ControlPoints, spacing_m: float, group_radius_m: float 
     order = np.lexsort((cents[:, 1], cents[:, 0]))
     kept: list[int] = []
     for g in order:
-        if all(np.linalg.norm(cents[g, :2] - cents[k, :2]) >= spacing_m for k in kept):
+        if all(np.linalg.norm(cents[g, :2] - cents[k, :2]) >= (1.0 - SPACING_TOLERANCE) * spacing_m for k in kept):
             kept.append(int(g))
     for i, g in zip(idx, label, strict=True):
         if g not in kept:
@@ -177,7 +181,8 @@ def _feedback_chain(project: Project, inputs: tuple, opt: FeedbackOptions, imu: 
 
 def _nav_row(s: dict) -> dict:
     keep = ("trajectory", "epochs", "gnss_updates", "gnss_rejected", "zupt_updates", "nhc_updates",
-            "pose_updates", "pose_rejected", "smoothed_sigma_enu_m_max", "wall_time_s")
+            "pose_updates_given", "pose_updates", "pose_updates_rejected", "pose_updates_outside_imu", "pose_rejected",
+            "pose_nis_mean", "smoothed_sigma_enu_m_max", "wall_time_s")
     return {k: s[k] for k in keep if k in s}
 
 

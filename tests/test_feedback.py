@@ -1,0 +1,125 @@
+"""The GNSS-outage workflow with control-point feedback, end to end on a short simulated survey:
+nav (pure INS, ZUPT + NHC) → DG; resection → nav with pose updates → DG; the report. And the control
+thinning of the density sweep."""
+
+import json
+from pathlib import Path
+
+import numpy as np
+import pytest
+from typer.testing import CliRunner
+
+from cli.main import app
+from mmsba.io.control_points import ControlPoints
+from mmsba.io.trajectory import read_trajectory
+from mmsba.pipelines.feedback import parse_spacings, thin_control
+from mmsba.sim.field import ORIGIN
+
+
+def _groups(xs):
+    ids, xyz, role = [], [], []
+    for g, x in enumerate(xs):
+        for k in range(4):
+            ids.append(f"C{g}_{k}")
+            xyz.append([x + 0.7 * k, 6.0, 1.0 + 0.5 * k])
+            role.append("control")
+    ids.append("K1")
+    xyz.append([3.0, 6.0, 2.0])
+    role.append("check")
+    xyz = np.array(xyz)
+    return ControlPoints(ids, xyz, np.full(xyz.shape, 0.02), role)
+
+
+def test_thin_control_keeps_whole_groups_at_the_spacing():
+    pts = _groups(np.arange(0.0, 101.0, 10.0))  # a group every 10 m
+    for spacing, expect in ((10.0, 11), (20.0, 6), (50.0, 3), (0.0, 11)):
+        t = thin_control(pts, spacing)
+        kept = [i for i, r in zip(t.ids, t.role, strict=True) if r == "control"]
+        groups = sorted({i.split("_")[0] for i in kept})
+        assert len(groups) == expect, spacing
+        assert len(kept) == 4 * len(groups)  # whole groups only
+        assert t.role[-1] == "check"  # other roles untouched
+        x = sorted({pts.xyz[pts.ids.index(g + "_0"), 0] for g in groups})
+        if spacing > 0:
+            assert np.min(np.diff(x)) >= 0.9 * spacing
+
+
+def test_parse_spacings():
+    assert parse_spacings("10, 20,50") == (10.0, 20.0, 50.0) and parse_spacings("") == ()
+    with pytest.raises(ValueError, match="--sweep"):
+        parse_spacings("10,x")
+    with pytest.raises(ValueError, match="> 0"):
+        parse_spacings("10,-5")
+
+
+@pytest.fixture(scope="module")
+def chain(tmp_path_factory):
+    base = tmp_path_factory.mktemp("feedback")
+    r = CliRunner().invoke(app, ["simulate", "--scenario", "survey", "--seed", "5", "--indoor-minutes", "2",
+                                 "--out", str(base / "sim")])
+    assert r.exit_code == 0, r.output
+    truth = base / "sim" / "truth"
+    r = CliRunner().invoke(app, ["feedback", str(base / "sim" / "project"), "--calibration",
+                                 str(truth / "calibration.json"), "--cameras", str(truth / "cameras.json"),
+                                 "--sweep", "50", "--out", str(base / "fb")])
+    assert r.exit_code == 0, r.output
+    return base
+
+
+@pytest.mark.slow
+def test_feedback_chain_writes_every_stage(chain):
+    fb = chain / "fb"
+    for row in ("without", "zupt-nhc", "with"):
+        assert (fb / row / "dg.json").is_file() and (fb / row / "points.csv").is_file()
+        assert (fb / f"nav-{row}" / "trajectory.csv").is_file()
+    assert (fb / "trajectory.csv").is_file() and (fb / "trajectory_cov.npz").is_file()
+    assert (fb / "resection" / "poses.csv").is_file()
+    for name in ("feedback.html", "feedback.md", "feedback.json", "error_along_route.png", "density_sweep.png"):
+        assert (fb / "report" / name).is_file(), name
+    s = json.loads((fb / "feedback.json").read_text())
+    scen = json.loads((chain / "sim" / "truth" / "scenario.json").read_text())
+    # the outage read back from the GNSS file is the simulated one (to the 1 Hz solution spacing)
+    assert len(s["gnss_outages"]) == 1
+    assert np.allclose(s["gnss_outages"][0], scen["gnss_outages"][0], atol=1.5)
+    nw = s["nav"]["with"]
+    assert nw["pose_updates_given"] == s["resection"]["counts"]["resected"] > 10
+    assert nw["pose_updates"] + nw["pose_updates_rejected"] + nw["pose_updates_outside_imu"] == nw["pose_updates_given"]
+    assert nw["pose_updates_rejected"] == len(nw["pose_rejected"]) <= 0.05 * nw["pose_updates_given"]
+    assert s["nav"]["without"]["zupt_updates"] == 0 and s["nav"]["zupt-nhc"]["zupt_updates"] > 0
+    assert len(s["sweep"]) == 1 and s["sweep"][0]["pose_updates"] < s["resection"]["counts"]["resected"]
+
+
+@pytest.mark.slow
+def test_feedback_corrects_the_trajectory_in_the_outage(chain):
+    """The corrected trajectory is closer to the truth inside the outage than pure INS smoothing, and
+    its errors stay within what its sigmas allow (per axis |e| < 4.5 sigma over the outage epochs)."""
+    truth = read_trajectory(chain / "sim" / "truth" / "trajectory.csv")
+    scen = json.loads((chain / "sim" / "truth" / "scenario.json").read_text())
+    t0, t1 = scen["gnss_outages"][0]
+    frame = ORIGIN
+    err = {}
+    for row in ("without", "with"):
+        est = read_trajectory(chain / "fb" / f"nav-{row}" / "trajectory.csv")
+        m = (est.time >= t0) & (est.time <= t1)
+        e_enu = frame.enu_from_geodetic(est.lat_deg[m], est.lon_deg[m], est.h[m]) - \
+            frame.enu_from_geodetic(np.interp(est.time[m], truth.time, truth.lat_deg),
+                                    np.interp(est.time[m], truth.time, truth.lon_deg),
+                                    np.interp(est.time[m], truth.time, truth.h))
+        err[row] = (e_enu, est.sigma_enu[m])
+    e_with, s_with = err["with"]
+    e_wo, _ = err["without"]
+    assert np.max(np.linalg.norm(e_with[:, :2], axis=1)) < 0.5 * np.max(np.linalg.norm(e_wo[:, :2], axis=1))
+    assert np.all(np.abs(e_with) < 4.5 * s_with)
+    s = json.loads((chain / "fb" / "feedback.json").read_text())
+    assert s["rows"]["with"]["table3"]["rows"]["RMS"]["3D"] < s["rows"]["without"]["table3"]["rows"]["RMS"]["3D"]
+
+
+def test_feedback_needs_raw_navigation_files(tmp_path):
+    from mmsba.sim.scenario import simulate
+
+    _, proj, truth = simulate("survey", 1, tmp_path / "s", indoor_minutes=0.0, pos_source="error-model")
+    r = CliRunner().invoke(app, ["feedback", str(proj), "--calibration", str(truth / "calibration.json"),
+                                 "--out", str(tmp_path / "fb")])
+    assert r.exit_code != 0
+    assert "project.toml" in r.output and "imu" in r.output
+    assert not (Path(tmp_path / "fb") / "feedback.json").exists()
