@@ -19,6 +19,8 @@ def register(app: typer.Typer) -> None:
         blunders: float = typer.Option(0.0, help="fraction of measurements made blunders of 3-20 px"),
         indoor_minutes: float = typer.Option(10.0, help="survey: GNSS outage (indoor) duration, 0 = open sky"),
         exposure_interval: float = typer.Option(2.0, help="survey: seconds between exposures"),
+        control_spacing: float = typer.Option(20.0, help="survey: control-point groups (4 points) every ~this "
+                                                         "many metres along each wall"),
         exact_cameras: bool = typer.Option(False, help="write the true intrinsics instead of nominal ones"),
         pos_source: str = typer.Option("nav", help="nav: raw IMU + GNSS through the navigation filter and "
                                                    "smoother | error-model: the old POS error model"),
@@ -42,7 +44,7 @@ def register(app: typer.Typer) -> None:
                         exposure_interval_s=exposure_interval, exact_cameras=exact_cameras, pos_source=pos_source,
                         sensors={"imu_grade": imu_grade, "imu_rate_hz": imu_rate,
                                  "nav": {"zupt": zupt, "nhc": nhc}},
-                        trigger_jitter_s=trigger_jitter)
+                        trigger_jitter_s=trigger_jitter, control_spacing_m=control_spacing)
             with console.status(f"simulating {scenario} (seed {seed})"):
                 sim, proj, truth = run(scenario, seed, out, **opts)
             console.print(f"{scenario}: {len(sim.project.images)} images, "

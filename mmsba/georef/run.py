@@ -29,7 +29,7 @@ from mmsba.io.calibration import SystemCalibration, read_calibration
 from mmsba.io.cameras import CameraModel, read_cameras
 from mmsba.io.csvtable import write_csv
 from mmsba.io.errors import InputError
-from mmsba.io.project import Project, load_project
+from mmsba.io.project import Project, load_project, with_trajectory
 from mmsba.report.accuracy import (
     CheckPointErrors,
     check_point_errors,
@@ -323,17 +323,6 @@ def write_dg(result: DGResult, out: str | Path, write_ply: bool = True) -> Path:
         result.summary["ply"] = write_plys(out, res.xyz, colors, track, P.center, origin)
     write_json(out / "dg.json", result.summary)
     return out
-
-
-def with_trajectory(project: Project, trajectory_path: str | Path) -> Project:
-    """``project`` with another trajectory.csv (e.g. the feedback-corrected one) and its error chain
-    (``<stem>_cov.npz`` beside it) when there is one, else none (DG then falls back to tau)."""
-    from mmsba.io.trajectory import read_trajectory
-    from mmsba.io.trajectory_cov import read_trajectory_cov, sidecar_path
-
-    side = sidecar_path(trajectory_path)
-    chain = read_trajectory_cov(side) if side.is_file() else None
-    return replace(project, trajectory=read_trajectory(trajectory_path), trajectory_cov=chain)
 
 
 def run_dg(project_dir: str | Path, calibration_path: str | Path, out: str | Path,
