@@ -30,7 +30,7 @@ import numpy as np
 from mmsba.georef.intersect import IntersectOptions
 from mmsba.georef.run import DGOptions
 from mmsba.io.control_points import ControlPoints
-from mmsba.io.project import Project, load_project, with_trajectory
+from mmsba.io.project import Project, load_project
 from mmsba.nav.config import NavConfig
 from mmsba.resection.run import ResectOptions
 
