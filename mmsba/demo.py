@@ -1,16 +1,19 @@
-"""The demo pipeline: every stage that exists so far, on simulated data, into one output folder.
+"""The demo pipeline: every stage, on simulated data, into one output folder, each stage consuming the
+files the stage before it wrote.
 
-Stages: simulate the calibration-field mission and the survey mission (10-minute indoor GNSS
-outage), then check both against their truth (re-projection of every measurement from the written
-files; POS errors against the stated sigmas). Later stages append themselves to ``STAGES``.
+Stages: simulate the calibration-field mission and the survey mission (10-minute indoor GNSS outage);
+both navigate their raw IMU and GNSS through the filter and smoother (the trajectory the project gets).
+Check both against their truth (re-projection of every measurement from the written files; trajectory
+errors against the stated sigmas).
 
 Calibration: the field bundle adjustment of the calibration images (self-calibration, data
 snooping), then the lever-arm/boresight calibration (two-step, refined by the one-step rig adjustment).
 
-Direct georeferencing: simulate an open-sky survey, georeference it and the outage survey with the
-one-step calibration and its intrinsics (each point from its near images, at most 9 m, of one pass),
-and write the accuracy report of the open-sky run beside the outage run. Last, navigation: raw IMU
-and GNSS of the outage survey through the filter and smoother.
+GNSS-outage workflow: DG of an open-sky survey with the pipeline's calibration and intrinsics; then the
+control-point feedback loop on the outage survey (:mod:`mmsba.pipelines.feedback`): navigation without
+feedback (pure INS smoothing, and ZUPT + NHC) → DG; resection on control points → navigation with the
+poses as updates → DG; the paper's Tables 4, 5 and 6 side by side; the trajectories against the truth
+inside the outage; and the DG accuracy report of the open-sky run beside the feedback run.
 """
 
 from __future__ import annotations
@@ -127,45 +130,59 @@ def _dg(ctx: DemoContext, key: str, name: str) -> None:
                   "predicted_rms_3d_m": r.summary["predicted_rms_3d_with_survey_m"]}
 
 
-def _navigation(ctx: DemoContext) -> None:
-    """Raw IMU (navigation grade) and GNSS of the outage survey's cart through the filter and smoother."""
-    from mmsba.io.trajectory import write_trajectory
-    from mmsba.nav.simulated import navigate_mission, outage_summary
+def _feedback(ctx: DemoContext) -> None:
+    """The control-point feedback loop on the outage survey, and each trajectory against the truth."""
+    from mmsba.pipelines.feedback import FeedbackOptions, run_feedback
+    from mmsba.sim.checks import trajectory_errors
     from mmsba.sim.field import ORIGIN
-    from mmsba.sim.missions import survey_mission
 
-    nav = navigate_mission(survey_mission(seed=ctx.seed), ORIGIN, "navigation", seed=ctx.seed)
-    out = ctx.out / "navigation"
-    summary = outage_summary(nav)
-    with staged_run_folder(out) as tmp:
-        write_trajectory(tmp / "trajectory.csv", nav.smoothed)
-        write_json(tmp / "summary.json", summary)
-        record_run(tmp, "demo navigation", {"seed": ctx.seed, "mission": "survey"})
-    ctx.results["navigation"] = {"trajectory": str(out / "trajectory.csv"), **summary}
+    data = ctx.results["survey"]
+    out = ctx.out / "feedback"
+    opts = FeedbackOptions(open_sky=Path(ctx.results["survey_open_sky"]["dg"]["run"]))
+    r = run_feedback(data["project"], ctx.results["calibration_json"], ctx.results["cameras_json"], out, opts)
+    s = r.summary
+    truth = Path(data["truth"]) / "trajectory.csv"
+    window = tuple(s["gnss_outages"][0]) if s["gnss_outages"] else None
+    nav = {}
+    for key in s["nav"]:
+        row = {"label": s["rows"][key]["label"]}
+        if window is not None:
+            row.update(trajectory_errors(out / f"nav-{key}" / "trajectory.csv", truth, ORIGIN, window))
+        nav[key] = row
+    ctx.results["feedback"] = {
+        "folder": str(out), "report": str(out / "report" / "feedback.html"), "outage_s": (
+            window[1] - window[0] if window else 0.0), "resection": s["resection"]["counts"],
+        "rows": {k: {"label": v["label"], "table3": v["table3"], "nees": v["nees"]["mean_nees"],
+                     "predicted_rms_3d_m": v["predicted_rms_3d_m"]} for k, v in s["rows"].items()},
+        "table6": s["table6"], "with_over_open_sky_rms_3d": s["with_over_open_sky_rms_3d"], "navigation": nav}
 
 
 def _report(ctx: DemoContext) -> None:
     from mmsba.report.build import build_report
 
-    r = build_report(ctx.out / "dg-open-sky", ctx.out / "report", compare=ctx.out / "dg-outage",
-                     label="open sky", compare_label="10-min GNSS outage")
+    r = build_report(ctx.out / "dg-open-sky", ctx.out / "report", compare=ctx.out / "feedback" / "with",
+                     label="open sky", compare_label="10-min GNSS outage with control-point feedback")
     ctx.results["report"] = {"html": str(ctx.out / "report" / "report.html"),
                              "overview_rendered": r["overview_rendered"], "overview_note": r["overview_note"]}
 
 
 STAGES: list[tuple[str, Callable[[DemoContext], None]]] = [
-    ("simulate calibration mission", lambda c: _simulate(c, "calibration")),
+    ("simulate calibration mission (raw IMU + GNSS through the navigation filter)",
+     lambda c: _simulate(c, "calibration")),
     ("check calibration data against truth", lambda c: _check(c, "calibration")),
     ("field bundle adjustment of the calibration images", _field_ba),
     ("lever-arm and boresight calibration (two-step and one-step)", _calibration),
-    ("simulate survey mission (10 min indoors)", lambda c: _simulate(c, "survey")),
+    ("simulate survey mission (10 min indoors, raw IMU + GNSS)", lambda c: _simulate(c, "survey")),
     ("check survey data against truth", lambda c: _check(c, "survey")),
     ("simulate open-sky survey", _simulate_open_sky),
     ("direct georeferencing, open-sky survey", lambda c: _dg(c, "survey_open_sky", "dg-open-sky")),
-    ("direct georeferencing, 10-min outage survey", lambda c: _dg(c, "survey", "dg-outage")),
+    ("control-point feedback on the outage survey (nav → DG → resection → nav → DG → Tables 4-6)", _feedback),
     ("accuracy report", _report),
-    ("navigation: IMU + GNSS, forward filter and RTS smoother through the outage", _navigation),
 ]
+
+
+def _num(v, d: int = 3) -> str:
+    return "–" if v is None else f"{v:.{d}f}"
 
 
 def summary_markdown(results: dict) -> str:
@@ -191,31 +208,43 @@ def summary_markdown(results: dict) -> str:
             two, one = r["two-step"], r["one-step"]
             lines.append(f"| {cid} | {two['lever_error_m']:.4f} | {two['boresight_error_deg']:.4f} | "
                          f"{one['lever_error_m']:.4f} | {one['boresight_error_deg']:.4f} |")
-    dg = [(label, results[k]["dg"]) for k, label in (("survey_open_sky", "open sky"), ("survey", "10-min outage"))
-          if k in results and "dg" in results[k]]
-    if dg:
+    rows = []
+    if "survey_open_sky" in results and "dg" in results["survey_open_sky"]:
+        d = results["survey_open_sky"]["dg"]
+        rows.append(("open sky", d["table3"], d["predicted_rms_3d_m"], d["nees"]))
+    fb = results.get("feedback")
+    if fb:
+        rows += [(f"{fb['outage_s'] / 60:.0f}-min outage: {r['label']}", r["table3"], r["predicted_rms_3d_m"],
+                  r["nees"]) for r in fb["rows"].values()]
+    if rows:
         lines += ["", "Direct georeferencing, check points (DG − surveyed, m; Table 3 RMS row):", "",
-                  "| survey | check points | E | N | H | 2D | 3D | predicted 3D | mean NEES | object distance (m) |",
-                  "|---|---|---|---|---|---|---|---|---|---|"]
-        for label, d in dg:
-            rms = d["table3"]["rows"]["RMS"]
-            lines.append(f"| {label} | {d['table3']['number']} | " + " | ".join(f"{rms[c]:.3f}" for c in
-                                                                          ("E", "N", "H", "2D", "3D"))
-                         + f" | {d['predicted_rms_3d_m']:.3f} | {d['nees']:.2f} | {d['object_distance_m']:.1f} |")
-        if "report" in results:
-            lines += ["", f"Report: {results['report']['html']}"]
-            if not results["report"]["overview_rendered"]:
-                lines += ["", f"3D overview skipped: {results['report']['overview_note']}."]
-    nav = results.get("navigation")
-    if nav:
-        lines += ["", "Navigation (navigation-grade IMU, ZUPT at stops, NHC) inside the GNSS outage:", "",
-                  "| outage (s) | forward horizontal max / RMS (m) | smoothed horizontal max / RMS (m) | "
-                  "smoothed heading RMS (deg) | smoothed error / sigma E, N, U |", "|---|---|---|---|---|"]
-        for o in nav["outages"]:
-            f, sm = o["forward"], o["smoothed"]
-            lines.append(f"| {o['outage_s']:.0f} | {f['horizontal_max_m']:.3f} / {f['horizontal_rms_m']:.3f} | "
-                         f"{sm['horizontal_max_m']:.3f} / {sm['horizontal_rms_m']:.3f} | {sm['heading_rms_deg']:.4f} | "
-                         + ", ".join(f"{v:.2f}" for v in sm["normalised_rms_enu"]) + " |")
+                  "| survey / trajectory | check points | E | N | H | 2D | 3D | predicted 3D | mean NEES |",
+                  "|---|---|---|---|---|---|---|---|---|"]
+        for label, t3, pred, nees in rows:
+            rms = t3["rows"]["RMS"]
+            cells = " | ".join(_num(rms[c]) for c in ("E", "N", "H", "2D", "3D"))
+            lines.append(f"| {label} | {t3['number']} | {cells} | {_num(pred)} | {_num(nees, 2)} |")
+    if fb:
+        t6 = fb["table6"]
+        if t6:
+            lines += ["", f"Table 6 (3D): rate of progress {_num(t6['rate_of_progress']['3D'], 2)} "
+                      f"(the paper: 10.65); RMS ratio without / with feedback {_num(t6['rms_ratio']['3D'], 2)}; "
+                      f"with feedback / open sky {_num(fb['with_over_open_sky_rms_3d'], 2)} (the paper: 3.5). "
+                      f"Resection: {fb['resection']}."]
+        lines += ["", f"Feedback report: {fb['report']}"]
+        if fb["navigation"]:
+            lines += ["", "Trajectories against the truth inside the GNSS outage:", "",
+                      "| trajectory | horizontal max (m) | horizontal RMS (m) | up RMS (m) | "
+                      "error / stated sigma E, N, U |",
+                      "|---|---|---|---|---|"]
+            for r in fb["navigation"].values():
+                lines.append(f"| {r['label']} | {_num(r.get('horizontal_max_m'))} | "
+                             f"{_num(r.get('horizontal_rms_m'))} | {_num(r.get('up_rms_m'))} | "
+                             + ", ".join(_num(v, 2) for v in r.get("normalised_rms_enu", [])) + " |")
+    if "report" in results:
+        lines += ["", f"Report: {results['report']['html']}"]
+        if not results["report"]["overview_rendered"]:
+            lines += ["", f"3D overview skipped: {results['report']['overview_note']}."]
     return "\n".join(lines) + "\n"
 
 

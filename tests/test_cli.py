@@ -38,3 +38,9 @@ def test_demo_runs(tmp_path):
     s = json.loads((tmp_path / "demo" / "summary.json").read_text())
     assert abs(s["calibration"]["reprojection_rms_px"] - 0.5) < 0.02
     assert (tmp_path / "demo" / "summary.md").read_text().startswith("# mmsba demo")
+    # the connected outage chain: nav without feedback → DG; resection → nav with pose updates → DG
+    fb = s["feedback"]
+    assert set(fb["rows"]) == {"without", "zupt-nhc", "with"} and fb["resection"]["resected"] > 0
+    rms = {k: r["table3"]["rows"]["RMS"]["3D"] for k, r in fb["rows"].items()}
+    assert rms["with"] < rms["without"]
+    assert (tmp_path / "demo" / "feedback" / "report" / "feedback.html").is_file()

@@ -479,5 +479,5 @@ def test_demo_without_open3d(tmp_path, open3d_blocked):
 
     assert PlyData.read(out / "dg-open-sky" / "points.ply")["vertex"].count > 10
     listed = {f["path"] for f in json.loads((out / MANIFEST).read_text())["files"]}
-    assert {"summary.json", "report/report.html", "dg-outage/points.ply", "field-ba/eop.csv"} <= listed
+    assert {"summary.json", "report/report.html", "feedback/with/points.csv", "field-ba/eop.csv"} <= listed
     assert leftovers(out) == []
