@@ -180,6 +180,11 @@ def _boolean(v) -> str | None:
     return None if isinstance(v, bool) else "must be true or false"
 
 
+def _fraction(v) -> str | None:
+    p = _number(v)
+    return p or (None if 0.0 <= v < 1.0 else "must be a probability in [0, 1) (0 disables)")
+
+
 def _numbers(n: int, each=_number):
     def check(v) -> str | None:
         if not isinstance(v, (list, tuple)) or len(v) != n:
@@ -232,4 +237,6 @@ RULES = {
     "nhc_sigma_mps": _numbers(2, _positive), "nhc_gate_chi2": _nonnegative, "alignment": _one_of(("static", "motion")),
     "align_static_s": _positive, "align_motion_speed_mps": _positive, "init_sigma_pos_m": _nonnegative,
     "init_sigma_vel_mps": _nonnegative, "init_sigma_heading_deg": _nonnegative, "imu_max_gap_s": _positive,
+    "time_scale": _one_of(("week_seconds", "gps_seconds")), "gnss_float_sigma_scale": _positive,
+    "pose_gate_alpha": _fraction,
 }
