@@ -35,7 +35,7 @@ def register(app: typer.Typer) -> None:
             progress.update(task, completed=progress.tasks[0].total, description="done")
         from rich.console import Console
 
-        Console().print(Markdown(summary_markdown(results)))
+        Console().print(Markdown(summary_markdown(results, skipped=False)))  # the skip note once, on one line:
         rep = results.get("report", {})
         if rep and not rep["overview_rendered"]:
             console.print(f"3D overview skipped: {rep['overview_note']}", markup=False, soft_wrap=True)

@@ -168,7 +168,8 @@ STAGES: list[tuple[str, Callable[[DemoContext], None]]] = [
 ]
 
 
-def summary_markdown(results: dict) -> str:
+def summary_markdown(results: dict, skipped: bool = True) -> str:
+    """The demo's summary as Markdown; ``skipped``: with the line on what was skipped (e.g. the 3D overview)."""
     lines = ["# mmsba demo", "", "| data set | images | measurements | points | re-projection RMS (px) | "
              "POS error RMS E/N/U (m) | POS error / stated sigma (RMS) |", "|---|---|---|---|---|---|---|"]
     for name in ("calibration", "survey"):
@@ -204,7 +205,7 @@ def summary_markdown(results: dict) -> str:
                          + f" | {d['predicted_rms_3d_m']:.3f} | {d['nees']:.2f} | {d['object_distance_m']:.1f} |")
         if "report" in results:
             lines += ["", f"Report: {results['report']['html']}"]
-            if not results["report"]["overview_rendered"]:
+            if skipped and not results["report"]["overview_rendered"]:
                 lines += ["", f"3D overview skipped: {results['report']['overview_note']}."]
     nav = results.get("navigation")
     if nav:
