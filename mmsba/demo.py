@@ -185,7 +185,8 @@ def _num(v, d: int = 3) -> str:
     return "–" if v is None else f"{v:.{d}f}"
 
 
-def summary_markdown(results: dict) -> str:
+def summary_markdown(results: dict, skipped: bool = True) -> str:
+    """The demo's summary as Markdown; ``skipped``: with the line on what was skipped (e.g. the 3D overview)."""
     lines = ["# mmsba demo", "", "| data set | images | measurements | points | re-projection RMS (px) | "
              "POS error RMS E/N/U (m) | POS error / stated sigma (RMS) |", "|---|---|---|---|---|---|---|"]
     for name in ("calibration", "survey"):
@@ -243,7 +244,7 @@ def summary_markdown(results: dict) -> str:
                              + ", ".join(_num(v, 2) for v in r.get("normalised_rms_enu", [])) + " |")
     if "report" in results:
         lines += ["", f"Report: {results['report']['html']}"]
-        if not results["report"]["overview_rendered"]:
+        if skipped and not results["report"]["overview_rendered"]:
             lines += ["", f"3D overview skipped: {results['report']['overview_note']}."]
     return "\n".join(lines) + "\n"
 
