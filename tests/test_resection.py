@@ -65,8 +65,9 @@ def _pooled_nees(seeds, **opt):
     vals = []
     for s in seeds:
         sim = run_simulation(SimOptions(scenario="survey", seed=s, indoor_minutes=1.0, exact_cameras=True))
+        # per pose the plain covariance is the honest one (the inflation is for fusing shared errors)
         res = resect_project(_small(sim, 12), _calibration(sim, np.random.default_rng(50 + s)), None,
-                             ResectOptions(**opt))
+                             ResectOptions(**({"shared_control": "independent"} | opt)))
         vals.append(_nees(res, sim))
     return np.concatenate(vals)
 
