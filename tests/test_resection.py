@@ -81,6 +81,7 @@ def test_body_pose_nees_pooled_over_seeds_is_inside_its_chi2_interval():
     assert 0.85 * lo < v.mean() < 1.15 * hi, (v.mean(), lo, hi)
 
 
+@pytest.mark.slow
 def test_nees_of_one_seed_and_leaving_out_the_calibration_covariance_is_overconfident(sims):
     sim = sims[0]
     cal = _calibration(sim, np.random.default_rng(7))
