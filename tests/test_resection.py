@@ -65,8 +65,9 @@ def _pooled_nees(seeds, **opt):
     vals = []
     for s in seeds:
         sim = run_simulation(SimOptions(scenario="survey", seed=s, indoor_minutes=1.0, exact_cameras=True))
+        # per pose the plain covariance is the honest one (the inflation is for fusing shared errors)
         res = resect_project(_small(sim, 12), _calibration(sim, np.random.default_rng(50 + s)), None,
-                             ResectOptions(**opt))
+                             ResectOptions(**({"shared_control": "independent"} | opt)))
         vals.append(_nees(res, sim))
     return np.concatenate(vals)
 
@@ -80,6 +81,7 @@ def test_body_pose_nees_pooled_over_seeds_is_inside_its_chi2_interval():
     assert 0.85 * lo < v.mean() < 1.15 * hi, (v.mean(), lo, hi)
 
 
+@pytest.mark.slow
 def test_nees_of_one_seed_and_leaving_out_the_calibration_covariance_is_overconfident(sims):
     sim = sims[0]
     cal = _calibration(sim, np.random.default_rng(7))
