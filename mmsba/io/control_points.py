@@ -3,7 +3,8 @@
 control_points.csv: ``point_id,E,N,U,sigma_E,sigma_N,sigma_U,role``; metres in the mapping frame
 (local ENU at the field's origin); role is ``control`` or ``check``.
 field.toml: ``name``, ``[origin] lat, lon, h`` (degrees, ellipsoidal metres) and optionally
-``crs_epsg``, the projected CRS the surveyed coordinates came from.
+``crs_epsg``, the projected CRS the surveyed coordinates came from, and ``[targets]``, what the
+targets look like (kept as parsed here; validated by mmsba.targets.definition).
 """
 
 from __future__ import annotations
@@ -54,6 +55,7 @@ class Field:
     frame: MappingFrame
     crs_epsg: int | None = None
     description: str = ""
+    targets: dict | None = None  # the [targets] table as parsed (mmsba.targets.definition reads it)
 
 
 def read_control_points(path: str | Path) -> ControlPoints:
@@ -93,8 +95,9 @@ def read_field(path: str | Path) -> Field:
     if epsg is not None and (not isinstance(epsg, int) or isinstance(epsg, bool)):
         raise InputError(path, f"crs_epsg must be an integer EPSG code, got {epsg!r}", column="crs_epsg")
     name = data.get("name", path.parent.name)
+    targets = data.get("targets")
     return Field(str(name), MappingFrame(vals["lat"], vals["lon"], vals["h"]), epsg,
-                 str(data.get("description", "")))
+                 str(data.get("description", "")), targets if isinstance(targets, dict) else None)
 
 
 def write_field(path: str | Path, field: Field) -> None:
@@ -106,5 +109,7 @@ def write_field(path: str | Path, field: Field) -> None:
     if field.crs_epsg is not None:
         data["crs_epsg"] = field.crs_epsg
     data["origin"] = {"lat": field.frame.lat0_deg, "lon": field.frame.lon0_deg, "h": field.frame.h0_m}
+    if field.targets:
+        data["targets"] = field.targets
     write_text(path, "# mmsba control field: mapping frame = local ENU at origin (deg, deg, m)\n"
                + tomli_w.dumps(data))
