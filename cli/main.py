@@ -4,7 +4,7 @@ from __future__ import annotations
 
 import typer
 
-from cli import boresight, demo, dg, field_ba, nav, report, simulate
+from cli import boresight, demo, dg, field_ba, measure, nav, report, simulate
 
 app = typer.Typer(
     name="mmsba",
@@ -14,7 +14,7 @@ app = typer.Typer(
     pretty_exceptions_enable=False,
 )
 
-for module in (simulate, field_ba, boresight, nav, dg, report, demo):
+for module in (simulate, measure, field_ba, boresight, nav, dg, report, demo):
     module.register(app)
 
 if __name__ == "__main__":

@@ -77,9 +77,10 @@ class TargetSpec:
         """Board targets: point ids and coordinates (N, 3) in the board frame (m), OpenCV's corner order."""
         nx, ny = self.pattern
         if self.type == "charuco":
-            nx, ny = nx - 1, ny - 1
-            xy = (np.mgrid[0:nx, 0:ny].T.reshape(-1, 2) + 1) * self.square_m
-        elif self.type == "chessboard":
+            from mmsba.targets.boards import charuco_points
+
+            return charuco_points(self)
+        if self.type == "chessboard":
             xy = np.mgrid[0:nx, 0:ny].T.reshape(-1, 2) * self.square_m
         else:
             raise ValueError("board_points: not a board target definition")
