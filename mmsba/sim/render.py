@@ -319,3 +319,43 @@ def render_images(items: list[tuple[str, CameraModel, Rigid3]], scene: Scene, sp
 
 def render_options_dict(opts: RenderOptions) -> dict:
     return asdict(opts)
+
+
+def scene_of(sim) -> Scene:
+    """The scene a simulation's targets are on (the calibration field or the survey route)."""
+    if sim.mission.scene is not None:
+        return sim.mission.scene
+    from mmsba.sim.field import calibration_field
+
+    return calibration_field().scene
+
+
+def add_marker_targets(sim, marker_size_m: float = 0.5, dictionary: str = "DICT_APRILTAG_36h11") -> TargetSpec:
+    """Give the simulation's field its markers (point i = marker i); recorded in the project's field.toml."""
+    spec = default_targets(scene_of(sim), dictionary, marker_size_m)
+    sim.project.field.targets = spec.to_toml()
+    return spec
+
+
+def render_simulation(sim, out: str | Path, spec: TargetSpec, opts: RenderOptions | None = None,
+                      max_exposures: int | None = None, jobs: int = 1, progress=None) -> dict:
+    """Render the images of a written simulation into ``out/project/images/`` (true cameras and poses)
+    and the markers' truth into ``out/truth/rendered_targets.csv``; returns counts."""
+    from mmsba.io.atomic import write_json
+    from mmsba.io.csvtable import write_csv
+
+    opts = opts or RenderOptions()
+    out = Path(out)
+    imgs = sim.project.images
+    n_cams = len(sim.rig.camera_ids)
+    n = len(imgs) if max_exposures is None else min(len(imgs), max_exposures * n_cams)
+    items = [(imgs.ids[i], sim.rig.cameras[imgs.camera_ids[i]], sim.true_world_from_cam[i]) for i in range(n)]
+    rows = render_images(items, scene_of(sim), spec, opts, out / "project" / "images", seed=sim.options.seed,
+                         jobs=jobs, progress=progress)
+    write_csv(out / "truth" / "rendered_targets.csv", {c: [r[c] for r in rows] for c in TRUTH_COLUMNS})
+    summary = {"images": n, "markers_drawn": len(rows), "fully_visible": sum(r["fully_visible"] for r in rows),
+               "cut": sum(r["cut"] for r in rows), "occluded": sum(r["occluded"] for r in rows),
+               "options": render_options_dict(opts), "marker_size_m": spec.marker_size_m,
+               "dictionary": spec.dictionary}
+    write_json(out / "truth" / "render.json", summary)
+    return summary

@@ -28,6 +28,14 @@ MAX_OUTLIER_FRACTION = 0.34
 OUTLIER_FLOOR_PX = 0.15  # residuals below this are never outliers (a small MAD from few points)
 MIN_POINTS_PER_SIDE = 4
 DETECT_PAD_PX = 32
+#: the edge method's own error (per axis) on a marker 30 px across, from noise-free renders with 16 x 16
+#: samples per pixel (docs/targets.md); it is not in the lines' scatter (it varies slowly along an edge)
+#: and is added in quadrature, shrinking as 1 / sqrt(size) as more pixels average it.
+METHOD_SIGMA_PX_AT_30 = 0.03
+
+
+def method_sigma_px(size_px: float) -> float:
+    return METHOD_SIGMA_PX_AT_30 * float(np.sqrt(30.0 / max(size_px, 10.0)))
 
 
 def half_window_px(cell_px: float) -> float:
@@ -239,7 +247,7 @@ def measure_marker(image: np.ndarray, ideal: IdealPixels, corners_cv: np.ndarray
         h = np.zeros(2)
         h[i] = 1e-3
         D[:, i] = (ideal.to_image(q0 + h)[0] - ideal.to_image(q0 - h)[0]) / 2e-3
-    cov = D @ cov_ideal @ D.T
+    cov = D @ cov_ideal @ D.T + method_sigma_px(size) ** 2 * np.eye(2)
     img_corners = ideal.to_image(corners_ideal)
     if np.max(np.linalg.norm(img_corners - corners, axis=1)) > max(2.0, 0.5 * cell):
         return None, "corners moved too far from the detection"
