@@ -67,7 +67,7 @@ def test_renderer_disc_centroid_is_the_projected_centre():
         img = ((a**2 + b**2 < 0.05**2) & front).mean(axis=1).reshape(24, 24)
         cx = np.sum(img * (px + 0.5)) / img.sum()
         cy = np.sum(img * (py + 0.5)) / img.sum()
-        truth = cam.project((pose.inverse().apply(P[None])))[0]
+        truth = cam.project(pose.inverse().apply(P[None]))[0]
         np.testing.assert_allclose(truth, target_px, atol=1e-6)
         # disc ~10 px across, 16 x 16 jittered samples: centroid noise ~0.003 px (1 sigma); no skew (frontal)
         np.testing.assert_allclose([cx, cy], truth, atol=0.01)
@@ -146,9 +146,9 @@ def test_targets_round_trip_and_errors(tmp_path):
 def test_measure_folder_rig_naming_unknown_ids_and_report(tmp_path):
     import cv2
 
+    from mmsba.geometry.frames import MappingFrame
     from mmsba.io.cameras import write_cameras
     from mmsba.io.control_points import ControlPoints, Field, write_control_points, write_field
-    from mmsba.geometry.frames import MappingFrame
     from mmsba.io.project import load_project
     from mmsba.targets.measure import measure_folder
 
