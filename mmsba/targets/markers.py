@@ -249,7 +249,7 @@ def measure_marker(image: np.ndarray, ideal: IdealPixels, corners_cv: np.ndarray
         D[:, i] = (ideal.to_image(q0 + h)[0] - ideal.to_image(q0 - h)[0]) / 2e-3
     cov = D @ cov_ideal @ D.T + method_sigma_px(size) ** 2 * np.eye(2)
     img_corners = ideal.to_image(corners_ideal)
-    if np.max(np.linalg.norm(img_corners - corners, axis=1)) > max(2.0, 0.5 * cell):
+    if np.max(np.linalg.norm(img_corners - corners, axis=1)) > max(3.0, 0.75 * cell):  # OpenCV drifts with blur
         return None, "corners moved too far from the detection"
     return MarkerMeasurement(-1, xy, cov, img_corners, size, sigma), ""
 
