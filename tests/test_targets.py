@@ -188,3 +188,55 @@ def test_measure_folder_rig_naming_unknown_ids_and_report(tmp_path):
     rep = json.loads((tmp_path / "proj" / "measure_report.json").read_text())
     assert rep["counts"]["measured"] == len(proj.observations)
     assert (tmp_path / "proj" / "measure_report.md").read_text().startswith("# Target measurement")
+
+
+def test_measure_cli_bad_field_is_input_error(tmp_path):
+    from typer.testing import CliRunner
+
+    from cli.main import app
+
+    (tmp_path / "images").mkdir()
+    (tmp_path / "field.toml").write_text('name = "x"\n[origin]\nlat = 0.0\nlon = 0.0\nh = 0.0\n')
+    (tmp_path / "cameras.json").write_text(json.dumps({"c": {"model": "PINHOLE", "width": 10, "height": 10,
+                                                             "params": [10.0, 10.0, 5.0, 5.0]}}))
+    r = CliRunner().invoke(app, ["measure", str(tmp_path / "images"), "--field", str(tmp_path / "field.toml"),
+                                 "--cameras", str(tmp_path / "cameras.json"), "--out", str(tmp_path / "p")])
+    assert r.exit_code == 2 and "no 'targets' table" in r.output
+    assert not (tmp_path / "p").exists()
+
+
+@pytest.mark.slow
+def test_simulate_render_then_measure_cli(tmp_path):
+    """The chain from the command line: one exposure (six full-size images) rendered and measured."""
+    from typer.testing import CliRunner
+
+    from cli.main import app
+    from mmsba.io.csvtable import read_csv
+    from mmsba.io.project import load_project
+
+    runner = CliRunner()
+    sim = tmp_path / "sim"
+    r = runner.invoke(app, ["simulate", "--scenario", "calibration", "--render", "--max-exposures", "1",
+                            "--out", str(sim)])
+    assert r.exit_code == 0, r.output
+    assert len(list((sim / "project" / "images").glob("*.png"))) == 6
+    p = sim / "project"
+    r = runner.invoke(app, ["measure", str(p / "images"), "--field", str(p / "field.toml"), "--cameras",
+                            str(p / "cameras.json"), "--images", str(p / "images.csv"), "--out", str(tmp_path / "m")])
+    assert r.exit_code == 0, r.output
+    proj = load_project(tmp_path / "m")
+    assert len(proj.images) == 6 and len(proj.observations) > 100
+    t = read_csv(sim / "truth" / "rendered_targets.csv", ["image_id", "point_id", "x", "y", "min_side_px",
+                                                           "fully_visible"])
+    truth = {(a, b): i for i, (a, b) in enumerate(zip(t.text("image_id"), t.text("point_id"), strict=True))}
+    xy, big = t.numbers(["x", "y"]), (t.number("min_side_px") >= 30) & np.array(
+        [v == "True" for v in t.text("fully_visible")])
+    o = proj.observations
+    k = [truth[(a, b)] for a, b in zip(o.image_ids, o.point_ids, strict=True)]  # no wrong ids: all in the truth
+    found = np.zeros(len(xy), bool)
+    found[k] = True
+    assert found[big].mean() >= 0.98
+    sel = big[k]
+    assert np.sqrt(np.mean(np.sum((o.xy[sel] - xy[k][sel]) ** 2, axis=1))) < 0.1
+    run = json.loads((tmp_path / "m" / "run.json").read_text())
+    assert run["command"] == "measure"

@@ -149,6 +149,6 @@ def read_targets(path: str | Path) -> TargetSpec:
     data = load_toml(path)
     t = data.get("targets")
     if not isinstance(t, dict):
-        raise InputError(path, "no [targets] table: the field does not say what its targets look like",
+        raise InputError(path, "no 'targets' table: the field does not say what its targets look like",
                          column="targets")
     return targets_from_table(path, t)
