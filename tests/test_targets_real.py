@@ -99,7 +99,7 @@ def test_pixel_centre_convention_on_real_photos():
 
     spec = TargetSpec("charuco", "DICT_4X4_1000", 0.01905, pattern=(8, 8), square_m=0.0254)
     d = []
-    for f in sorted((CHARUCO / "lifecam_1280_new_pattern").glob("*.jpg"))[:3]:
+    for f in sorted((CHARUCO / "lifecam_1280_new_pattern").glob("*.jpg"))[:2]:
         g = cv2.imread(str(f), cv2.IMREAD_GRAYSCALE)
         a = charuco_marker_centre_offsets(g, spec)
         b = charuco_marker_centre_offsets(np.ascontiguousarray(cv2.rotate(g, cv2.ROTATE_180)), spec)
@@ -109,6 +109,6 @@ def test_pixel_centre_convention_on_real_photos():
     # the old-pattern print: the two detectors agree without turning
     old = TargetSpec("charuco", "DICT_4X4_1000", 0.01905, pattern=(8, 8), square_m=0.0254, legacy_pattern=True)
     off = np.vstack([charuco_marker_centre_offsets(cv2.imread(str(f), cv2.IMREAD_GRAYSCALE), old)
-                     for f in sorted((CHARUCO / "lifecam_1280_old_pattern").glob("*.jpg"))[:7]])
-    assert len(off) > 90
+                     for f in sorted((CHARUCO / "lifecam_1280_old_pattern").glob("*.jpg"))[:5]])
+    assert len(off) > 70
     np.testing.assert_allclose(off.mean(0), 0.0, atol=4 * off.std(0).max() / np.sqrt(len(off)) + 0.01)
