@@ -27,8 +27,8 @@ def sample_image(image: np.ndarray, xy: np.ndarray) -> np.ndarray:
 def fit_step_profiles(s: np.ndarray, prof: np.ndarray, iterations: int = 8) -> tuple[np.ndarray, np.ndarray]:
     """Fit I(s) = a + b (1 + erf((s - s0) / (sqrt 2 w))) / 2 to each row of ``prof`` (K, M) sampled at
     offsets ``s`` (M,) px, rising (dark to bright) with s. Returns s0 (K,) px and a quality mask (K,):
-    converged, bright side brighter by > 8 noise-free grey levels... (contrast b > 0), edge inside the
-    window and width w in [0.2, window/2]."""
+    finite samples, positive contrast b, the edge in the middle 80 % of the window and its width w
+    in (0.2, window / 2)."""
     K = prof.shape[0]
     ok = np.all(np.isfinite(prof), axis=1)
     p = np.where(np.isfinite(prof), prof, 0.0)
