@@ -58,15 +58,6 @@ def default_targets(scene: Scene, dictionary: str = "DICT_APRILTAG_36h11", marke
     return TargetSpec("aruco", dictionary, marker_size_m, point, {p: i for i, p in enumerate(scene.ids)})
 
 
-def scaled_camera(cam: CameraModel, scale: float) -> CameraModel:
-    """The camera for images resized by ``scale`` (COLMAP pixel convention: pixel coordinates scale)."""
-    if scale == 1.0:
-        return cam
-    p = np.array(cam.params, float)
-    p[:4] *= scale  # fx fy cx cy of the OPENCV family
-    return CameraModel(cam.camera_id, cam.model, int(round(cam.width * scale)), int(round(cam.height * scale)), p)
-
-
 def marker_axes(normal: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
     """Unit vectors (mapping frame) of the bitmap's right and down on a target facing ``normal``."""
     n = normal / np.linalg.norm(normal)
