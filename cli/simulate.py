@@ -9,6 +9,12 @@ import typer
 from cli.common import console, fail_cleanly
 
 
+def _progress():
+    from rich.progress import Progress
+
+    return Progress(console=console, transient=True)
+
+
 def register(app: typer.Typer) -> None:
     @app.command()
     def simulate(
@@ -29,6 +35,13 @@ def register(app: typer.Typer) -> None:
         zupt: bool = typer.Option(False, help="nav.toml: zero-velocity updates at stops (paper baseline: off)"),
         nhc: bool = typer.Option(False, help="nav.toml: non-holonomic constraint (paper baseline: off)"),
         trigger_jitter: float = typer.Option(0.002, help="camera trigger jitter, 1-sigma (s)"),
+        render: bool = typer.Option(False, help="also render the images (project/images/) with the field's "
+                                    "markers (ids in field.toml)"),
+        max_exposures: int = typer.Option(None, help="render: only the first N exposures (all cameras)"),
+        marker_size: float = typer.Option(0.5, help="render: marker side (m)"),
+        blur: float = typer.Option(0.6, help="render: Gaussian blur sigma (px)"),
+        image_noise: float = typer.Option(2.0, help="render: sensor noise sigma (grey levels of 255)"),
+        jobs: int = typer.Option(1, help="render: worker processes"),
     ) -> None:
         """Simulate a cart mission with a Ladybug-like rig and write it as a project plus truth.
 
@@ -36,6 +49,7 @@ def register(app: typer.Typer) -> None:
         trajectory.csv + trajectory_cov.npz are what `mmsba nav` makes of them.
 
         Example: mmsba simulate --scenario survey --imu-grade tactical --seed 1 --out sim1
+        (rendered: mmsba simulate --scenario calibration --render --max-exposures 4 --out sim1)
         """
         from mmsba.sim.scenario import simulate as run
 
@@ -45,8 +59,20 @@ def register(app: typer.Typer) -> None:
                         sensors={"imu_grade": imu_grade, "imu_rate_hz": imu_rate,
                                  "nav": {"zupt": zupt, "nhc": nhc}},
                         trigger_jitter_s=trigger_jitter, control_spacing_m=control_spacing)
-            with console.status(f"simulating {scenario} (seed {seed})"):
-                sim, proj, truth = run(scenario, seed, out, **opts)
+            if render:
+                from mmsba.sim.render import RenderOptions, simulate_rendered
+
+                ropts = RenderOptions(blur_px=blur, noise_dn=image_noise)
+                with _progress() as bar:
+                    task = bar.add_task("simulating and rendering images", total=None)
+                    sim, proj, truth, rs = simulate_rendered(
+                        scenario, seed, out, marker_size, ropts, max_exposures, jobs,
+                        progress=lambda k, n: bar.update(task, completed=k, total=n), **opts)
+                console.print(f"rendered {rs['images']} images, {rs['markers_drawn']} markers "
+                              f"({rs['fully_visible']} fully visible) → {proj / 'images'}")
+            else:
+                with console.status(f"simulating {scenario} (seed {seed})"):
+                    sim, proj, truth = run(scenario, seed, out, **opts)
             console.print(f"{scenario}: {len(sim.project.images)} images, "
                           f"{len(sim.project.observations)} measurements, "
                           f"{len(sim.project.control_points)} surveyed points → {proj}  (truth: {truth})")
