@@ -13,7 +13,7 @@ independent exposures. Intervals: χ² 95 % for one check point per seed (indepe
 for all check points pooled the points of one seed share the trajectory errors, so the interval is a
 bootstrap over seeds.
 
-    PYTHONPATH=. python benchmarks/dg_nav_outage.py --seeds 20 [--grade tactical] [--zupt] [--nhc]
+    PYTHONPATH=. python benchmarks/dg_nav_outage.py --seeds 20 [--grade tactical] [--zupt] [--nhc] [--no-unmodelled]
 """
 
 from __future__ import annotations
@@ -67,6 +67,8 @@ def main() -> None:
     ap.add_argument("--zupt", action="store_true")
     ap.add_argument("--nhc", action="store_true")
     ap.add_argument("--indoor-minutes", type=float, default=10.0)
+    ap.add_argument("--no-unmodelled", action="store_true",
+                    help="without the errors the filter does not model (IMU misalignment/vibration, float GNSS)")
     args = ap.parse_args()
     rng = np.random.default_rng(12345)
     mid, pooled_sm, zmids = [], [], []
@@ -75,8 +77,10 @@ def main() -> None:
     rms, t_sim, t_dg = [], [], []
     for seed in range(args.seeds):
         t0 = time.perf_counter()
-        sim = run_simulation(SimOptions("survey", seed, indoor_minutes=args.indoor_minutes, sensors={
-            "imu_grade": args.grade, "nav": {"zupt": args.zupt, "nhc": args.nhc}}))
+        sensors = {"imu_grade": args.grade, "nav": {"zupt": args.zupt, "nhc": args.nhc}}
+        if args.no_unmodelled:
+            sensors |= {"unmodelled_imu": False, "degraded_s": 0.0}
+        sim = run_simulation(SimOptions("survey", seed, indoor_minutes=args.indoor_minutes, sensors=sensors))
         t_sim.append(time.perf_counter() - t0)
         m, allk, zmid = smoother_nees(sim)
         mid.append(m)

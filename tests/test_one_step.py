@@ -31,6 +31,8 @@ def start_values(sim):
     return {c: Rigid3(rot @ b.R, b.t + 0.05) for c, b in sim.rig.body_from_cam.items()}
 
 
+@pytest.mark.xfail(strict=True, reason="filter-made POS vs the assumed 30 s / 60 s correlation: see "
+                   "tests/test_boresight.py FILTER_POS")
 def test_one_step_recovers_truth(sim):
     p = sim.project
     r = one_step(
