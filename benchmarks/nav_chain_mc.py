@@ -2,8 +2,9 @@
 in time? Monte Carlo over seeds of the simulated 10-min-outage survey (raw IMU + GNSS, the real
 pipeline, the unmodelled errors on): the joint 12-dof NEES of the pose errors at two exposures
 ``--lag`` s apart inside the outage, with the chain's cross-covariance and with it set to zero
-(what a per-epoch 6x6 alone would give), and the sample correlation of the position errors against the
-predicted one.
+(what a per-epoch 6x6 alone would give) — equal in expectation, so also — the NEES of the error's
+*change* over the lag, whose covariance C11 + C22 − C12 − C21 needs the cross-covariance, and the
+sample correlation of the position errors against the predicted one.
 
     PYTHONPATH=. python benchmarks/nav_chain_mc.py --seeds 20 --lag 60
 """
@@ -31,7 +32,7 @@ def main() -> None:
     ap.add_argument("--lag", type=float, default=60.0)
     ap.add_argument("--grade", default="navigation")
     args = ap.parse_args()
-    full, diag, e_all, C_all = [], [], [], []
+    full, diag, e_all, C_all, dfull, ddiag = [], [], [], [], [], []
     for seed in range(args.seeds):
         m = survey_mission(seed=seed)
         (o0, o1), = m.outages
@@ -52,6 +53,11 @@ def main() -> None:
         Cd[:6, 6:] = Cd[6:, :6] = 0.0
         full.append(e @ np.linalg.solve(C, e))
         diag.append(e @ np.linalg.solve(Cd, e))
+        # the change of the error over the lag: its covariance needs the cross-covariance
+        D = np.hstack([np.eye(6), -np.eye(6)])
+        dd = D @ e
+        dfull.append(dd @ np.linalg.solve(D @ C @ D.T, dd))
+        ddiag.append(dd @ np.linalg.solve(D @ Cd @ D.T, dd))
         e_all.append(e)
         C_all.append(C)
         print(f"seed {seed}: NEES/12 with the chain {full[-1] / 12:.2f}, without cross-covariance {diag[-1] / 12:.2f}",
@@ -68,6 +74,10 @@ def main() -> None:
     print("|---|---|---|")
     print(f"| joint NEES/12 with the chain's cross-covariance | {np.mean(full) / 12:.2f} | [{lo:.2f}, {hi:.2f}] |")
     print(f"| joint NEES/12 with the cross-covariance set to zero | {np.mean(diag) / 12:.2f} | [{lo:.2f}, {hi:.2f}] |")
+    lo6, hi6 = chi2.ppf([0.025, 0.975], 6 * N) / (6 * N)
+    print(f"| NEES/6 of the error's change over the lag, with the chain | {np.mean(dfull) / 6:.2f} | "
+          f"[{lo6:.2f}, {hi6:.2f}] |")
+    print(f"| the same with the cross-covariance set to zero | {np.mean(ddiag) / 6:.2f} | [{lo6:.2f}, {hi6:.2f}] |")
     band = 2 / np.sqrt(N)
     print(f"| correlation of E errors: predicted (mean) / sample | {pred[0]:.2f} / {samp[0]:.2f} | ±{band:.2f} |")
     print(f"| correlation of N errors: predicted (mean) / sample | {pred[1]:.2f} / {samp[1]:.2f} | ±{band:.2f} |")
