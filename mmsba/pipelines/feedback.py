@@ -187,14 +187,25 @@ def _nav_row(s: dict) -> dict:
 
 def run_feedback(project_dir: str | Path, calibration: str | Path, cameras: str | Path | None, out: str | Path,
                  options: FeedbackOptions | None = None, log: Callable[[str], None] | None = None) -> FeedbackResult:
-    """Run the whole loop (module docstring) into ``out``; returns feedback.json's content."""
+    """Run the whole loop (module docstring) into the run folder ``out`` (whole or not at all:
+    :mod:`mmsba.io.run_folder`); returns feedback.json's content and the folder."""
+    from mmsba.io.run_folder import public_paths, staged_run_folder
+
+    opt = options or FeedbackOptions()
+    with staged_run_folder(out, inputs=[project_dir, calibration, cameras, opt.open_sky]) as tmp:
+        summary = _run_feedback(project_dir, calibration, cameras, tmp, opt, log)
+        summary = public_paths(summary)
+    return FeedbackResult(summary, Path(out))
+
+
+def _run_feedback(project_dir, calibration, cameras, out: Path, opt: FeedbackOptions,
+                  log: Callable[[str], None] | None) -> dict:
     from mmsba.io.atomic import write_json, write_text
     from mmsba.io.calibration import read_calibration
     from mmsba.io.cameras import read_cameras
     from mmsba.provenance import record_run
     from mmsba.report.feedback import ReportRow, build_feedback_report
 
-    opt = options or FeedbackOptions()
     log = log or (lambda _m: None)
     out = Path(out)
     project = load_project(project_dir)
@@ -257,7 +268,7 @@ def run_feedback(project_dir: str | Path, calibration: str | Path, cameras: str 
                                  "cameras": str(cameras) if cameras else None, "baselines": list(opt.baselines),
                                  "feedback_on": opt.feedback_on, "sweep_spacings_m": list(opt.sweep_spacings_m),
                                  "resect": asdict(opt.resect)})
-    return FeedbackResult(summary, out)
+    return summary
 
 
 def parse_spacings(text: str) -> tuple[float, ...]:
