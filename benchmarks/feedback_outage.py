@@ -5,8 +5,9 @@ coordinates, with pooled NEES and confidence intervals; optionally the control-p
 Per seed: the survey scenario with raw IMU + GNSS of the chosen grade (and the errors the filter does not
 model: degraded GNSS at the entrance, IMU misalignment and vibration, trigger jitter), the same seed's
 open-sky survey, and the whole ``mmsba feedback`` workflow on the files (nav → DG; resection → nav with
-pose updates → DG). Calibration: ``--calibration stand-in`` (the truth disturbed by 1 cm / 0.02° with those
-sigmas; fast) or ``real`` (the seed's calibration mission through field BA and the two-step calibration).
+pose updates → DG). Calibration: ``--calibration stand-in`` (the truth disturbed by draws of the
+``--stand-in`` sigmas, default 2 mm / 0.02° like our calibration's; fast) or ``real`` (the seed's
+calibration mission through field BA and the two-step calibration).
 Intrinsics: the true ones (DG's intrinsics are not propagated, docs/dg.md).
 
 Intervals: check points of one seed share their trajectory errors, so the pooled mean NEES gets a
@@ -73,7 +74,8 @@ def run_seed(seed: int, args, work: Path) -> dict:
         run_boresight(cproj, work / "boresight", eop_path=work / "field-ba" / "eop.csv", method="two-step")
         cal = work / "boresight" / "calibration.json"
     else:
-        write_stand_in_calibration(truth / "calibration.json", cal, sigma_lever_m=0.01, sigma_boresight_deg=0.02,
+        write_stand_in_calibration(truth / "calibration.json", cal, sigma_lever_m=args.stand_in[0],
+                                   sigma_boresight_deg=args.stand_in[1],
                                    seed=10 + seed)
     cams = truth / "cameras.json"
     dgo = DGOptions(IntersectOptions(), pass_gap_s=20.0, max_range_m=9.0, write_ply=False)
@@ -162,6 +164,8 @@ def main() -> None:
     ap.add_argument("--grade", default="navigation", choices=("navigation", "tactical", "mems"))
     ap.add_argument("--indoor-minutes", type=float, default=10.0)
     ap.add_argument("--calibration", default="stand-in", choices=("stand-in", "real"))
+    ap.add_argument("--stand-in", type=float, nargs=2, default=(0.002, 0.02), metavar=("LEVER_M", "BORESIGHT_DEG"),
+                    help="stand-in calibration: sigmas of the lever arm (m) and boresight (deg), drawn and stated")
     ap.add_argument("--sweep", default="", help="control spacings (m), e.g. 10,20,50")
     ap.add_argument("--results", type=Path, default=None, help="JSON lines file: per-seed results (appended; "
                                                                "seeds already there are not re-run)")
