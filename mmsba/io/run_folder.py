@@ -334,6 +334,7 @@ def staged_files(out: str | Path, marker: str | Path) -> Iterator[Path]:
                 os.replace(staging / marker.name, dest)
             _fsync_dir(out.parent)
     except BaseException as e:
+        shutil.rmtree(staging, ignore_errors=True)  # first, so that the folders made for it can go too
         _remove_made(made)
         _failed(e, given, out.exists())
         raise
