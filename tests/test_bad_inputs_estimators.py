@@ -18,7 +18,7 @@ from mmsba.io.calibration import read_calibration, write_calibration
 from mmsba.io.cameras import read_cameras, write_cameras
 from mmsba.io.control_points import ControlPoints
 from mmsba.io.eop import EOPTable, write_eop
-from mmsba.io.images import Images, Observations
+from mmsba.io.images import Images, Observations, read_observations
 from mmsba.io.project import save_project
 from mmsba.sim.scenario import SimOptions, run_simulation, simulate
 
@@ -248,7 +248,7 @@ def test_boresight_empty_eop_file(calib, tmp_path):
     path = write_eop_variant(eop, tmp_path / "eop.csv", lambda e: None)
     path.write_text(path.read_text().splitlines()[0] + "\n")
     r = run("boresight", proj, "--eop", path, "--out", tmp_path / "out")
-    assert_refused(r, 2, "eop.csv", "no EOP rows", out=tmp_path / "out")
+    assert_refused(r, 2, "eop.csv", "0 record(s) below the header", out=tmp_path / "out")
 
 
 def test_one_step_refuses_residuals_far_beyond_their_sigmas():
@@ -274,8 +274,9 @@ def test_one_step_with_intrinsics_that_cannot_be_right(calib, tmp_path):
 # ------------------------------------------------------------------ dg
 def test_dg_nominal_intrinsics_flag_every_point(survey, tmp_path):
     _, proj, _, cal, _ = survey
+    n = len(set(read_observations(proj / "observations.csv").point_ids))
     r = run("dg", proj, "--calibration", cal, "--out", tmp_path / "out", "--no-ply")
-    assert_refused(r, 1, "all 50 of 50 points are flagged", "rays meet badly", "cameras.json", "--cameras",
+    assert_refused(r, 1, f"all {n} of {n} points are flagged", "rays meet badly", "cameras.json", "--cameras",
                    out=tmp_path / "out")
 
 
@@ -317,7 +318,7 @@ def test_dg_without_measurements(survey, tmp_path):
     proj = save(sim.project, tmp_path / "p", observations=sim.project.observations.subset(np.zeros(
         len(sim.project.observations), bool)))
     r = run("dg", proj, "--calibration", cal, "--cameras", truth / "cameras.json", "--out", tmp_path / "out")
-    assert_refused(r, 2, "observations.csv", "no measurements", out=tmp_path / "out")
+    assert_refused(r, 2, "observations.csv", "0 record(s) below the header", out=tmp_path / "out")
 
 
 @pytest.fixture(scope="module")
