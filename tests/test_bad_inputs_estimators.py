@@ -148,6 +148,15 @@ def test_field_ba_one_control_point(tiny, tmp_path):
     assert_refused(r, 1, "1 control point(s)", "control_points.csv", "(< 4)", out=tmp_path / "out")
 
 
+def test_field_ba_no_control_point_measured(tiny, tmp_path):
+    """Every surveyed point a check point: no datum, refused before the resection with the file named."""
+    cp = tiny.control_points
+    none = ControlPoints(list(cp.ids), cp.xyz, cp.sigma, ["check"] * len(cp.ids))
+    proj = save(tiny, tmp_path / "p", control_points=none)
+    r = run("field-ba", proj, "--out", tmp_path / "out")
+    assert_refused(r, 1, "0 control point(s)", "control_points.csv", "observations.csv", out=tmp_path / "out")
+
+
 def test_field_ba_every_image_the_same(tiny, tmp_path):
     """Every image holds the first image's measurements: copies, refused before Ceres."""
     o = tiny.observations

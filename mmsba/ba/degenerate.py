@@ -67,6 +67,18 @@ def require_oriented_images(data: FieldData, poses: dict[int, Rigid3], failed: d
         f"({_file(data, 'cameras', 'cameras.json')}) that project them where they are measured")
 
 
+def require_measured_control(data: FieldData) -> None:
+    """Refuse a field adjustment whose datum is the control points when none is measured."""
+    measured = {int(p) for p in data.observations.point_id}
+    if any(p.role == ROLE_CONTROL and p.point_id in measured for p in data.points):
+        return
+    n = sum(p.role == ROLE_CONTROL for p in data.points)
+    raise DegenerateAdjustmentError(
+        f"{_file(data, 'control_points', 'control_points.csv')}: {n} control point(s) (role 'control'), none of them "
+        f"measured in {_file(data, 'observations', 'observations.csv')}: the adjustment's datum (and the resection "
+        "of start values) needs measured control points")
+
+
 def require_distinct_images(data: FieldData, min_measurements: int = 3) -> None:
     """Refuse images whose measurements are identical to another image's (same points at the same pixels,
     to the last digit): copies, not observations; they would pass for independent data and shrink sigma0."""

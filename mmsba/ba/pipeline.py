@@ -11,7 +11,12 @@ import numpy as np
 
 from mmsba.ba.adjust import AdjustmentResult, AdjustOptions, BAProblem, adjust
 from mmsba.ba.checkpoints import CheckPointReport, evaluate_check_points
-from mmsba.ba.degenerate import require_distinct_images, require_oriented_images, screen_start_poses
+from mmsba.ba.degenerate import (
+    require_distinct_images,
+    require_measured_control,
+    require_oriented_images,
+    screen_start_poses,
+)
 from mmsba.ba.problem import ROLE_CHECK, FieldData
 from mmsba.ba.resection import ResectionReport, resect_images, start_points
 from mmsba.ba.snooping import SnoopingReport, data_snooping
@@ -106,6 +111,8 @@ def run_field_ba(
     t0 = time.perf_counter()
     progress = options.adjust.progress
     require_distinct_images(data)
+    if options.adjust.datum == "control":
+        require_measured_control(data)
     rs = resect_images(data, max_error_px=options.resection_max_error_px)
     poses, rejected = screen_start_poses(data, start_poses or {}, rs.cam_from_world, rs.failed,
                                          options.resection_max_error_px)
