@@ -301,3 +301,31 @@ def test_poses_csv_to_pose_updates_is_the_mapping_frame_pose_in_ecef(sims, tmp_p
         np.testing.assert_allclose(u.r_ecef, ref.r_ecef, atol=1e-6)
         np.testing.assert_allclose(u.C_ecef_from_body, ref.C_ecef_from_body, atol=1e-10)
         np.testing.assert_allclose(u.cov, B @ pe.cov @ B.T, atol=1e-12 * np.abs(pe.cov).max() + 1e-16, rtol=1e-8)
+
+
+def test_analytic_pose_and_point_jacobians_match_central_differences(sims):
+    """The analytic rig-projection Jacobians against brute-force central differences of ``predict`` in the
+    module's own perturbation (left, mapping-frame ``perturb``) and in the control coordinates."""
+    from mmsba.resection.model import perturb
+
+    sim = sims[0]
+    p = _small(sim, 10)
+    r = _Resector(p, _calibration(sim, np.random.default_rng(3)), sim.rig.cameras, ResectOptions())
+    eid, t, imgs = next(g for g in _groups(p, False) if len(r.data(g[2])[0].cameras) >= 2)
+    d, _, _ = r.data(imgs)
+    pose = perturb(predicted_pose(r.traj, t, eid)[0], np.r_[0.05, -0.03, 0.02, 0.002, -0.001, 0.003])
+    m = ExposureModel(d, r.proj)
+    Jp, JX = m.jacobian_pose(pose), m.jacobian_points(pose)
+    num_p = np.empty_like(Jp)
+    for k, h in enumerate([1e-4] * 3 + [1e-7] * 3):
+        e = np.zeros(6)
+        e[k] = h
+        num_p[:, k] = (m.predict(perturb(pose, e)) - m.predict(perturb(pose, -e))).ravel() / (2 * h)
+    num_X = np.empty_like(JX)
+    for k in range(JX.shape[1]):
+        e = np.zeros(JX.shape[1])
+        e[k] = 1e-4
+        num_X[:, k] = (m.predict(pose, d.X + e.reshape(-1, 3)) - m.predict(pose, d.X - e.reshape(-1, 3))).ravel() / 2e-4
+    assert np.abs(Jp).min(axis=0).max() > 1.0 and np.count_nonzero(JX) == 6 * len(d)
+    np.testing.assert_allclose(Jp, num_p, rtol=1e-6, atol=1e-6 * np.abs(num_p).max())
+    np.testing.assert_allclose(JX, num_X, rtol=1e-6, atol=1e-6 * np.abs(num_X).max())

@@ -25,15 +25,17 @@ class Projector:
         return out
 
     def project_with_jacobian(self, camera_ids: np.ndarray, Xc: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
-        """Pixels (N, 2) and d(pixel)/d(Xc) (N, 2, 3) in px/m by central differences."""
-        xy = self.project(camera_ids, Xc)
+        """Pixels (N, 2) and d(pixel)/d(Xc) (N, 2, 3) in px/m by central differences (steps 1e-6 |Xc|), the
+        point and its 6 steps projected in one call per camera."""
+        n = len(Xc)
         h = 1e-6 * np.maximum(np.linalg.norm(Xc, axis=1), 1e-3)
-        D = np.empty((len(Xc), 2, 3))
+        steps = np.zeros((7, n, 3))
         for k in range(3):
-            d = np.zeros_like(Xc)
-            d[:, k] = h
-            D[:, :, k] = (self.project(camera_ids, Xc + d) - self.project(camera_ids, Xc - d)) / (2 * h[:, None])
-        return xy, D
+            steps[1 + 2 * k, :, k] = h
+            steps[2 + 2 * k, :, k] = -h
+        P = self.project(np.tile(camera_ids, 7), (Xc[None] + steps).reshape(-1, 3)).reshape(7, n, 2)
+        D = np.stack([(P[1 + 2 * k] - P[2 + 2 * k]) / (2 * h[:, None]) for k in range(3)], axis=2)
+        return P[0], D
 
     def unproject(self, camera_ids: np.ndarray, xy: np.ndarray) -> np.ndarray:
         """Unit ray directions (N, 3) in the camera frame of pixels xy (N, 2)."""

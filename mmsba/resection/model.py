@@ -31,9 +31,6 @@ from mmsba.geometry.rotations import exp_so3, log_so3, skew
 from mmsba.georef.camera_proj import Projector
 from mmsba.georef.poses import calibration_jacobian
 
-#: steps of the central differences: position (m), rotation (rad), control point (m)
-H_POS, H_ROT, H_X = 1e-4, 1e-7, 1e-4
-
 
 def perturb(world_from_body: Rigid3, d: np.ndarray) -> Rigid3:
     """The pose moved by ``d = [dp, eps]``: ``(exp([eps x]) R, p + dp)`` (mapping frame)."""
@@ -74,47 +71,67 @@ class ExposureData:
 
 
 class ExposureModel:
-    """Projections and numerical Jacobians of an exposure's measurements w.r.t. pose, points, calibration."""
+    """Projections of an exposure's measurements and their analytic Jacobians w.r.t. the pose perturbation
+    ``[dp, eps]``, the control points and the calibration.
 
-    def __init__(self, data: ExposureData, projector: Projector):
+    With ``Xb = R^T (X - p)`` (body) and ``Xc = R_c^T (Xb - t_c)`` (camera c, ``body_from_cam = (R_c, t_c)``),
+    the perturbation of :func:`perturb` moves ``Xb`` by ``-R^T dp + R^T [X - p]x eps`` to first order and a
+    control point by ``R^T dX``; both go through the camera model's 2x3 Jacobian ``D = d pixel / d Xc``
+    (batched central differences of pycolmap's ``img_from_cam``, :meth:`Projector.project_with_jacobian`):
+    ``d px / dX = D R_c^T R^T``, ``d px / ddp = -d px / dX``, ``d px / deps = (d px / dX) [X - p]x``."""
+
+    def __init__(self, data: ExposureData, projector: Projector, cal_jacobians: dict[str, np.ndarray] | None = None):
+        """``cal_jacobians``: a cache of :func:`calibration_jacobian` per camera id, shared by models with the
+        same ``body_from_cam`` (filled when needed)."""
         self.d = data
         self.proj = projector
-        self._cal_J = {c: calibration_jacobian(data.body_from_cam[c]) for c in data.cameras}
+        self._cal_J = {} if cal_jacobians is None else cal_jacobians
+        self._rows = {c: np.repeat(data.camera_ids == c, 2) for c in data.cameras}
+        self._Rc_T, self._tc = self._camera_stack(data.body_from_cam)
+        self._lin: tuple | None = None  # (R, t, pixels, d px / dX (N, 2, 3)) at the last linearisation point
+
+    def _camera_stack(self, bfc: dict[str, Rigid3]) -> tuple[np.ndarray, np.ndarray]:
+        """Per measurement ``R_c^T`` (N, 3, 3) and ``t_c`` (N, 3) of its camera's body_from_cam."""
+        cams = list(bfc)
+        idx = np.array([cams.index(c) for c in self.d.camera_ids], int).reshape(-1)
+        Rt = np.stack([bfc[c].R.T for c in cams])
+        t = np.stack([bfc[c].t for c in cams])
+        return Rt[idx], t[idx]
+
+    def _camera_points(self, world_from_body: Rigid3, X: np.ndarray, bfc: dict[str, Rigid3] | None) -> np.ndarray:
+        Rc_T, tc = (self._Rc_T, self._tc) if bfc is None else self._camera_stack(bfc)
+        Xb = (X[self.d.point] - world_from_body.t) @ world_from_body.R  # R^T (X - p), row-wise
+        return np.einsum("nij,nj->ni", Rc_T, Xb - tc)
 
     def predict(self, world_from_body: Rigid3, X: np.ndarray | None = None,
                 body_from_cam: dict[str, Rigid3] | None = None) -> np.ndarray:
-        """Predicted pixels (N, 2)."""
-        d = self.d
-        X = d.X if X is None else X
-        bfc = d.body_from_cam if body_from_cam is None else body_from_cam
-        Xb = world_from_body.inverse().apply(X[d.point])
-        Xc = np.empty_like(Xb)
-        for c in np.unique(d.camera_ids):
-            sel = d.camera_ids == c
-            Xc[sel] = bfc[c].inverse().apply(Xb[sel])
-        return self.proj.project(d.camera_ids, Xc)
+        """Predicted pixels (N, 2); NaN for a point behind its camera."""
+        X = self.d.X if X is None else X
+        return self.proj.project(self.d.camera_ids, self._camera_points(world_from_body, X, body_from_cam))
+
+    def linearise(self, pose: Rigid3) -> tuple[np.ndarray, np.ndarray]:
+        """Pixels (N, 2) and d pixels / d control point (N, 2, 3) at ``pose`` (cached for the last pose)."""
+        if self._lin is not None and np.array_equal(self._lin[0], pose.R) and np.array_equal(self._lin[1], pose.t):
+            return self._lin[2], self._lin[3]
+        Xc = self._camera_points(pose, self.d.X, None)
+        xy, D = self.proj.project_with_jacobian(self.d.camera_ids, Xc)
+        B = D @ self._Rc_T @ pose.R.T
+        self._lin = (pose.R.copy(), pose.t.copy(), xy, B)
+        return xy, B
 
     def jacobian_pose(self, pose: Rigid3) -> np.ndarray:
         """(2N, 6) d pixels / d [dp, eps]."""
-        J = np.empty((2 * len(self.d), 6))
-        for k in range(6):
-            h = H_POS if k < 3 else H_ROT
-            e = np.zeros(6)
-            e[k] = h
-            J[:, k] = ((self.predict(perturb(pose, e)) - self.predict(perturb(pose, -e))) / (2 * h)).ravel()
-        return J
+        _, B = self.linearise(pose)
+        Jeps = B @ skew(self.d.X[self.d.point] - pose.t)
+        return np.concatenate([-B, Jeps], axis=2).reshape(-1, 6)
 
     def jacobian_points(self, pose: Rigid3) -> np.ndarray:
         """(2N, 3P) d pixels / d control coordinates."""
         d = self.d
-        J = np.zeros((2 * len(d), 3 * len(d.X)))
-        for k in range(3):
-            e = np.zeros(3)
-            e[k] = H_X
-            diff = (self.predict(pose, d.X + e) - self.predict(pose, d.X - e)) / (2 * H_X)
-            for i, p in enumerate(d.point):
-                J[2 * i:2 * i + 2, 3 * p + k] = diff[i]
-        return J
+        _, B = self.linearise(pose)
+        J = np.zeros((len(d), 2, len(d.X), 3))
+        J[np.arange(len(d)), :, d.point, :] = B
+        return J.reshape(2 * len(d), 3 * len(d.X))
 
     def jacobian_calibration(self, pose: Rigid3, J_pose: np.ndarray | None = None) -> np.ndarray:
         """(2N, 6C) d pixels / d (lever arm, boresight omega phi kappa) of each camera in ``cameras``.
@@ -127,13 +144,15 @@ class ExposureModel:
         J = np.zeros((2 * len(d), 6 * len(d.cameras)))
         R = pose.R
         for ci, c in enumerate(d.cameras):
-            rows = np.repeat(d.camera_ids == c, 2)
+            rows = self._rows[c]
             if not rows.any():
                 continue
             M = np.zeros((6, 6))  # [dp, eps] from [dθ, dl]
             M[:3, :3] = skew(R @ d.body_from_cam[c].t) @ R
             M[:3, 3:] = R
             M[3:, :3] = R
+            if c not in self._cal_J:
+                self._cal_J[c] = calibration_jacobian(d.body_from_cam[c])
             J[rows, 6 * ci:6 * ci + 6] = J_pose[rows] @ M @ self._cal_J[c]
         return J
 
@@ -143,11 +162,8 @@ class ExposureModel:
         three parts separately (for the error budget)."""
         d = self.d
         img = np.diag(np.repeat(d.sigma_px**2, 2))
-        JX = self.jacobian_points(pose)
-        SX = np.zeros((3 * len(d.X), 3 * len(d.X)))
-        for p in range(len(d.X)):
-            SX[3 * p:3 * p + 3, 3 * p:3 * p + 3] = d.X_cov[p]
-        ctl = JX @ SX @ JX.T
+        JX = self.jacobian_points(pose).reshape(2 * len(d), len(d.X), 3)
+        ctl = np.einsum("apk,pkl->apl", JX, d.X_cov).reshape(2 * len(d), -1) @ JX.reshape(2 * len(d), -1).T
         parts = {"image": img, "control": ctl}
         if d.cal_cov is not None:
             Jc = self.jacobian_calibration(pose, J_pose)
@@ -175,6 +191,20 @@ class PoseFit:
     control_by_point: dict = field(default_factory=dict)
 
 
+def _pinv_2x2(Q: np.ndarray) -> np.ndarray:
+    """Pseudo-inverses (rcond 1e-9) of a stack of 2x2 blocks; NaN where the SVD fails."""
+    try:
+        return np.linalg.pinv(Q, rcond=1e-9)
+    except np.linalg.LinAlgError:
+        out = np.full_like(Q, np.nan)
+        for i, q in enumerate(Q):
+            try:
+                out[i] = np.linalg.pinv(q, rcond=1e-9)
+            except np.linalg.LinAlgError:
+                pass
+        return out
+
+
 def fit_pose(model: ExposureModel, start: Rigid3, max_iter: int = 30, tol_m: float = 1e-6,
              tol_rad: float = 1e-9) -> PoseFit:
     """Gauss–Newton from ``start`` with the full measurement covariance (re-linearised in the first
@@ -185,7 +215,7 @@ def fit_pose(model: ExposureModel, start: Rigid3, max_iter: int = 30, tol_m: flo
     converged = False
     it = 0
     for it in range(1, max_iter + 1):  # noqa: B007
-        pred = model.predict(pose).ravel()
+        pred = model.linearise(pose)[0].ravel()
         J = model.jacobian_pose(pose)
         if not (np.all(np.isfinite(pred)) and np.all(np.isfinite(J))):
             break
@@ -202,7 +232,7 @@ def fit_pose(model: ExposureModel, start: Rigid3, max_iter: int = 30, tol_m: flo
         if float(step @ N @ step) < 1e-10 or (np.linalg.norm(step[:3]) < tol_m and np.linalg.norm(step[3:]) < tol_rad):
             converged = True
             break
-    pred = model.predict(pose).ravel()
+    pred = model.linearise(pose)[0].ravel()
     r = obs - pred
     J = model.jacobian_pose(pose)
     if not (np.all(np.isfinite(r)) and np.all(np.isfinite(J))):  # a point behind a camera
@@ -226,14 +256,9 @@ def fit_pose(model: ExposureModel, start: Rigid3, max_iter: int = 30, tol_m: flo
     chi2 = float(r @ Si @ r)
     # covariance of the residuals and the per-measurement (2-dof) normalised residual
     Qr = S - J @ cov @ J.T
-    w = np.zeros(len(d))
-    for i in range(len(d)):
-        b = slice(2 * i, 2 * i + 2)
-        ri = (Si @ r)[b]
-        Qi = (Si @ Qr @ Si)[b, b]
-        try:
-            w[i] = float(ri @ np.linalg.pinv(Qi, rcond=1e-9) @ ri)
-        except np.linalg.LinAlgError:
-            w[i] = np.nan
+    n = len(d)
+    ri = (Si @ r).reshape(n, 2)
+    Qi = (Si @ Qr @ Si).reshape(n, 2, n, 2)[np.arange(n), :, np.arange(n), :]  # (n, 2, 2) diagonal blocks
+    w = np.einsum("ni,nij,nj->n", ri, _pinv_2x2(Qi), ri)
     return PoseFit(pose, 0.5 * (cov + cov.T), cov_parts, chi2, 2 * len(d) - 6, w,
                    r / np.repeat(d.sigma_px, 2), converged and bool(np.all(np.isfinite(cov))), it, control_by_point)

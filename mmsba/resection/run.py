@@ -9,7 +9,11 @@ never used. Start values: the pose predicted by the project's trajectory and, fo
 control points, pycolmap's LO-RANSAC P3P (every P3P solution, OpenCV, for an image with exactly 3) turned
 into a body pose (``world_from_body = world_from_cam *
 cam_from_body``); each is refined by generalized least squares and the lowest chi-square wins, ties
-(the P3P ambiguity of 3 points) going to the solution nearest the prediction.
+(the P3P ambiguity of 3 points) going to the solution nearest the prediction. The other starts are
+skipped when the fit from the prediction (always the first start) has converged with redundancy >= 1 and
+>= ``min_redundancy`` and passes the chi-square and the prediction tests (both at ``alpha``): the other
+starts exist to escape a wrong prediction, and a pose that fits the measurements and agrees with the
+prediction settles the ambiguity (``all_starts=True`` refines every start anyway).
 
 Tests (false-alarm rate ``alpha``), in this order; the first failure rejects the exposure:
 redundancy (2N - 6 >= ``min_redundancy``); iterative data snooping (the measurement with the largest
@@ -24,6 +28,7 @@ inflated point by point by the number of accepted poses using that point (see do
 
 from __future__ import annotations
 
+from collections.abc import Callable
 from dataclasses import asdict, dataclass, field
 from pathlib import Path
 
@@ -64,6 +69,8 @@ class ResectOptions:
     #: once; "independent" leaves it (honest per pose, overconfident after fusion)
     shared_control: str = "inflate"
     ransac_max_error_px: float = 12.0
+    #: refine from every start even when the predicted start's fit passes the tests (see ``_Resector.settled``)
+    all_starts: bool = False
     seed: int = 0
 
 
@@ -166,6 +173,8 @@ class _Resector:
                 self.obs_by_image.setdefault(im, []).append(k)
         self.sigma_px = project.sigma_px()
         self.traj = Trajectory(project.trajectory, project.field.frame)
+        self.image_index = project.images.index()
+        self.cal_J: dict[str, np.ndarray] = {}  # calibration Jacobians per camera, shared by the exposures
 
     def data(self, images: list[int]) -> tuple[ExposureData, list[str], list[str]]:
         p, obs = self.p, self.p.observations
@@ -200,8 +209,26 @@ class _Resector:
             out += [s.inverse() * d.body_from_cam[c].inverse() for s in sols]
         return out
 
-    def best_fit(self, model: ExposureModel, starts: list[Rigid3], pred: Rigid3, pred_cov) -> PoseFit | None:
-        fits = [f for f in (fit_pose(model, s) for s in starts) if f.converged and np.all(np.isfinite(f.cov))]
+    def settled(self, f: PoseFit, pred: Rigid3, pred_cov) -> bool:
+        """The fit from the predicted start needs no other start: converged, redundancy >= max(1,
+        ``min_redundancy``), chi-square and prediction tests passed (the prediction test enabled and the
+        prediction with a covariance)."""
+        opt = self.opt
+        return (f.converged and bool(np.all(np.isfinite(f.cov))) and opt.prediction_test and pred_cov is not None
+                and f.redundancy >= max(1, opt.min_redundancy)
+                and f.chi2 <= chi2_dist.ppf(1 - opt.alpha, f.redundancy)
+                and self.prediction_d2(f, pred, pred_cov) <= chi2_dist.ppf(1 - opt.alpha, 6))
+
+    def best_fit(self, model: ExposureModel, starts: list[Rigid3], pred: Rigid3, pred_cov,
+                 more: Callable[[], list[Rigid3]] | None = None) -> PoseFit | None:
+        """The lowest chi-square fit over ``starts`` and ``more()`` (ties within 0.5 to the one nearest the
+        prediction); when the first start's fit is :meth:`settled` (and not ``all_starts``) it is taken
+        without refining (or computing) the others."""
+        first = fit_pose(model, starts[0])
+        if not self.opt.all_starts and self.settled(first, pred, pred_cov):
+            return first
+        rest = list(starts[1:]) + (more() if more is not None else [])
+        fits = [f for f in [first] + [fit_pose(model, s) for s in rest] if f.converged and np.all(np.isfinite(f.cov))]
         if not fits:
             return None
         best = min(f.chi2 for f in fits)
@@ -226,8 +253,8 @@ class _Resector:
         if (ratio := spread_ratio(d.X)) < opt.min_spread_ratio:
             return None, [Rejection(eid, time, "exposure", f"control points nearly collinear (spread ratio "
                                     f"{ratio:.3f})", names)]
-        model = ExposureModel(d, self.proj)
-        fit = self.best_fit(model, self.starts(d, pred), pred, pred_cov)
+        model = ExposureModel(d, self.proj, self.cal_J)
+        fit = self.best_fit(model, [pred], pred, pred_cov, more=lambda: self.starts(d, pred)[1:])
         if fit is None:
             return None, [Rejection(eid, time, "exposure", "no converged pose", names)]
         keep = np.ones(len(d), bool)
@@ -241,7 +268,7 @@ class _Resector:
                                  f"{fit.w_test[worst]:.1f} (chi2 2 dof), residual {res_sig:.1f} sigma",
                                  [im_of[idx]], pt_of[idx]))
             keep[idx] = False
-            model = ExposureModel(d.subset(keep), self.proj)
+            model = ExposureModel(d.subset(keep), self.proj, self.cal_J)
             refit = fit_pose(model, fit.world_from_body)
             if not (refit.converged and np.all(np.isfinite(refit.cov))):
                 return None, rej + [Rejection(eid, time, "exposure", "no converged pose after data snooping", names)]
@@ -270,7 +297,7 @@ class _Resector:
                           f"{chi2_dist.ppf(1 - opt.alpha, 6):.1f} (6 dof)")
         if reason is not None:
             return None, rej + [Rejection(eid, time, "exposure", reason, names)]
-        cams = sorted({p.images.camera_ids[p.images.index()[n]] for n in names})
+        cams = sorted({p.images.camera_ids[self.image_index[n]] for n in names})
         by_point = {used.point_ids[q]: c for q, c in fit.control_by_point.items()}
         return PoseEstimate(eid, time, names, cams, fit.world_from_body, fit.cov, fit.cov_parts, n_pts, len(used),
                             fit.redundancy, fit.chi2, d2, 1, by_point), rej
