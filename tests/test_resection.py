@@ -329,3 +329,42 @@ def test_analytic_pose_and_point_jacobians_match_central_differences(sims):
     assert np.abs(Jp).min(axis=0).max() > 1.0 and np.count_nonzero(JX) == 6 * len(d)
     np.testing.assert_allclose(Jp, num_p, rtol=1e-6, atol=1e-6 * np.abs(num_p).max())
     np.testing.assert_allclose(JX, num_X, rtol=1e-6, atol=1e-6 * np.abs(num_X).max())
+
+
+def test_the_other_starts_are_skipped_only_when_the_predicted_start_settles_the_pose(sims):
+    """Predicted well, the fit from the prediction passes the tests and the RANSAC/P3P starts are never
+    computed; predicted 180 deg wrong in heading, that fit does not settle and the RANSAC start finds the
+    true pose (which the prediction test then rejects in a full run, as before)."""
+    from mmsba.geometry.rigid import Rigid3
+    from mmsba.geometry.rotations import rot_z
+
+    sim = sims[0]
+    im = sim.project.images.ids[12]
+    wfc, cid = _true_cam(sim, im)
+    cam = sim.rig.cameras[cid]
+    X_cam = np.array([[-2.0, -1.0, 7.0], [2.5, -0.5, 6.0], [0.3, 1.8, 8.0], [-1.2, 1.1, 9.0], [1.5, 1.4, 5.5],
+                      [-2.4, 0.2, 6.5]])
+    p = _one_image_project(sim, im, wfc.apply(X_cam), cam.project(X_cam))
+    cal = SystemCalibration({c: CameraCalibration(T, np.diag(CAL_SIGMA**2)) for c, T in sim.rig.body_from_cam.items()})
+    r = _Resector(p, cal, sim.rig.cameras, ResectOptions(per_image=True))
+    eid, t, imgs = next(g for g in _groups(p, True) if g[0] == im)
+    d, _, _ = r.data(imgs)
+    pred, pred_cov = predicted_pose(r.traj, t, im)
+    model = ExposureModel(d, r.proj)
+    truth = _truth_traj(sim).interpolate([t]).rigid(0)
+    asked = []
+    more = lambda: asked.append(1) or r.starts(d, pred)[1:]  # noqa: E731
+    best = r.best_fit(model, [pred], pred, pred_cov, more=more)
+    assert not asked and np.linalg.norm(pose_difference(best.world_from_body, truth)[:3]) < 0.05
+    # all_starts refines the others too and lands on the same pose
+    r_all = _Resector(p, cal, sim.rig.cameras, ResectOptions(per_image=True, all_starts=True))
+    ref = r_all.best_fit(model, r_all.starts(d, pred), pred, pred_cov)
+    assert np.linalg.norm(pose_difference(best.world_from_body, ref.world_from_body)[:3]) < 1e-3
+    # the wrong prediction: turned by 180 deg about the mapping-frame vertical, 3 m off
+    wrong = Rigid3(rot_z(np.pi) @ pred.R, pred.t + [3.0, -2.0, 0.5])
+    wide = np.diag(np.r_[np.full(3, 25.0), np.full(3, 4.0)])
+    alone = fit_pose(model, wrong)
+    assert not r.settled(alone, wrong, wide)
+    assert not (alone.converged and np.linalg.norm(pose_difference(alone.world_from_body, truth)[:3]) < 0.05)
+    best = r.best_fit(model, [wrong], wrong, wide, more=lambda: r.starts(d, wrong)[1:])
+    assert best is not None and np.linalg.norm(pose_difference(best.world_from_body, truth)[:3]) < 0.05
