@@ -10,7 +10,8 @@ The project is a folder from ``mmsba simulate`` (calibration and cameras from it
 Before (commit 79c67a9: numerical Jacobians, every start refined), the 10-minute-outage survey of
 seed 0 (399 exposures with >= 3 control points; 398 resected, 4 rejected), 2 cores shared with other
 jobs: ``mmsba resect`` 33.3 s CPU, 108 s wall (57 s wall / 28 s CPU in an earlier, quieter profile).
-After: see docs/feedback.md ("Speed of the resection").
+After (analytic Jacobians; the predicted start's shortcut), same machine: 2.6 s CPU, 5.2 s wall (13x CPU);
+``all_starts=True``: 6.8 s CPU (4.9x). Differences and their cause: docs/feedback.md ("Speed of the resection").
 """
 
 from __future__ import annotations
