@@ -62,11 +62,13 @@ def _nees(res, sim):
 
 
 def _pooled_nees(seeds, **opt):
+    """Per-pose NEES: each pose's own covariance (``shared_control="independent"``; the default inflation
+    for fusion is conservative by design and tested in test_nav_pose_updates / test_feedback_chain)."""
     vals = []
     for s in seeds:
         sim = run_simulation(SimOptions(scenario="survey", seed=s, indoor_minutes=1.0, exact_cameras=True))
         res = resect_project(_small(sim, 12), _calibration(sim, np.random.default_rng(50 + s)), None,
-                             ResectOptions(**opt))
+                             ResectOptions(**{"shared_control": "independent", **opt}))
         vals.append(_nees(res, sim))
     return np.concatenate(vals)
 
