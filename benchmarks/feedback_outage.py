@@ -40,8 +40,8 @@ def errors_vs_truth(run_dir: Path, truth: dict[str, np.ndarray]) -> tuple[np.nda
     t = read_csv(run_dir / "points.csv", ["point_id", "role", "E", "N", "U", "flag"])
     ids = t.rows["point_id"]
     keep = [i for i, (r, f) in enumerate(zip(t.rows["role"], t.rows["flag"], strict=True)) if r == "check" and not f]
-    xyz = np.column_stack([t.number(c) for c in ("E", "N", "U")])[keep]
-    c = {k: t.number(k)[keep] for k in ("cov_EE", "cov_EN", "cov_EU", "cov_NN", "cov_NU", "cov_UU")}
+    xyz = np.column_stack([t.number(c, default=np.nan) for c in ("E", "N", "U")])[keep]
+    c = {k: t.number(k, default=np.nan)[keep] for k in ("cov_EE", "cov_EN", "cov_EU", "cov_NN", "cov_NU", "cov_UU")}
     cov = np.stack([np.stack([c["cov_EE"], c["cov_EN"], c["cov_EU"]], -1),
                     np.stack([c["cov_EN"], c["cov_NN"], c["cov_NU"]], -1),
                     np.stack([c["cov_EU"], c["cov_NU"], c["cov_UU"]], -1)], -2)
