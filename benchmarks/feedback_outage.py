@@ -169,6 +169,7 @@ def main() -> None:
     ap.add_argument("--sweep", default="", help="control spacings (m), e.g. 10,20,50")
     ap.add_argument("--results", type=Path, default=None, help="JSON lines file: per-seed results (appended; "
                                                                "seeds already there are not re-run)")
+    ap.add_argument("--only-done", action="store_true", help="summarize the seeds already in --results, run none")
     args = ap.parse_args()
     args.sweep = tuple(float(x) for x in args.sweep.split(",") if x.strip())
     done: dict[int, dict] = {}
@@ -178,6 +179,8 @@ def main() -> None:
             done[r["seed"]] = r
     results = []
     for seed in range(args.first_seed, args.first_seed + args.seeds):
+        if seed not in done and args.only_done:
+            continue
         if seed not in done:
             with tempfile.TemporaryDirectory() as tmp:
                 done[seed] = run_seed(seed, args, Path(tmp))
