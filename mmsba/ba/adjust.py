@@ -114,6 +114,7 @@ class BAProblem:
     datum_point: tuple[int, int] | None = None  # (point id, fixed axis) of a minimal datum
     single_ray: np.ndarray = field(default_factory=lambda: np.zeros(0, dtype=np.int64))  # left out: 1 ray
     weak_image: np.ndarray = field(default_factory=lambda: np.zeros(0, dtype=np.int64))  # left out: image < 3
+    stats: BlockStats | None = None  # normal-equation statistics of the last collect_result
 
     def pose_block(self, image_id: int) -> np.ndarray:
         return self.reconstruction.frames[image_id].rig_from_world.params
@@ -484,7 +485,10 @@ def normal_stats(ba: BAProblem, chunk: int = 4096) -> NormalStats:
 class BlockStats:
     """Hat-matrix diagonal and covariance blocks (tangent space, unit a-priori variance) from a Schur
     complement that eliminates either the points or the poses (each residual row touches at most
-    one block of the eliminated kind), whichever leaves the smaller reduced system."""
+    one block of the eliminated kind), whichever leaves the smaller reduced system.
+
+    An eliminated block e has the covariance ``Ainv[e] + P[e]`` with ``P[e] = Y_e Qkk Y_eᵀ``
+    (``Y_e = A_e⁻¹ B_e``); kept blocks are slices of ``Qkk``."""
 
     h: np.ndarray
     n_unknowns: int
@@ -494,8 +498,7 @@ class BlockStats:
     elim: dict[tuple[str, int], int]
     elim_size: dict[tuple[str, int], int]
     Ainv: np.ndarray
-    Y: np.ndarray
-    support: list[np.ndarray]
+    P: np.ndarray
 
     def cov(self, kind: str, key: int) -> np.ndarray | None:
         """Covariance of block (kind in point/pose/camera, id); None for blocks held constant."""
@@ -504,10 +507,8 @@ class BlockStats:
             return self.Qkk[sl, sl]
         if (kind, key) in self.elim:
             e = self.elim[(kind, key)]
-            sup = self.support[e]
-            Ys = self.Y[e][:, sup]
             n = self.elim_size[(kind, key)]
-            return (self.Ainv[e] + Ys @ self.Qkk[np.ix_(sup, sup)] @ Ys.T)[:n, :n]
+            return (self.Ainv[e] + self.P[e])[:n, :n]
         return None
 
 
@@ -590,28 +591,19 @@ def block_stats(ba: BAProblem, eliminate: str = "auto", chunk: int = 4096,
     col_labels = [_component(ba, blocks[col_block[j]][0], blocks[col_block[j]][1], int(col_off[j]), label)
                   for j in kept_cols]
     Qkk = conditioned_inverse(S, col_labels, "field adjustment")
-    h = np.einsum("ri,rij,rj->r", JE, Ainv[np.maximum(row_e, 0)], JE)
-    order = np.argsort(row_e, kind="stable")
-    bounds = np.searchsorted(row_e[order], np.arange(-1, nE + 1))
-    free_rows = order[bounds[0] : bounds[1]]
-    for s0 in range(0, len(free_rows), chunk):
-        rr = free_rows[s0 : s0 + chunk]
-        g = JK[rr].toarray()
-        h[rr] += np.sum((g @ Qkk) * g, axis=1)
-    support: list[np.ndarray] = [np.zeros(0, dtype=np.int64)] * nE
-    JK_sorted = JK[order].tocsr()  # rows grouped by eliminated block: contiguous slices
-    JE_sorted = JE[order]
-    h_sorted = np.zeros(n_rows)
-    for e in range(nE):
-        b0, b1 = bounds[e + 1], bounds[e + 2]
-        if b1 == b0:
-            continue
-        Jr = JK_sorted[b0:b1]
-        sup = np.union1d(np.flatnonzero(np.any(B[e] != 0, axis=0)), Jr.indices)
-        support[e] = sup
-        g = JE_sorted[b0:b1] @ Y[e][:, sup] - Jr.toarray()[:, sup]
-        h_sorted[b0:b1] = np.sum((g @ Qkk[np.ix_(sup, sup)]) * g, axis=1)
-    h[order[bounds[1] :]] += h_sorted[bounds[1] :]
+    # Hat diagonal per row r (eliminated block e): J_E A⁻¹ J_Eᵀ + g Qkk gᵀ with g = J_E Y_e − J_K, expanded as
+    # J_E P_e J_Eᵀ − 2 J_E Z_e J_Kᵀ + J_K Qkk J_Kᵀ (Z_e = Y_e Qkk): one BLAS product for Z, then per row only
+    # the few non-zeros of J_E (≤ 6) and J_K (its point or pose and its camera).
+    Z = (Y.reshape(-1, nK) @ Qkk).reshape(nE, kmax, nK)
+    P = np.einsum("eim,ejm->eij", Z, Y)
+    P = 0.5 * (P + np.swapaxes(P, 1, 2))
+    e_of = np.maximum(row_e, 0)
+    h = np.einsum("ri,rij,rj->r", JE, Ainv[e_of] + P[e_of], JE)
+    JK.sort_indices()
+    row_of_nz = np.repeat(np.arange(n_rows), np.diff(JK.indptr))
+    t2 = np.einsum("ni,ni->n", JE[row_of_nz], Z[e_of[row_of_nz], :, JK.indices])
+    h -= 2.0 * np.bincount(row_of_nz, weights=JK.data * t2, minlength=n_rows)
+    h += _row_quadratic_forms(JK, Qkk, chunk)
     kept, elim, elim_size = {}, {}, {}
     for b, ((kind, key, _), size) in enumerate(zip(blocks, sizes, strict=True)):
         if is_e_block[b]:
@@ -620,7 +612,27 @@ def block_stats(ba: BAProblem, eliminate: str = "auto", chunk: int = 4096,
         else:
             k0 = int(k_of_col[starts[b]])
             kept[(kind, key)] = slice(k0, k0 + size)
-    return BlockStats(h, n_cols, eliminate, Qkk, kept, elim, elim_size, Ainv, Y, support)
+    return BlockStats(h, n_cols, eliminate, Qkk, kept, elim, elim_size, Ainv, P)
+
+
+def _row_quadratic_forms(J: sp.csr_matrix, Q: np.ndarray, chunk: int = 4096) -> np.ndarray:
+    """diag(J Q Jᵀ) of a sparse J with few non-zeros per row (rows padded to the largest count)."""
+    n = J.shape[0]
+    out = np.zeros(n)
+    nnz = np.diff(J.indptr)
+    L = int(nnz.max()) if n else 0
+    if L == 0:
+        return out
+    pos = np.arange(J.nnz) - np.repeat(J.indptr[:-1], nnz)  # position of each non-zero within its row
+    rows = np.repeat(np.arange(n), nnz)
+    C = np.zeros((n, L), dtype=np.int64)
+    V = np.zeros((n, L))
+    C[rows, pos] = J.indices
+    V[rows, pos] = J.data
+    for s0 in range(0, n, chunk):
+        c, v = C[s0 : s0 + chunk], V[s0 : s0 + chunk]
+        out[s0 : s0 + chunk] = np.einsum("ra,rab,rb->r", v, Q[c[:, :, None], c[:, None, :]], v)
+    return out
 
 
 # ---------------------------------------------------------------------------------------------
@@ -661,21 +673,24 @@ def eop_of_pose_params(params: np.ndarray) -> np.ndarray:
     return np.r_[c, opk]
 
 
-def eop_jacobian(params: np.ndarray, step: float = 1e-7) -> np.ndarray:
-    """6×6 Jacobian of the EOP [X Y Z omega phi kappa] w.r.t. the pose block's Ceres tangent."""
+def eop_jacobian(params: np.ndarray) -> np.ndarray:
+    """6×6 Jacobian of the EOP [X Y Z omega phi kappa] w.r.t. the pose block's Ceres tangent [δ, δt].
+
+    With R = R_cam_from_world, t its translation and the tangent q ← exp(2δ) ⊗ q, t ← t + δt: the centre
+    C = −Rᵀt moves by −2Rᵀ[t]× δ − Rᵀ δt; world_from_photo M = Rᵀ F (F = CAM_FROM_PHOTO) becomes
+    M exp(−2Fδ), and a right rotation θ of M = Rx(ω) Ry(φ) Rz(κ) changes the angles by H⁻¹θ with
+    H = [Rz(κ)ᵀ Ry(φ)ᵀ x̂, Rz(κ)ᵀ ŷ, ẑ] (singular at φ = ±90°, as the angles are)."""
+    from mmsba.geometry.rotations import CAM_FROM_PHOTO, rot_y, rot_z, skew
+
+    params = np.asarray(params, dtype=float)
+    R = _quat_matrix(params[:4])
+    _, phi, kappa = eop_of_pose_params(params)[3:]
+    Rz_t = rot_z(kappa).T
+    H = np.column_stack([Rz_t @ rot_y(phi).T[:, 0], Rz_t[:, 1], [0.0, 0.0, 1.0]])
     J = np.zeros((6, 6))
-    for k in range(6):
-        cols = []
-        for sgn in (1.0, -1.0):
-            d = np.zeros(6)
-            d[k] = sgn * step
-            p = params.copy()
-            p[:4] = _quat_left_plus(params[:4], d[:3])
-            p[4:] = params[4:] + d[3:]
-            cols.append(eop_of_pose_params(p))
-        diff = cols[0] - cols[1]
-        diff[3:] = (diff[3:] + np.pi) % (2 * np.pi) - np.pi
-        J[:, k] = diff / (2 * step)
+    J[:3, :3] = -2.0 * R.T @ skew(params[4:])
+    J[:3, 3:] = -R.T
+    J[3:, :3] = np.linalg.solve(H, -2.0 * CAM_FROM_PHOTO)
     return J
 
 
@@ -781,18 +796,29 @@ def collect_result(
     time_s: float,
     datum: str,
     start_xyz: dict[int, np.ndarray] | None = None,
+    covariances: bool = True,
 ) -> AdjustmentResult:
     """σ0, covariances (scaled by σ0²), residuals and w-tests of a solved problem.
 
     For ``datum == "inner"`` the minimal-datum solution and its covariances are transformed to the
     inner constraints of the object points relative to their start values ``start_xyz``.
+    ``covariances=False`` (not for the inner datum, whose solution needs them) leaves ``eop_cov``,
+    ``camera_cov`` and ``point_cov`` empty (w-tests and redundancy numbers only, e.g. a snooping round that
+    flags); :func:`add_covariances` fills them later from the statistics kept on ``ba``.
     """
+    from threadpoolctl import threadpool_limits
+
+    with threadpool_limits(limits=1, user_api="blas"):  # mid-sized products: threads cost more than they give
+        return _collect_result(ba, summary, data, time_s, datum, start_xyz, covariances or datum == "inner")
+
+
+def _collect_result(ba, summary, data, time_s, datum, start_xyz, covariances) -> AdjustmentResult:
     stats = block_stats(ba, label=_labeller(data))
+    ba.stats = stats
     e = ba.whitened_residuals()
     n_rows = len(e)
     redundancy_total = n_rows - stats.n_unknowns  # control or minimal datum: full rank
     sigma0 = float(np.sqrt(e @ e / redundancy_total)) if redundancy_total > 0 else float("nan")
-    s2 = sigma0**2
     r = np.clip(1.0 - stats.h, 1e-12, None)
     w = e / np.sqrt(r)
     M = len(ba.obs_blocks)
@@ -801,34 +827,22 @@ def collect_result(
 
     pose_params = {iid: np.array(ba.pose_block(iid)) for iid in ba.image_ids}
     points = {pid: np.array(ba.point_block(pid)) for pid in ba.point_ids}
-    pose_tcov = {iid: c for iid in ba.image_ids if (c := stats.cov("pose", iid)) is not None}
-    point_tcov = {pid: _point_cov_xyz(ba, stats, pid) for pid in ba.point_ids}
+    pose_tcov = point_tcov = None
     if datum == "inner":
+        pose_tcov = {iid: c for iid in ba.image_ids if (c := stats.cov("pose", iid)) is not None}
+        point_tcov = {pid: _point_cov_xyz(ba, stats, pid) for pid in ba.point_ids}
         pose_params, points, pose_tcov, point_tcov = _to_inner_constraints(
             ba, normal_stats(ba), pose_params, points, start_xyz or {}
         )
-    eop, eop_cov, cfw = {}, {}, {}
+    eop, cfw = {}, {}
     for iid in ba.image_ids:
         params = pose_params[iid]
         eop[iid] = eop_of_pose_params(params)
         cfw[iid] = Rigid3.from_quat_xyzw(params[:4], params[4:])
-        if iid in pose_tcov:
-            Je = eop_jacobian(params)
-            eop_cov[iid] = s2 * Je @ pose_tcov[iid] @ Je.T
-        else:
-            eop_cov[iid] = np.zeros((6, 6))
-    cameras, camera_cov = {}, {}
-    for cid in ba.camera_ids:
-        cameras[cid] = copy_camera(ba.reconstruction.cameras[cid])
-        c = stats.cov("camera", cid)
-        if c is not None:
-            camera_cov[cid] = (ba.free_camera_idx[cid], s2 * c)
-        else:
-            camera_cov[cid] = ([], np.zeros((0, 0)))
-    point_cov = {pid: s2 * point_tcov[pid] for pid in ba.point_ids}
+    cameras = {cid: copy_camera(ba.reconstruction.cameras[cid]) for cid in ba.camera_ids}
     pmap = data.point_map()
     ctrl_res = np.array([points[p] - pmap[p].xyz for p in ba.control_ids]).reshape(-1, 3)
-    return AdjustmentResult(
+    res = AdjustmentResult(
         sigma0=sigma0,
         redundancy_total=float(redundancy_total),
         n_obs_rows=n_rows,
@@ -838,12 +852,12 @@ def collect_result(
         final_cost=summary.final_cost,
         termination=str(summary.termination_type),
         eop=eop,
-        eop_cov=eop_cov,
+        eop_cov={},
         cam_from_world=cfw,
         cameras=cameras,
-        camera_cov=camera_cov,
+        camera_cov={},
         points=points,
-        point_cov=point_cov,
+        point_cov={},
         obs_index=ba.obs_index.copy(),
         residuals_px=res_px,
         w=w[: 2 * M].reshape(M, 2),
@@ -856,6 +870,42 @@ def collect_result(
         single_ray=ba.single_ray.copy(),
         weak_image=ba.weak_image.copy(),
     )
+    if covariances:
+        _fill_covariances(res, ba, stats, pose_params, pose_tcov, point_tcov)
+    return res
+
+
+def add_covariances(res: AdjustmentResult, ba: BAProblem) -> AdjustmentResult:
+    """Fill the covariances of a result collected with ``covariances=False`` (control or minimal datum)
+    from the statistics kept on ``ba`` (the problem the result came from, not changed since)."""
+    if res.eop_cov or ba.stats is None or res.datum == "inner":
+        return res
+    from threadpoolctl import threadpool_limits
+
+    pose_params = {iid: np.array(ba.pose_block(iid)) for iid in ba.image_ids}
+    with threadpool_limits(limits=1, user_api="blas"):
+        _fill_covariances(res, ba, ba.stats, pose_params, None, None)
+    return res
+
+
+def _fill_covariances(res: AdjustmentResult, ba: BAProblem, stats: BlockStats, pose_params: dict,
+                      pose_tcov: dict | None, point_tcov: dict | None) -> None:
+    """EOP, camera and point covariances (scaled by σ0²) from the tangent-space statistics."""
+    if pose_tcov is None:
+        pose_tcov = {iid: c for iid in ba.image_ids if (c := stats.cov("pose", iid)) is not None}
+    if point_tcov is None:
+        point_tcov = {pid: _point_cov_xyz(ba, stats, pid) for pid in ba.point_ids}
+    s2 = res.sigma0**2
+    for iid in ba.image_ids:
+        if iid in pose_tcov:
+            Je = eop_jacobian(pose_params[iid])
+            res.eop_cov[iid] = s2 * Je @ pose_tcov[iid] @ Je.T
+        else:
+            res.eop_cov[iid] = np.zeros((6, 6))
+    for cid in ba.camera_ids:
+        c = stats.cov("camera", cid)
+        res.camera_cov[cid] = (ba.free_camera_idx[cid], s2 * c) if c is not None else ([], np.zeros((0, 0)))
+    res.point_cov.update({pid: s2 * point_tcov[pid] for pid in ba.point_ids})
 
 
 def adjust(
@@ -864,14 +914,16 @@ def adjust(
     point_xyz: dict[int, np.ndarray],
     options: AdjustOptions | None = None,
     obs_mask: np.ndarray | None = None,
+    covariances: bool = True,
 ) -> tuple[AdjustmentResult, BAProblem]:
-    """Build, solve and evaluate one weighted adjustment from the given start values."""
+    """Build, solve and evaluate one weighted adjustment from the given start values
+    (``covariances=False``: see :func:`collect_result`)."""
     options = options or AdjustOptions()
     t0 = time.perf_counter()
     ba = build_problem(data, cam_from_world, point_xyz, options, obs_mask)
     summary = solve(ba, options)
     t1 = time.perf_counter()
-    return collect_result(ba, summary, data, t1 - t0, options.datum, point_xyz), ba
+    return collect_result(ba, summary, data, t1 - t0, options.datum, point_xyz, covariances), ba
 
 
 def solve_only(

@@ -102,7 +102,15 @@ def run_field_ba(
     image's control points within the resection's error bound, else the resection is used and the
     start pose counted as not used), intersect tie points, adjust with data snooping, intersect and
     compare check points. Degenerate data are refused (:mod:`mmsba.ba.degenerate`)."""
-    options = options or FieldBAOptions()
+    from threadpoolctl import threadpool_limits
+
+    # Many small and mid-sized BLAS products (resection, statistics, check points): on a shared 2-core machine
+    # OpenBLAS threads spin more CPU than they save (block statistics: 6.5 s CPU with 2 threads, 1.3 s with 1).
+    with threadpool_limits(limits=1, user_api="blas"):
+        return _run_field_ba(data, options or FieldBAOptions(), start_poses)
+
+
+def _run_field_ba(data: FieldData, options: FieldBAOptions, start_poses: dict[int, Rigid3] | None) -> FieldBAResult:
     t0 = time.perf_counter()
     progress = options.adjust.progress
     require_distinct_images(data)

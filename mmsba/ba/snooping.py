@@ -16,7 +16,7 @@ from dataclasses import dataclass, field, replace
 import numpy as np
 from scipy.stats import norm
 
-from mmsba.ba.adjust import AdjustmentResult, AdjustOptions, BAProblem, adjust
+from mmsba.ba.adjust import AdjustmentResult, AdjustOptions, BAProblem, add_covariances, adjust
 from mmsba.ba.problem import ROLE_TIE, FieldData, PointSpec
 from mmsba.geometry.rigid import Rigid3
 
@@ -68,7 +68,7 @@ def data_snooping(
     cur = data
     cfw, pts = dict(cam_from_world), dict(point_xyz)
     for rnd in range(1, max_rounds + 1):
-        res, ba = adjust(cur, cfw, pts, options, obs_mask=mask)
+        res, ba = adjust(cur, cfw, pts, options, obs_mask=mask, covariances=False)  # added once, at the end
         report.rounds = rnd
         if options.progress is not None:
             options.progress(
@@ -133,8 +133,8 @@ def data_snooping(
                 )
                 new_flags += 1
         if new_flags == 0:
-            return res, ba, report
+            return add_covariances(res, ba), ba, report
         cfw = dict(res.cam_from_world)
         pts = {**pts, **res.points}
         cur = replace(cur, cameras={**cur.cameras, **res.cameras})
-    return res, ba, report
+    return add_covariances(res, ba), ba, report
