@@ -311,6 +311,43 @@ def build_problem(
     return result
 
 
+def remove_measurements(ba: BAProblem, data: FieldData, obs_indices, demoted: list[int], datum: str) -> bool:
+    """Take measurements (indices into ``data.observations``) and the priors of ``demoted`` control points out
+    of a built problem in place, so that the next adjustment starts from the current solution without a
+    rebuild. Done only where a rebuild (:func:`build_problem` with the same mask, ``data`` with the points
+    demoted) would give the same problem: datum ``control``, some control prior left, every tie point still
+    seen twice and every image still measured three times; otherwise nothing is changed and False returned."""
+    if datum != "control":
+        return False
+    obs = data.observations
+    drop = np.isin(ba.obs_index, np.asarray(list(obs_indices), dtype=np.int64))
+    gone = set(demoted)
+    keep_ctrl = [k for k, pid in enumerate(ba.control_ids) if pid not in gone]
+    if not keep_ctrl:
+        return False
+    kept = ba.obs_index[~drop]
+    pid_k, iid_k = obs.point_id[kept], obs.image_id[kept]
+    priors = {p.point_id for p in data.points if p.role == ROLE_CONTROL}
+    ids_p, n_p = np.unique(pid_k, return_counts=True)
+    n_of = dict(zip(ids_p.tolist(), n_p.tolist(), strict=True))
+    if any(n_of.get(p, 0) < (1 if p in priors else 2) for p in ba.point_ids):
+        return False
+    ids_i, n_i = np.unique(iid_k, return_counts=True)
+    if len(ids_i) != len(ba.image_ids) or n_i.min() < 3:
+        return False
+    for j in np.flatnonzero(drop):
+        ba.problem.remove_residual_block(ba.obs_blocks[j])
+    for k, pid in enumerate(ba.control_ids):
+        if pid in gone:
+            ba.problem.remove_residual_block(ba.control_blocks[k])
+    ba.obs_blocks = [b for b, d in zip(ba.obs_blocks, drop, strict=True) if not d]
+    ba.obs_index = kept
+    ba.control_blocks = [ba.control_blocks[k] for k in keep_ctrl]
+    ba.control_ids = [ba.control_ids[k] for k in keep_ctrl]
+    ba.stats = None
+    return True
+
+
 def _minimal_datum(ba: BAProblem) -> None:
     """Fix the first image's pose (6 dof) and one coordinate of the farthest point (scale)."""
     iid = ba.image_ids[0]

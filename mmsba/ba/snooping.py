@@ -11,12 +11,22 @@ measurements of its image), then the adjustment is repeated from the current est
 
 from __future__ import annotations
 
+import time
 from dataclasses import dataclass, field, replace
 
 import numpy as np
 from scipy.stats import norm
 
-from mmsba.ba.adjust import AdjustmentResult, AdjustOptions, BAProblem, add_covariances, adjust
+from mmsba.ba.adjust import (
+    AdjustmentResult,
+    AdjustOptions,
+    BAProblem,
+    add_covariances,
+    adjust,
+    collect_result,
+    remove_measurements,
+    solve,
+)
 from mmsba.ba.problem import ROLE_TIE, FieldData, PointSpec
 from mmsba.geometry.rigid import Rigid3
 
@@ -67,8 +77,19 @@ def data_snooping(
     report = SnoopingReport(alpha, k, 0, obs_mask=mask)
     cur = data
     cfw, pts = dict(cam_from_world), dict(point_xyz)
+    ba: BAProblem | None = None
+    removed: list[int] = []
+    demoted: list[int] = []
     for rnd in range(1, max_rounds + 1):
-        res, ba = adjust(cur, cfw, pts, options, obs_mask=mask, covariances=False)  # added once, at the end
+        # Covariances are added once, at the end. A later round removes the flagged measurements from the
+        # problem and goes on from the current solution where that equals a rebuild, else rebuilds.
+        if ba is not None and remove_measurements(ba, cur, removed, demoted, options.datum):
+            t0 = time.perf_counter()
+            summary = solve(ba, options)
+            res = collect_result(ba, summary, cur, time.perf_counter() - t0, options.datum, pts, covariances=False)
+        else:
+            res, ba = adjust(cur, cfw, pts, options, obs_mask=mask, covariances=False)
+        removed, demoted = [], []
         report.rounds = rnd
         if options.progress is not None:
             options.progress(
@@ -93,6 +114,7 @@ def data_snooping(
         for p, j in best.items():
             oi = int(res.obs_index[j])
             mask[oi] = False
+            removed.append(oi)
             report.flagged.append(
                 Flagged(
                     "image",
@@ -127,6 +149,7 @@ def data_snooping(
                     )
                 )
                 report.demoted_control.append(pid)
+                demoted.append(pid)
                 cur = replace(
                     cur,
                     points=[PointSpec(p.point_id, ROLE_TIE) if p.point_id == pid else p for p in cur.points],
