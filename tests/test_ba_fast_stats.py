@@ -1,0 +1,158 @@
+"""The fast statistics path of the field adjustment against the slow definitions it replaced.
+
+- block_stats (vectorized hat diagonal, batched covariances of the eliminated blocks) against the dense
+  J (JᵀJ)⁻¹ Jᵀ of the whitened Jacobian;
+- the analytic EOP Jacobian against central differences through the pose manifold;
+- data snooping with in-place removal, warm start and covariances once at the end against the old path
+  (rebuild every round, covariances every round).
+"""
+
+from __future__ import annotations
+
+import importlib
+
+import numpy as np
+import pyceres
+import pytest
+
+from mmsba.ba.adjust import (
+    AdjustOptions,
+    _quat_left_plus,
+    adjust,
+    block_stats,
+    eop_jacobian,
+    eop_of_pose_params,
+)
+from mmsba.ba.resection import resect_images, start_points
+from mmsba.ba.snooping import data_snooping
+from mmsba.ba.synthetic import make_scene
+
+snooping_module = importlib.import_module("mmsba.ba.snooping")
+
+
+def _numerical_eop_jacobian(params: np.ndarray, step: float = 1e-7) -> np.ndarray:
+    """Central differences of eop_of_pose_params along the pose block's Ceres tangent (the old code)."""
+    J = np.zeros((6, 6))
+    for k in range(6):
+        cols = []
+        for sgn in (1.0, -1.0):
+            d = np.zeros(6)
+            d[k] = sgn * step
+            p = params.copy()
+            p[:4] = _quat_left_plus(params[:4], d[:3])
+            p[4:] = params[4:] + d[3:]
+            cols.append(eop_of_pose_params(p))
+        diff = cols[0] - cols[1]
+        diff[3:] = (diff[3:] + np.pi) % (2 * np.pi) - np.pi
+        J[:, k] = diff / (2 * step)
+    return J
+
+
+def test_analytic_eop_jacobian_matches_central_differences():
+    from scipy.spatial.transform import Rotation
+
+    rng = np.random.default_rng(1)
+    for k in range(20):
+        q = Rotation.random(random_state=k).as_quat()
+        p = np.r_[q * rng.uniform(0.5, 2.0), rng.normal(scale=20.0, size=3)]  # unnormalised quaternions too
+        Ja, Jn = eop_jacobian(p), _numerical_eop_jacobian(p)
+        assert np.abs(Ja - Jn).max() < 1e-6 * max(1.0, np.abs(Jn).max()), (k, Ja - Jn)
+
+
+@pytest.fixture(scope="module")
+def small_problem():
+    sc = make_scene(seed=3, n_stations=4, n_points=120, n_control=25, n_check=5)
+    rep = resect_images(sc.data)
+    pts, _ = start_points(sc.data, rep.cam_from_world)
+    _, ba = adjust(sc.data, rep.cam_from_world, pts)
+    return ba
+
+
+@pytest.mark.parametrize("eliminate", ["points", "poses"])
+def test_block_stats_equal_dense_normal_equations(small_problem, eliminate):
+    ba = small_problem
+    st = block_stats(ba, eliminate)
+    keys = [("point", p) for p in ba.point_ids] + [("pose", i) for i in ba.image_ids]
+    keys += [("camera", c) for c in ba.camera_ids if ba.free_camera_idx[c]]
+    blocks = [ba.point_block(k) if kind == "point" else ba.pose_block(k) if kind == "pose" else ba.camera_block(k)
+              for kind, k in keys]
+    eo = pyceres.EvaluateOptions()
+    eo.set_parameter_blocks(blocks)
+    eo.set_residual_blocks(ba.residual_blocks())
+    crs = ba.problem.evaluate_jacobian(eo)
+    r, c, v = crs.to_tuple()
+    J = np.zeros((crs.num_rows, crs.num_cols))
+    np.add.at(J, (np.asarray(r), np.asarray(c)), np.asarray(v))
+    Q = np.linalg.inv(J.T @ J)
+    h = np.einsum("ij,jk,ik->i", J, Q, J)
+    np.testing.assert_allclose(st.h, h, atol=1e-9)
+    off = 0
+    for (kind, key), b in zip(keys, blocks, strict=True):
+        n = ba.problem.parameter_block_tangent_size(b)
+        ref = Q[off : off + n, off : off + n]
+        np.testing.assert_allclose(st.cov(kind, key), ref, rtol=1e-7, atol=1e-9 * np.abs(ref).max())
+        off += n
+
+
+def _old_path_snooping(monkeypatch, data, poses, pts):
+    """data_snooping as before: a rebuild every round, covariances every round."""
+    real_adjust = snooping_module.adjust
+    monkeypatch.setattr(snooping_module, "remove_measurements", lambda *a, **k: False)
+    monkeypatch.setattr(snooping_module, "add_covariances", lambda res, ba: res)
+    monkeypatch.setattr(snooping_module, "adjust", lambda *a, covariances=True, **k: real_adjust(*a, **k))
+    return data_snooping(data, poses, pts)
+
+
+def test_snooping_fast_path_equals_rebuild_path(monkeypatch):
+    sc = make_scene(seed=2, n_stations=5, n_points=200, n_control=30, n_check=5, blunder_fraction=0.01)
+    rep = resect_images(sc.data)
+    pts, _ = start_points(sc.data, rep.cam_from_world)
+    calls = []
+    real_remove = snooping_module.remove_measurements
+
+    def counting_remove(*a, **k):
+        calls.append(real_remove(*a, **k))
+        return calls[-1]
+
+    with monkeypatch.context() as m:
+        m.setattr(snooping_module, "remove_measurements", counting_remove)
+        new, _, sn_new = data_snooping(sc.data, rep.cam_from_world, pts)
+    assert sn_new.rounds >= 2 and any(calls)  # the in-place path was taken
+    with monkeypatch.context() as m:
+        old, _, sn_old = _old_path_snooping(m, sc.data, rep.cam_from_world, pts)
+    assert [(f.kind, f.round, f.obs_index, f.point_id) for f in sn_new.flagged] == [
+        (f.kind, f.round, f.obs_index, f.point_id) for f in sn_old.flagged
+    ]
+    assert sn_new.rounds == sn_old.rounds
+    assert abs(new.sigma0 - old.sigma0) < 1e-9
+    np.testing.assert_array_equal(new.obs_index, old.obs_index)
+    for iid in old.eop:
+        s = np.sqrt(np.diag(old.eop_cov[iid]))
+        assert np.all(np.abs(new.eop[iid] - old.eop[iid]) < 1e-3 * s)
+        np.testing.assert_allclose(new.eop_cov[iid], old.eop_cov[iid], rtol=1e-5, atol=1e-6 * s.max() ** 2)
+    for pid in old.points:
+        s = np.sqrt(np.diag(old.point_cov[pid]))
+        assert np.all(np.abs(new.points[pid] - old.points[pid]) <= 1e-3 * s + 1e-12)
+        np.testing.assert_allclose(new.point_cov[pid], old.point_cov[pid], rtol=1e-5, atol=1e-6 * s.max() ** 2)
+    for cid in old.camera_cov:
+        np.testing.assert_allclose(new.camera_cov[cid][1], old.camera_cov[cid][1], rtol=1e-5)
+    np.testing.assert_allclose(new.w, old.w, atol=1e-6)
+
+
+def test_removal_refused_where_a_rebuild_would_differ():
+    """A tie point left with one ray, or an image with fewer than three measurements: rebuild instead."""
+    from mmsba.ba.adjust import remove_measurements
+
+    sc = make_scene(seed=5, n_stations=3, n_points=60, n_control=20, n_check=0)
+    rep = resect_images(sc.data)
+    pts, _ = start_points(sc.data, rep.cam_from_world)
+    _, ba = adjust(sc.data, rep.cam_from_world, pts, AdjustOptions())
+    obs = sc.data.observations
+    ctrl = set(ba.control_ids)
+    tie = next(p for p in ba.point_ids if p not in ctrl)
+    rays = [int(k) for k in ba.obs_index if obs.point_id[k] == tie]
+    n_blocks = ba.problem.num_residual_blocks()
+    assert not remove_measurements(ba, sc.data, rays[: len(rays) - 1], [], "control")
+    assert not remove_measurements(ba, sc.data, rays[:1], [], "free")
+    assert ba.problem.num_residual_blocks() == n_blocks  # nothing changed
+    assert remove_measurements(ba, sc.data, rays[:1], [], "control") == (len(rays) > 2)
