@@ -1,47 +1,100 @@
-"""Benchmark: our field bundle adjustment on the default simulated calibration field, and on BAL
-Ladybug 49-7776 beside a plain pycolmap bundle adjustment of the same problem (target ≤ 1.2×).
+"""Benchmark: `mmsba field-ba` (mmsba.ba.job.field_ba_job) on the default simulated calibration field, with a
+table of where its CPU time goes; and BAL Ladybug 49-7776 beside a plain pycolmap bundle adjustment of the
+same problem (target ≤ 1.2×).
 
-Run: PYTHONPATH=. python benchmarks/field_ba.py [--repeats 3]
-Times are wall-clock medians; BAL times include building the Ceres problem for both.
+Run: PYTHONPATH=. python benchmarks/field_ba.py [--repeats 3] [--seed 0] [--blunders 0.0] [--no-bal]
+The field is `mmsba simulate --scenario calibration --seed SEED [--blunders F]`. The machine is shared: the
+figures that count are CPU seconds (time.process_time, medians); the stage table comes from one extra run
+under cProfile with a CPU-time clock (its overhead inflates the Python-heavy stages a little). BAL times are
+wall-clock medians and include building the Ceres problem for both.
 """
 
 from __future__ import annotations
 
 import argparse
+import cProfile
+import pstats
 import statistics
+import tempfile
 import time
 from pathlib import Path
 
 BAL = Path(__file__).resolve().parents[1].parent / "shared" / "data" / "bal" / "problem-49-7776-pre.txt"
+
+#: stages of the table: label → function names (cProfile keys: module file suffix, function name)
+STAGES = {
+    "read project": [("mmsba/io/project.py", "load_project")],
+    "resection (start poses)": [("mmsba/ba/resection.py", "resect_images")],
+    "build Ceres problem": [("mmsba/ba/adjust.py", "build_problem")],
+    "Ceres solve": [("~", "<built-in method pyceres.solve>")],
+    "statistics (hat diagonal, Schur inverse)": [("mmsba/ba/adjust.py", "block_stats")],
+    "covariances (EOP, points, cameras)": [("mmsba/ba/adjust.py", "add_covariances")],
+    "check points": [("mmsba/ba/checkpoints.py", "evaluate_check_points")],
+    "write reports": [("mmsba/ba/report.py", "write_field_ba")],
+}
+
+
+def stage_table(prof: cProfile.Profile) -> list[tuple[str, int, float]]:
+    """(stage, calls, cumulative CPU s) per stage, then the total."""
+    st = pstats.Stats(prof).stats  # (file, line, name) -> (cc, nc, tt, ct, callers)
+    rows = []
+    for label, keys in STAGES.items():
+        calls, ct = 0, 0.0
+        for (f, _, name), (_, nc, _, c, _) in st.items():
+            if any(f.endswith(suffix) and name == fn for suffix, fn in keys):
+                calls, ct = calls + nc, ct + c
+        rows.append((label, calls, ct))
+    total = sum(tt for (_, _, tt, _, _) in st.values())
+    rows.append(("other", 0, total - sum(r[2] for r in rows)))
+    rows.append(("total", 0, total))
+    return rows
+
+
+def field_benchmark(seed: int, blunders: float, repeats: int) -> None:
+    from mmsba.ba.job import field_ba_job
+    from mmsba.sim.scenario import simulate
+
+    with tempfile.TemporaryDirectory() as tmp:
+        _, project, _ = simulate("calibration", seed, Path(tmp) / "sim", blunder_fraction=blunders)
+        cpu, wall = [], []
+        for k in range(repeats):
+            c0, w0 = time.process_time(), time.perf_counter()
+            summary = field_ba_job(project, Path(tmp) / f"out{k}")
+            cpu.append(time.process_time() - c0)
+            wall.append(time.perf_counter() - w0)
+        prof = cProfile.Profile(time.process_time)
+        prof.enable()
+        field_ba_job(project, Path(tmp) / "out-profiled")
+        prof.disable()
+    c = summary["counts"]
+    print(f"calibration field (seed {seed}, blunders {blunders:g}): {c['images_adjusted']} images, "
+          f"{c['observations_used']} measurements, {summary['snooping_rounds']} snooping rounds, "
+          f"{c['observations_flagged']} flagged, sigma0 {summary['sigma0']:.4f}")
+    print(f"field_ba_job: CPU {statistics.median(cpu):.2f} s, wall {statistics.median(wall):.2f} s "
+          f"(medians of {repeats}; wall depends on the machine's load)\n")
+    rows = stage_table(prof)
+    print("| stage (one run under cProfile, CPU clock) | calls | CPU s |")
+    print("|---|---:|---:|")
+    for label, calls, ct in rows:
+        print(f"| {label} | {calls or ''} | {ct:.2f} |")
+    solve = next(ct for label, _, ct in rows if label == "Ceres solve")
+    print(f"\ntotal / Ceres solve: {rows[-1][2] / solve:.1f}× (issue 10's target: ≤ 2×)\n")
 
 
 def main() -> None:
     ap = argparse.ArgumentParser()
     ap.add_argument("--repeats", type=int, default=3)
     ap.add_argument("--seed", type=int, default=0)
+    ap.add_argument("--blunders", type=float, default=0.0, help="fraction of blunders (simulate --blunders)")
+    ap.add_argument("--no-bal", action="store_true", help="skip the BAL comparison")
     args = ap.parse_args()
 
     from mmsba.ba.adjust import AdjustOptions, IntrinsicsGroups, solve_only
     from mmsba.ba.bal import plain_pycolmap_ba, read_bal, to_reconstruction
-    from mmsba.ba.pipeline import run_field_ba
-    from mmsba.ba.project import field_data_from_project
-    from mmsba.sim.scenario import SimOptions, run_simulation
 
-    sim = run_simulation(SimOptions(seed=args.seed, blunder_fraction=0.01))
-    data, _, _ = field_data_from_project(sim.project)
-    times = []
-    for _ in range(args.repeats):
-        t0 = time.perf_counter()
-        fb = run_field_ba(data)
-        times.append(time.perf_counter() - t0)
-    c = fb.counts
-    print(
-        f"calibration field (seed {args.seed}, 1 % blunders): {c['images_adjusted']} images, "
-        f"{c['observations_used']} measurements, {fb.snooping.rounds} snooping rounds, sigma0 {fb.result.sigma0:.3f}"
-        f"\n  ours (resection + adjustment + snooping + covariances + check points): "
-        f"{statistics.median(times):.2f} s (median of {args.repeats})"
-    )
-
+    field_benchmark(args.seed, args.blunders, args.repeats)
+    if args.no_bal:
+        return
     if not BAL.is_file():
         print(f"BAL problem not found at {BAL}: skipped")
         return
