@@ -61,39 +61,49 @@ def _cam(result: AdjustmentResult, data: FieldData, cid: int) -> pycolmap.Camera
     return result.cameras.get(cid, data.cameras[cid])
 
 
-def _project(cam: pycolmap.Camera, T, X: np.ndarray) -> np.ndarray:
-    """Pixel of mapping-frame point X in an image with cam_from_world T."""
-    return np.asarray(cam.img_from_cam(T.apply(X)[None]))[0]
-
-
-def _perturbed(eop: np.ndarray, h: float = 1e-7) -> list:
-    """cam_from_world of eop ± h along each of the 6 EOP components (for numerical Jacobians)."""
-    out = []
+def _perturbed(eop: np.ndarray, h: float = 1e-7) -> tuple[np.ndarray, np.ndarray]:
+    """cam_from_world (R (12, 3, 3), t (12, 3)) of eop ± h along each of the 6 EOP components (for numerical
+    Jacobians; order +h, −h per component)."""
+    Rs, ts = [], []
     for k in range(6):
         for sgn in (1.0, -1.0):
             d = np.zeros(6)
             d[k] = sgn * h
             e = eop + d
-            out.append(world_from_cam_from_eop(e[:3], *e[3:]).inverse())
-    return out
+            T = world_from_cam_from_eop(e[:3], *e[3:]).inverse()
+            Rs.append(T.R)
+            ts.append(T.t)
+    return np.array(Rs), np.array(ts)
 
 
 def _ray_covariance(
-    cam: pycolmap.Camera, perturbed: list, eop_cov: np.ndarray, X: np.ndarray, sigma_px: float, h: float = 1e-7
+    cam: pycolmap.Camera, perturbed: tuple[np.ndarray, np.ndarray], eop_cov: np.ndarray, X: np.ndarray,
+    sigma_px: float, h: float = 1e-7
 ) -> np.ndarray:
     """2×2 covariance (px²) of a ray's residual: measurement noise plus the adjusted EOP's covariance."""
-    J = np.zeros((2, 6))
-    for k in range(6):
-        J[:, k] = (_project(cam, perturbed[2 * k], X) - _project(cam, perturbed[2 * k + 1], X)) / (2 * h)
+    Rs, ts = perturbed
+    uv = np.asarray(cam.img_from_cam(Rs @ X + ts))  # the 12 perturbed poses in one call
+    J = ((uv[0::2] - uv[1::2]) / (2 * h)).T
     return sigma_px**2 * np.eye(2) + J @ eop_cov @ J.T
 
 
 def _intersect(cams, Ts, covs, xy, X0):
     """Weighted (full 2×2 per ray) intersection; returns X, its covariance, whitened residuals, Jacobian."""
-    Linv = [np.linalg.inv(np.linalg.cholesky(c)) for c in covs]
+    Linv = np.array([np.linalg.inv(np.linalg.cholesky(c)) for c in covs])
+    R = np.array([T.R for T in Ts])
+    t = np.array([T.t for T in Ts])
+    xy = np.asarray(xy, dtype=float)
+    groups: dict[int, list[int]] = {}  # rays per camera object: one projection call each
+    for k, c in enumerate(cams):
+        groups.setdefault(id(c), []).append(k)
+    by_cam = [(cams[ks[0]], np.array(ks)) for ks in groups.values()]
 
     def f(X):
-        return np.concatenate([Li @ (_project(c, T, X) - uv) for c, T, Li, uv in zip(cams, Ts, Linv, xy, strict=True)])
+        Xc = R @ X + t
+        uv = np.empty((len(cams), 2))
+        for c, ks in by_cam:
+            uv[ks] = np.asarray(c.img_from_cam(Xc[ks]))
+        return np.einsum("nij,nj->ni", Linv, uv - xy).ravel()
 
     sol = least_squares(f, X0, method="lm", xtol=1e-14, ftol=1e-14)
     J = sol.jac
@@ -115,7 +125,7 @@ def evaluate_check_points(
     rep = CheckPointReport()
     ids = point_ids if point_ids is not None else [p.point_id for p in data.points if p.role == ROLE_CHECK]
     pmap = data.point_map()
-    perturbed: dict[int, list] = {}
+    perturbed: dict[int, tuple[np.ndarray, np.ndarray]] = {}
     for pid in ids:
         sel = [int(j) for j in np.flatnonzero(obs.point_id == pid) if int(obs.image_id[j]) in result.cam_from_world]
         while True:
