@@ -316,7 +316,9 @@ def remove_measurements(ba: BAProblem, data: FieldData, obs_indices, demoted: li
     of a built problem in place, so that the next adjustment starts from the current solution without a
     rebuild. Done only where a rebuild (:func:`build_problem` with the same mask, ``data`` with the points
     demoted) would give the same problem: datum ``control``, some control prior left, every tie point still
-    seen twice and every image still measured three times; otherwise nothing is changed and False returned."""
+    seen twice and every image still measured three times; otherwise nothing is changed and False returned.
+    Only the Ceres problem and the bookkeeping change: the pycolmap reconstruction's tracks keep the removed
+    observations (nothing reads them after the build)."""
     if datum != "control":
         return False
     obs = data.observations
