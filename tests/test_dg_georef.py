@@ -101,11 +101,33 @@ def test_propagation_makes_sigmas_consistent(pos_runs):
     assert flags <= max(2, 5 * 0.001 * n)
 
 
+@pytest.fixture(scope="module")
+def outage_runs():
+    """A 2-minute indoor GNSS outage (pure INS smoothing): there the trajectory errors dominate DG and are
+    shared by every exposure of a point; DG with the smoother's chain, and with independent exposures."""
+    out = []
+    for seed in (0, 1):
+        sim = run_simulation(SimOptions("survey", seed, indoor_minutes=2.0))
+        cal = stand_in_calibration(truth_calibration(sim), 0.002, 0.01, seed=20 + seed)
+        runs = {name: georeference(sim.project, cal, sim.rig.cameras,
+                                   DGOptions(it, ("check", "control"), pass_gap_s=20.0, max_range_m=9.0,
+                                             write_ply=False, use_trajectory_chain=chain))
+                for name, (it, chain) in {"on": (IntersectOptions(), True),
+                                          "independent": (IntersectOptions(tau_pos_s=0.0, tau_att_s=0.0),
+                                                          False)}.items()}
+        out.append((sim, runs))
+    return out
+
+
 @pytest.mark.slow
-def test_shared_trajectory_errors_are_not_averaged_away(pos_runs):
-    """Treating the exposures' trajectory errors as independent under-states the point sigmas."""
-    on = np.concatenate([nees_vs_truth(r["on"], s)[0] for s, r in pos_runs])
-    ind = np.concatenate([nees_vs_truth(r["independent"], s)[0] for s, r in pos_runs])
+def test_shared_trajectory_errors_are_not_averaged_away(outage_runs):
+    """Treating the exposures' trajectory errors as independent under-states the point sigmas where the
+    trajectory errors dominate (in the outage); the smoother's chain keeps them honest."""
+    on = np.concatenate([nees_vs_truth(r["on"], s)[0] for s, r in outage_runs])
+    ind = np.concatenate([nees_vs_truth(r["independent"], s)[0] for s, r in outage_runs])
+    ok = np.isfinite(on) & np.isfinite(ind)
+    on, ind = on[ok], ind[ok]
+    assert 0.5 < on.mean() < 2.0
     assert ind.mean() > 2.0 * on.mean()
     assert ind.mean() > 2.0
 

@@ -88,17 +88,17 @@ def test_chain_sigmas_agree_with_trajectory_csv(small):
 
 
 def test_dg_uses_the_chain_and_says_so(small, tmp_path):
-    sim, proj, _ = small
+    sim, proj, truth = small
     cal = stand_in_calibration(truth_calibration(sim), 0.01, 0.02, seed=3)
     write_calibration(tmp_path / "calibration.json", cal)
-    r = run_dg(proj, tmp_path / "calibration.json", tmp_path / "dg", proj / "cameras.json",
+    r = run_dg(proj, tmp_path / "calibration.json", tmp_path / "dg", truth / "cameras.json",
                DGOptions(IntersectOptions(), write_ply=False))
     tc = json.loads((tmp_path / "dg" / "dg.json").read_text())["trajectory_correlation"]
     assert tc["source"] == "smoother chain" and tc["tau_pos_s"] is None and tc["exposure_time_sigma_s"] == 0.002
     # another trajectory without a sidecar: the tau fallback, recorded
     (tmp_path / "other").mkdir()
     (tmp_path / "other" / "trajectory.csv").write_bytes((proj / "trajectory.csv").read_bytes())
-    r2 = run_dg(proj, tmp_path / "calibration.json", tmp_path / "dg2", proj / "cameras.json",
+    r2 = run_dg(proj, tmp_path / "calibration.json", tmp_path / "dg2", truth / "cameras.json",
                 DGOptions(IntersectOptions(), write_ply=False), trajectory_path=tmp_path / "other" / "trajectory.csv")
     tc2 = r2.summary["trajectory_correlation"]
     assert tc2["source"] == "gauss-markov" and tc2["tau_pos_s"] == 30.0

@@ -162,7 +162,7 @@ def test_dg_input_errors_fail_cleanly(runs, tmp_path):
     one = tmp_path / "one.json"
     one.write_text('{"cameras": {"cam1": {"lever_arm_m": [0, 0, 0], "boresight_opk_deg": [0, 0, 0]}}}')
     r = CliRunner().invoke(app, ["dg", str(proj), "--calibration", str(one), "--out", str(tmp_path / "o")])
-    assert r.exit_code == 1 and "cam2" in r.output
+    assert r.exit_code == 2 and "cam2" in r.output  # a calibration without a camera the images use: bad input
 
 
 def test_dg_command_ground_height_for_single_rays(runs, tmp_path):
