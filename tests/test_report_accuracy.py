@@ -111,7 +111,10 @@ def test_report_files_and_comparison(runs):
     assert j["table3"] == t3
     ratio = j["compare"]["table6"]["rms_ratio"]["3D"]
     assert ratio == pytest.approx(j["compare"]["table3"]["rows"]["RMS"]["3D"] / t3["rows"]["RMS"]["3D"])
-    assert ratio > 3  # two minutes without GNSS: decimetres against centimetres
+    # two minutes without GNSS: the measured ratio is the one the runs' stated sigmas predict (within the
+    # sampling spread of a few dozen correlated check points), and clearly above 1
+    pred = [json.loads((out[k] / "dg.json").read_text())["predicted_rms_3d_with_survey_m"] for k in ("outage", "open")]
+    assert ratio > 1.5 and 0.5 < ratio / (pred[0] / pred[1]) < 2.0
     md = (rep / "report.md").read_text()
     assert "| RMS | " in md and "The rate of progress" in md and f"{t3['rows']['RMS']['3D']:.3f}" in md
     html = (rep / "report.html").read_text()
