@@ -10,7 +10,7 @@ import pytest
 from scipy.stats import chi2
 
 from mmsba.calibration.report import write_report
-from mmsba.calibration.two_step import two_step
+from mmsba.calibration.two_step import rotation_covariance, two_step
 from mmsba.geometry.rigid import calibration_from_body_from_cam
 from mmsba.geometry.rotations import angle_between
 from mmsba.io.eop import EOPTable
@@ -30,19 +30,20 @@ def noisy_eops(sim, seed):
     return eop
 
 
-#: why the calibration's stated boresight sigmas fail now (issue 11, section 1, point 5)
-FILTER_POS = ("the POS errors now come from the navigation filter, not from the 30 s / 60 s Gauss-Markov "
-              "model the two-step estimator assumes: the filter's attitude errors hardly vary over the "
-              "mission, so averaging them as if they decorrelated in 60 s under-states the boresight sigmas "
-              "(NEES omega, phi, kappa 2.2, 4.3, 2.4 over 8 seeds; cam1 3.4 sigma on seed 0). Fix: take the "
-              "exposures' correlation from the smoother chain (mmsba.georef.poses.chain_parameter_covariance "
-              "with project.trajectory_cov), as DG does")
+def rotation_sigma_max(c) -> float:
+    """Largest 1-sigma (rad) of the rotation error (camera-frame rotation vector) the calibration states."""
+    return float(np.sqrt(np.linalg.eigvalsh(rotation_covariance(c)).max()))
+
+
+#: a rotation error of stated covariance C has |dtheta|^2 <= lambda_max(C) chi2_3 — at 99.9 %: 4.03 sigma_max
+ROT_BOUND = float(np.sqrt(chi2.ppf(0.999, 3)))
 
 
 def calibrate(seed, **rig):
     sim = run_simulation(SimOptions("calibration", seed=seed, rig=rig))
     eop = noisy_eops(sim, seed)
-    cal, res = two_step(eop, sim.project.images, Trajectory(sim.project.trajectory, ORIGIN))
+    cal, res = two_step(eop, sim.project.images, Trajectory(sim.project.trajectory, ORIGIN),
+                        chain=sim.project.trajectory_cov)
     return sim, eop, cal, res
 
 
@@ -60,17 +61,19 @@ def errors(sim, cal):
     return out
 
 
-@pytest.mark.xfail(strict=True, reason=FILTER_POS)
-def test_two_step_recovers_truth_within_2cm_and_005deg():
+def test_two_step_recovers_truth_within_2cm_and_its_sigmas():
     sim, _, cal, res = calibrate(0)
     assert set(cal.cameras) == {f"cam{k}" for k in range(1, 7)}
+    assert cal.meta["trajectory_errors"]["source"] == "smoother chain"
     for cid, (dl, dopk, ang) in errors(sim, cal).items():
         s = cal.cameras[cid].sigma
         assert np.all(np.abs(dl) < 0.02), (cid, dl)
-        # the POS comes from the navigation filter: its heading on this mostly static mission (stated
-        # sigma ~0.024 deg, nearly constant over the mission) bounds the boresight; the 3-sigma checks
-        # below are the honesty test
-        assert np.degrees(ang) < 0.05, (cid, np.degrees(ang))
+        # the POS comes from the navigation filter: its attitude error on this mostly static mission
+        # (heading sigma ~0.02 deg) is nearly constant, so all images share it and it bounds the boresight;
+        # the stated rotation sigma says so (the chain's correlation), and the error stays inside it
+        s_rot = rotation_sigma_max(cal.cameras[cid])
+        assert np.degrees(s_rot) < 0.03, (cid, np.degrees(s_rot))
+        assert ang < ROT_BOUND * s_rot, (cid, np.degrees(ang), np.degrees(s_rot))
         assert np.all(np.abs(dl) < 3 * s[:3]) and np.all(np.abs(dopk) < 3 * s[3:]), cid
         assert res[cid].outliers == []
         # Table 2 spread is what the simulated noise explains: POS 2-3 cm per axis, EOP 5 mm
@@ -93,10 +96,11 @@ def test_swapped_lever_arm_and_boresight_recovered_for_every_camera():
 
 
 @pytest.mark.slow
-@pytest.mark.xfail(strict=True, reason=FILTER_POS)
 def test_stated_sigmas_match_errors_over_seeds():
     """Mean squared normalized error per component over 8 seeds: inside the chi-square 99.8 % band
-    (the cameras of one seed share the POS errors, so 8 seeds count as 8 samples, not 48)."""
+    (the cameras of one seed share the POS errors, so 8 seeds count as 8 samples, not 48). With the
+    30 s / 60 s Gauss–Markov assumption instead of the smoother's chain the boresight NEES was 2.2, 4.3,
+    2.4 (omega, phi, kappa): the filter's attitude errors hardly change over the mission."""
     z = []
     for seed in range(8):
         sim, _, cal, _ = calibrate(10 + seed)

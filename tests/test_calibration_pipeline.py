@@ -10,16 +10,19 @@ from mmsba.geometry.rigid import calibration_from_body_from_cam
 from mmsba.geometry.rotations import angle_between
 from mmsba.io.calibration import read_calibration
 from mmsba.sim.scenario import simulate
+from tests.test_boresight import ROT_BOUND, rotation_sigma_max
 
 
 @pytest.mark.slow
 def test_field_ba_then_two_step_and_one_step(tmp_path):
     _, project, truth = simulate("calibration", 0, tmp_path / "sim")
     field_ba_job(project, tmp_path / "ba")
-    run_boresight(project, tmp_path / "cal", eop_path=tmp_path / "ba" / "eop.csv",
-                  cameras_path=tmp_path / "ba" / "cameras.json", method="one-step")
+    summary = run_boresight(project, tmp_path / "cal", eop_path=tmp_path / "ba" / "eop.csv",
+                            cameras_path=tmp_path / "ba" / "cameras.json", method="one-step")
     true = read_calibration(truth / "calibration.json").cameras
-    worst = {}
+    # the simulated project has the smoother's error chain beside trajectory.csv: both methods use it
+    assert summary["trajectory_errors"]["source"] == "smoother chain"
+    assert summary["one_step"]["trajectory_errors"] == "smoother chain"
     for name in ("calibration_two_step.json", "calibration.json"):
         cal = read_calibration(tmp_path / "cal" / name)
         assert set(cal.cameras) == set(true)  # every camera, the up-looking one included
@@ -34,6 +37,7 @@ def test_field_ba_then_two_step_and_one_step(tmp_path):
             assert np.all(np.abs(dl) < 0.02), (name, cid, dl)
             # 72 normalized errors over both methods: 4 sigma keeps a correct estimator's false alarms < 0.5 %
             assert np.all(np.abs(z) < 4), (name, cid, z)
-            worst[name] = max(worst.get(name, 0.0), np.degrees(angle_between(c.body_from_cam.R, t.R)))
-    # boresight: the principal point's uncertainty (~0.25 px of 1275 px, 0.01 deg) bounds both methods
-    assert worst["calibration.json"] < 0.025 and worst["calibration_two_step.json"] < 0.025, worst
+            # boresight: the filter-made POS attitude (heading sigma ~0.02 deg, the same error at every
+            # exposure of this mostly static mission) and the principal point (~0.01 deg) bound both methods
+            ang, s_rot = angle_between(c.body_from_cam.R, t.R), rotation_sigma_max(c)
+            assert np.degrees(s_rot) < 0.03 and ang < ROT_BOUND * s_rot, (name, cid, np.degrees([ang, s_rot]))

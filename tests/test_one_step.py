@@ -1,6 +1,6 @@
 """One-step rig adjustment: body_from_cam of every camera as unknowns of a bundle adjustment whose
-exposure poses are the INS/GNSS trajectory (Gauss–Markov-correlated priors) and whose datum is the
-weighted control."""
+exposure poses are the INS/GNSS trajectory (priors correlated as the smoother's error chain says) and
+whose datum is the weighted control."""
 
 import json
 
@@ -17,7 +17,7 @@ from mmsba.io.project import save_project
 from mmsba.sim.field import ORIGIN
 from mmsba.sim.scenario import SimOptions, run_simulation
 from mmsba.trajectory import Trajectory
-from tests.test_boresight import noisy_eops
+from tests.test_boresight import ROT_BOUND, noisy_eops, rotation_sigma_max
 
 
 @pytest.fixture(scope="module")
@@ -31,8 +31,6 @@ def start_values(sim):
     return {c: Rigid3(rot @ b.R, b.t + 0.05) for c, b in sim.rig.body_from_cam.items()}
 
 
-@pytest.mark.xfail(strict=True, reason="filter-made POS vs the assumed 30 s / 60 s correlation: see "
-                   "tests/test_boresight.py FILTER_POS")
 def test_one_step_recovers_truth(sim):
     p = sim.project
     r = one_step(
@@ -43,16 +41,21 @@ def test_one_step_recovers_truth(sim):
         p.control_points,
         Trajectory(p.trajectory, ORIGIN),
         start_values(sim),
+        chain=p.trajectory_cov,
     )
     # sigma0 of a correctly weighted adjustment: 1 within a few 1/sqrt(2 dof)
     assert abs(r.sigma0 - 1) < 0.05
     assert r.counts["measurements_used"] + r.counts["measurements_not_control"] == len(p.observations)
+    assert r.trajectory_errors == "smoother chain"
     for cid, c in r.calibration.cameras.items():
         truth = sim.rig.body_from_cam[cid]
         dl = c.lever_arm - truth.t
         d_opk = calibration_from_body_from_cam(c.body_from_cam)[1] - calibration_from_body_from_cam(truth)[1]
-        # boresight bounded by the filter-made POS heading (sigma ~0.024 deg here), see test_boresight
-        assert np.all(np.abs(dl) < 0.02) and np.degrees(angle_between(c.body_from_cam.R, truth.R)) < 0.05, cid
+        # boresight bounded by the filter-made POS attitude (heading sigma ~0.02 deg, common to all
+        # exposures: the chain's joint prior), see test_boresight
+        s_rot = rotation_sigma_max(c)
+        assert np.all(np.abs(dl) < 0.02) and np.degrees(s_rot) < 0.03, (cid, dl, np.degrees(s_rot))
+        assert angle_between(c.body_from_cam.R, truth.R) < ROT_BOUND * s_rot, cid
         assert np.all(np.abs(dl) < 3 * c.sigma[:3]) and np.all(np.abs(d_opk) < 3 * c.sigma[3:]), cid
 
 
@@ -83,3 +86,35 @@ def test_boresight_command_one_step_sets_methods_side_by_side(sim, tmp_path):
     assert abs(summary["one_step"]["sigma0"] - 1) < 0.05
     run = json.loads((tmp_path / "out" / "run.json").read_text())
     assert run["options"]["method"] == "one-step"
+
+
+def test_joint_pose_prior_whitens_with_the_chain_covariance():
+    """The chain's joint prior over all exposures: |r|² = eᵀ C⁻¹ e for pose errors e of a known
+    covariance C (strongly correlated, as the filter's attitude errors), Jacobians = finite differences."""
+    from mmsba.calibration.one_step import _pose_error, _PoseJointPrior
+    from mmsba.geometry.rotations import ENU_FROM_NED, matrix_to_quat_xyzw, rpy_to_matrix
+
+    rng = np.random.default_rng(5)
+    K = 4
+    ins = [(rng.normal(0, 50, 3), np.radians([1.0, -2.0, 30.0 * k]), ENU_FROM_NED) for k in range(K)]
+    A = rng.normal(size=(6 * K, 6 * K))
+    C = 1e-4 * (A @ A.T / (6 * K) + 0.01 * np.eye(6 * K)) + 1e-4 * np.kron(np.ones((K, K)), np.eye(6))
+    cost = _PoseJointPrior(ins, C)
+    blocks = []
+    for pos0, rpy0, M in ins:
+        R_wb = exp_so3(rng.normal(0, 0.01, 3)) @ M @ rpy_to_matrix(*rpy0)
+        p = pos0 + rng.normal(0, 0.02, 3)
+        blocks.append(np.concatenate([matrix_to_quat_xyzw(R_wb.T), -R_wb.T @ p]))
+    e = np.concatenate([_pose_error(b, i) for b, i in zip(blocks, ins, strict=True)])
+    res = np.empty(6 * K)
+    jac = [np.empty(6 * K * 7) for _ in range(K)]
+    assert cost.Evaluate(blocks, res, jac)
+    np.testing.assert_allclose(res @ res, e @ np.linalg.solve(C, e), rtol=1e-8)
+    for b in range(K):
+        for j in (0, 5):
+            h = np.zeros(7)
+            h[j] = 1e-6
+            rp, rm = np.empty(6 * K), np.empty(6 * K)
+            cost.Evaluate([x + h if k == b else x for k, x in enumerate(blocks)], rp, None)
+            cost.Evaluate([x - h if k == b else x for k, x in enumerate(blocks)], rm, None)
+            np.testing.assert_allclose(jac[b].reshape(6 * K, 7)[:, j], (rp - rm) / 2e-6, rtol=1e-4, atol=1e-3)

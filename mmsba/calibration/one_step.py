@@ -4,9 +4,12 @@ Each exposure is a pycolmap frame of one rig whose reference sensor is the IMU: 
 body_from_world(t), every camera a non-reference sensor with ``sensor_from_rig`` = cam_from_body, the
 unknown. The INS/GNSS poses enter as priors (or are held fixed); the control points are weighted 3D
 observations (per-axis sigma); image measurements are weighted by their sigma; check points never
-enter. Per-measurement costs are pycolmap's C++ ``RigReprojErrorCost``; the trajectory prior is a
-first-order Gauss–Markov chain over consecutive exposures (the POS errors are correlated in time,
-``tau_pos_s`` / ``tau_att_s``), a few Python cost blocks, one per exposure.
+enter. Per-measurement costs are pycolmap's C++ ``RigReprojErrorCost``. The trajectory prior: with the
+navigation smoother's error chain (``trajectory_cov.npz``), the exact joint prior of all exposures'
+pose errors, whitened by the Cholesky factor of their joint covariance
+(:func:`mmsba.georef.poses.chain_parameter_covariance`; one Python cost block over all exposure poses,
+:class:`_PoseJointPrior`); without a chain, a first-order Gauss–Markov chain over consecutive exposures
+(``tau_pos_s`` / ``tau_att_s``, the fallback), one Python cost block per exposure.
 
 Returns every camera's body_from_cam with its covariance (σ0²-scaled, as Australis reports).
 """
@@ -23,12 +26,15 @@ import pycolmap.cost_functions  # noqa: F401  (registers the C++ cost functions)
 
 from mmsba.ba.adjust import IntrinsicsGroups
 from mmsba.calibration.plausibility import sigma0_verdict
+from mmsba.calibration.two_step import SOURCE_CHAIN, SOURCE_GAUSS_MARKOV
 from mmsba.geometry.rigid import Rigid3, calibration_from_body_from_cam
 from mmsba.geometry.rotations import ENU_FROM_NED, exp_so3, matrix_to_rpy, quat_xyzw_to_matrix
+from mmsba.georef.poses import chain_parameter_covariance
 from mmsba.io.calibration import CameraCalibration, SystemCalibration
 from mmsba.io.cameras import CameraModel
 from mmsba.io.control_points import ControlPoints
 from mmsba.io.images import Images, Observations
+from mmsba.io.trajectory_cov import TrajectoryCovariance
 from mmsba.trajectory import Trajectory
 
 
@@ -56,6 +62,8 @@ class OneStepResult:
     counts: dict = field(default_factory=dict)
     final_cost: float = 0.0
     cameras: dict = field(default_factory=dict)  # camera id → CameraModel with the adjusted intrinsics
+    #: where the pose priors' correlation came from: "smoother chain", "gauss-markov" or "fixed"
+    trajectory_errors: str = ""
 
 
 def _body_pose(params: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
@@ -77,11 +85,7 @@ class _PoseErrorChain(pyceres.CostFunction):
         self.set_parameter_block_sizes([7] * len(ins))
 
     def _z(self, params: np.ndarray, k: int) -> np.ndarray:
-        pos0, rpy0, M, sigma = self.ins[k]
-        R_wb, p = _body_pose(params)
-        d_rpy = matrix_to_rpy(M.T @ R_wb) - rpy0
-        d_rpy = (d_rpy + np.pi) % (2 * np.pi) - np.pi
-        return np.concatenate([p - pos0, d_rpy]) / sigma
+        return _pose_error(params, self.ins[k]) / self.ins[k][3]
 
     def _r(self, blocks: list[np.ndarray]) -> np.ndarray:
         if len(blocks) == 1:
@@ -107,10 +111,66 @@ class _PoseErrorChain(pyceres.CostFunction):
         return True
 
 
+def _pose_error(params: np.ndarray, ins: tuple) -> np.ndarray:
+    """Body-pose error (position − INS position in E, N, U m; roll, pitch, heading − INS rad) of one
+    rig_from_world block; ``ins`` = (position, rpy, world_from_ned rotation, ...)."""
+    pos0, rpy0, M = ins[:3]
+    R_wb, p = _body_pose(params)
+    d_rpy = matrix_to_rpy(M.T @ R_wb) - rpy0
+    return np.concatenate([p - pos0, (d_rpy + np.pi) % (2 * np.pi) - np.pi])
+
+
+class _PoseJointPrior(pyceres.CostFunction):
+    """Exact joint prior of the K exposures' body-pose errors e (6K, see :func:`_pose_error`) with
+    covariance C = L Lᵀ (from the trajectory's error chain): r = L⁻¹ e, one block over all K poses.
+    Jacobians: L⁻¹ times the per-pose 6×7 derivative (central differences)."""
+
+    def __init__(self, ins: list, cov: np.ndarray):
+        pyceres.CostFunction.__init__(self)
+        self.ins = ins
+        self.W = _whitening(cov)
+        self.set_num_residuals(6 * len(ins))
+        self.set_parameter_block_sizes([7] * len(ins))
+
+    def Evaluate(self, parameters, residuals, jacobians):  # noqa: N802  (pyceres API)
+        blocks = [np.array(p, dtype=float) for p in parameters]
+        e = np.concatenate([_pose_error(b, ins) for b, ins in zip(blocks, self.ins, strict=True)])
+        residuals[:] = self.W @ e
+        if jacobians is not None:
+            for b, x in enumerate(blocks):
+                if jacobians[b] is None:
+                    continue
+                D = np.empty((6, 7))
+                for j in range(7):
+                    h = 1e-7 if j < 4 else 1e-5
+                    xp, xm = x.copy(), x.copy()
+                    xp[j] += h
+                    xm[j] -= h
+                    D[:, j] = (_pose_error(xp, self.ins[b]) - _pose_error(xm, self.ins[b])) / (2 * h)
+                jacobians[b][:] = (self.W[:, 6 * b:6 * b + 6] @ D).ravel()
+        return True
+
+
+def _whitening(cov: np.ndarray) -> np.ndarray:
+    """L⁻¹ for C = L Lᵀ (lower-triangular Cholesky factor), so that L⁻¹ e has unit covariance."""
+    from scipy.linalg import cholesky, solve_triangular
+
+    try:
+        L = cholesky(cov, lower=True)
+    except np.linalg.LinAlgError:
+        raise ValueError("one-step: the trajectory error chain's joint covariance of the exposures is not positive "
+                         "definite (two exposures at one time?)") from None
+    return solve_triangular(L, np.eye(len(cov)), lower=True)
+
+
 def one_step(cameras: dict[str, CameraModel], images: Images, observations: Observations, sigma_px: np.ndarray,
              control: ControlPoints, traj: Trajectory, initial: dict[str, Rigid3],
-             opts: OneStepOptions | None = None, sources: dict[str, str] | None = None) -> OneStepResult:
+             opts: OneStepOptions | None = None, sources: dict[str, str] | None = None,
+             chain: TrajectoryCovariance | None = None) -> OneStepResult:
     """Rig bundle adjustment for body_from_cam of every camera in ``initial`` (the start values).
+
+    ``chain``: the trajectory's error chain (``project.trajectory_cov``): the pose priors are then its
+    exact joint prior over all exposures; without it, the Gauss–Markov fallback of ``opts``.
 
     ``sources``: the file names the intrinsics ("cameras") and EOPs ("eop") came from, for messages.
     Degenerate input is refused with the reason (ImplausibleCalibrationError / ValueError): a camera without
@@ -134,7 +194,7 @@ def one_step(cameras: dict[str, CameraModel], images: Images, observations: Obse
     for img, t in zip(np.asarray(images.ids)[use], images.time[use], strict=True):
         img_of_time.setdefault(t, []).append(img)
     pose = traj.interpolate(times, [img_of_time[t][0] for t in times])
-    if opts.pose == "prior" and pose.sigma is None:
+    if opts.pose == "prior" and chain is None and pose.sigma is None:
         raise ValueError("the trajectory has no sigmas: use pose='fixed' or a trajectory with sigma columns")
     fidx = {t: f for f, t in enumerate(times, 1)}
     frames = {f: pycolmap.Frame(frame_id=f, rig_id=1, rig_from_world=pose.rigid(f - 1).inverse().to_pycolmap())
@@ -229,14 +289,22 @@ def one_step(cameras: dict[str, CameraModel], images: Images, observations: Obse
         i = cpi[pid]
         problem.add_residual_block(pyceres.factors.NormalPrior(control.xyz[i].copy(), np.diag(control.sigma[i] ** 2)),
                                    None, [rec.point3D(p3).xyz])
+    source = "fixed"
     if opts.pose == "prior":
         geo = traj.frame.geodetic_from_enu(pose.position)
         M = traj.frame.world_from_local_enu(geo[:, 0], geo[:, 1]) @ ENU_FROM_NED
+        blocks = [rec.frame(f).rig_from_world.params for f in range(1, len(times) + 1)]
+    if opts.pose == "prior" and chain is not None:
+        source = SOURCE_CHAIN
+        cov = chain_parameter_covariance(chain, traj, times, pose.position, pose.rpy)
+        ins = [(pose.position[k], pose.rpy[k], M[k]) for k in range(len(times))]
+        problem.add_residual_block(_PoseJointPrior(ins, cov), None, blocks)
+    elif opts.pose == "prior":
+        source = SOURCE_GAUSS_MARKOV
         ins = [(pose.position[k], pose.rpy[k], M[k], pose.sigma[k]) for k in range(len(times))]
         dt = np.diff(times)
         phi = np.column_stack([np.exp(-dt / opts.tau_pos_s)[:, None].repeat(3, 1),
                                np.exp(-dt / opts.tau_att_s)[:, None].repeat(3, 1)])
-        blocks = [rec.frame(f).rig_from_world.params for f in range(1, len(times) + 1)]
         problem.add_residual_block(_PoseErrorChain([ins[0]], None), None, [blocks[0]])
         for k in range(1, len(times)):
             problem.add_residual_block(_PoseErrorChain([ins[k - 1], ins[k]], phi[k - 1]), None,
@@ -282,9 +350,11 @@ def one_step(cameras: dict[str, CameraModel], images: Images, observations: Obse
     counts["control_points"] = len(point_of)
     adjusted = {cid: CameraModel(cid, cameras[cid].model, cameras[cid].width, cameras[cid].height,
                                  np.array(rec.camera(k).params)) for cid, k in cnum.items()}
-    return OneStepResult(SystemCalibration(cals, "one-step", {"options": opts.__dict__}, cross), sigma0,
+    meta = {"options": opts.__dict__, "trajectory_errors": {"source": source} | (
+        {"chain": chain.source or "trajectory_cov.npz"} if source == SOURCE_CHAIN else {})}
+    return OneStepResult(SystemCalibration(cals, "one-step", meta, cross), sigma0,
                          summary.num_successful_steps + summary.num_unsuccessful_steps,
-                         time.perf_counter() - t_start, counts, summary.final_cost, adjusted)
+                         time.perf_counter() - t_start, counts, summary.final_cost, adjusted, source)
 
 
 def _num_unknowns(sensor_block, n_frames: int, opts: OneStepOptions, point_of) -> int:

@@ -74,12 +74,14 @@ def side_by_side_markdown(two: dict[str, CameraCalibration], one: dict[str, Came
 
 def write_report(out: str | Path, results: dict[str, CameraResult], distance_m: float = 20.0,
                  title: str | None = None, one_step=None, left_out: dict[str, str] | None = None,
-                 warnings: list[str] | None = None) -> dict:
+                 warnings: list[str] | None = None, trajectory_errors: dict | None = None) -> dict:
     """Write report.md, summary.json and per_image.csv into ``out``; returns the summary.
 
     ``one_step`` (a OneStepResult) adds the rig adjustment beside the two-step result; ``left_out``: the
     project's cameras that were not calibrated, with the reason (reported, never silent); ``warnings``
-    (failed spread tests, :mod:`mmsba.calibration.plausibility`) go on top of the report and into the summary."""
+    (failed spread tests, :mod:`mmsba.calibration.plausibility`) go on top of the report and into the summary;
+    ``trajectory_errors``: where the exposures' trajectory-error correlation came from
+    (:meth:`mmsba.calibration.two_step.TrajectoryErrors.describe`)."""
     title = title or ("Lever-arm and boresight calibration (" + ("one-step" if one_step else "two-step") + ")")
     out = Path(out)
     cals = {c: r.calibration for c, r in results.items()}
@@ -112,11 +114,17 @@ def write_report(out: str | Path, results: dict[str, CameraResult], distance_m: 
                        f"{'' if r.spread['passed'] else ', FAILED'})" for c, r in results.items() if r.spread),
            "", "Boresight angles are of body_from_photo = Rx(omega) Ry(phi) Rz(kappa); a camera looking along the "
            "body x axis sits at phi = ±90°, where omega and kappa are not separable and their sigmas grow.", ""]
+    if trajectory_errors is not None:
+        te = trajectory_errors
+        md += ["Trajectory errors between exposures: " + (
+            f"the navigation smoother's error chain ({te.get('chain')})" if te.get("source") == "smoother chain" else
+            f"assumed Gauss–Markov correlation (tau {te.get('tau_pos_s')} s position, {te.get('tau_att_s')} s "
+            "attitude; no trajectory_cov.npz)") + f", {te.get('exposures')} exposures.", ""]
     if one_step is not None:
         md += ["## One-step rig adjustment beside the two-step result", "",
                side_by_side_markdown(cals, one_step.calibration.cameras),
                f"Rig adjustment: sigma0 = {one_step.sigma0:.3f}, {one_step.iterations} iterations, "
-               f"{one_step.seconds:.1f} s; counts: {one_step.counts}", "",
+               f"{one_step.seconds:.1f} s; pose priors: {one_step.trajectory_errors}; counts: {one_step.counts}", "",
                means_markdown(one_step.calibration.cameras, distance_m)]
     if left_out:
         md += ["## Cameras left out (not in calibration.json)", ""] + [f"- {c}: {why}" for c, why in left_out.items()]
@@ -134,11 +142,12 @@ def write_report(out: str | Path, results: dict[str, CameraResult], distance_m: 
         "distance_m": distance_m,
         "cameras_left_out": dict(left_out or {}),
         "warnings": list(warnings or []),
+        "trajectory_errors": trajectory_errors,
     }
     if one_step is not None:
         summary["one_step"] = {
             "sigma0": one_step.sigma0, "iterations": one_step.iterations, "seconds": one_step.seconds,
-            "counts": one_step.counts,
+            "counts": one_step.counts, "trajectory_errors": one_step.trajectory_errors,
             "cameras": {c: {"lever_arm_m": k.lever_arm, "lever_arm_sigma_m": k.sigma[:3],
                             "boresight_opk_deg": np.degrees(k.boresight_opk),
                             "boresight_sigma_deg": np.degrees(k.sigma[3:]),

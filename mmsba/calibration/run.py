@@ -63,7 +63,9 @@ def _boresight(project_dir: str | Path, out: Path, eop_path: str | Path | None, 
     common = _principal_point_common(eop_file.parent / "camera_precision.json")
     n_images = {c: project.images.camera_ids.count(c) for c in sorted(set(project.images.camera_ids))}
     eop, left_out = _cameras_with_eops(eop, project.images, n_images, eop_file)
-    cal, results = two_step(eop, project.images, traj, opts=opts, common_rotation_cov=common)
+    chain = project.trajectory_cov if opts.use_trajectory_chain else None
+    cal, results = two_step(eop, project.images, traj, opts=opts, common_rotation_cov=common, chain=chain)
+    traj_errors = cal.meta["trajectory_errors"]
     warnings = spread_verdicts(results, max_spread_ratio, str(eop_file))
     for w in warnings:
         if log:
@@ -71,7 +73,8 @@ def _boresight(project_dir: str | Path, out: Path, eop_path: str | Path | None, 
     out = Path(out)
     if method == "two-step":
         write_calibration(out / "calibration.json", cal)
-        summary = write_report(out, results, distance_m, left_out=left_out, warnings=warnings)
+        summary = write_report(out, results, distance_m, left_out=left_out, warnings=warnings,
+                               trajectory_errors=traj_errors)
     else:
         cameras_file = Path(cameras_path) if cameras_path is not None else (
             Path(project_dir) / project.meta["files"]["cameras"])
@@ -84,11 +87,12 @@ def _boresight(project_dir: str | Path, out: Path, eop_path: str | Path | None, 
                        project.control_points, traj, {c: k.body_from_cam for c, k in cal.cameras.items()},
                        OneStepOptions(pose=pose, tau_pos_s=opts.tau_pos_s, tau_att_s=opts.tau_att_s,
                                       max_gap_s=opts.max_gap_s, max_sigma0=max_spread_ratio),
-                       sources={"cameras": str(cameras_file), "eop": str(eop_file)})
+                       sources={"cameras": str(cameras_file), "eop": str(eop_file)}, chain=chain)
         write_calibration(out / "calibration.json", one.calibration)
         write_cameras(out / "cameras.json", one.cameras)
         write_calibration(out / "calibration_two_step.json", cal)
-        summary = write_report(out, results, distance_m, one_step=one, left_out=left_out, warnings=warnings)
+        summary = write_report(out, results, distance_m, one_step=one, left_out=left_out, warnings=warnings,
+                               trajectory_errors=traj_errors)
     record_run(out, "boresight", {"project": str(project_dir), "eop": str(eop_path), "method": method,
                                   "cameras": str(cameras_path),
                                   "pose": pose, "distance_m": distance_m, "max_spread_ratio": max_spread_ratio,

@@ -6,8 +6,11 @@ interpolated at each exposure, per image
 i.e. body_from_cam = world_from_body(t)^-1 * world_from_cam, with the EOP and trajectory covariances
 propagated to first order; then per camera a generalised-least-squares mean on SO(3) x R^3.
 
-Error model of the mean: EOP errors independent between images; trajectory errors correlated in
-time, exp(-|dt| / tau) with ``tau_pos_s`` / ``tau_att_s`` (typical of post-processed INS/GNSS). The
+Error model of the mean: EOP errors independent between images; trajectory errors correlated between
+exposures as the navigation smoother's error chain says (``trajectory_cov.npz``, the joint 6×6-per-
+exposure covariance through :func:`mmsba.georef.poses.chain_parameter_covariance`) when the project has
+one, else as an assumed first-order Gauss–Markov process, exp(-|dt| / tau) per component with
+``tau_pos_s`` / ``tau_att_s`` (the fallback; :attr:`TrajectoryErrors.source` says which). The
 mean's covariance is scaled up (never down) by the a-posteriori variance factor when the images
 scatter more than their covariances say. Outliers (chi-square test of an image's 6-vector against
 the mean, 99.9 %) are reported and left out, one at a time.
@@ -22,9 +25,11 @@ from scipy.stats import chi2
 
 from mmsba.geometry.rigid import Rigid3, calibration_from_body_from_cam
 from mmsba.geometry.rotations import CAM_FROM_PHOTO, exp_so3, log_so3, mean_rotation, opk_to_matrix
+from mmsba.georef.poses import chain_parameter_covariance
 from mmsba.io.calibration import CameraCalibration, SystemCalibration
 from mmsba.io.eop import EOPTable
 from mmsba.io.images import Images
+from mmsba.io.trajectory_cov import TrajectoryCovariance
 from mmsba.trajectory import Trajectory
 
 
@@ -35,6 +40,8 @@ class TwoStepOptions:
     outlier_probability: float = 0.999
     max_gap_s: float = 1.0
     spread_alpha: float = 0.001  # significance of the chi-square test of the per-image spread (a warning)
+    #: use the trajectory's error chain (trajectory_cov.npz) when the project has one; False forces the tau fallback
+    use_trajectory_chain: bool = True
 
 
 @dataclass
@@ -49,6 +56,31 @@ class ImageCalibration:
     jac_traj: np.ndarray  # d(lever, rotvec) / d(E, N, U, roll, pitch, heading)
     cov_eop: np.ndarray
     traj_sigma: np.ndarray  # (6,)
+    exposure: int = -1  # index into TrajectoryErrors.times
+
+
+#: where the trajectory-error correlation between exposures comes from
+SOURCE_CHAIN, SOURCE_GAUSS_MARKOV = "smoother chain", "gauss-markov"
+
+
+@dataclass
+class TrajectoryErrors:
+    """Covariance of the trajectory parameters (E, N, U m; roll, pitch, heading rad) between exposures:
+    ``cov`` (6K, 6K) over the exposures at ``times`` (K,) GPS s from the smoother's chain, or None for
+    the Gauss–Markov fallback with ``tau_pos_s`` / ``tau_att_s`` and the trajectory.csv sigmas."""
+
+    source: str
+    times: np.ndarray
+    cov: np.ndarray | None = None
+    tau_pos_s: float = 30.0
+    tau_att_s: float = 60.0
+    chain_file: str | None = None
+
+    def describe(self) -> dict:
+        if self.cov is not None:
+            return {"source": self.source, "chain": self.chain_file, "exposures": len(self.times)}
+        return {"source": self.source, "tau_pos_s": self.tau_pos_s, "tau_att_s": self.tau_att_s,
+                "exposures": len(self.times)}
 
 
 @dataclass
@@ -76,14 +108,25 @@ def _body_from_cam(x: np.ndarray, traj: Trajectory) -> tuple[np.ndarray, np.ndar
     return np.einsum("nij,nj->ni", R_bw, x[:, :3] - x[:, 6:9]), R_bw @ R_wc
 
 
-def per_image(eop: EOPTable, eop_cov: np.ndarray, images: Images, traj: Trajectory) -> list[ImageCalibration]:
+def per_image(eop: EOPTable, eop_cov: np.ndarray, images: Images, traj: Trajectory,
+              chain: TrajectoryCovariance | None = None, opts: TwoStepOptions | None = None,
+              ) -> tuple[list[ImageCalibration], TrajectoryErrors]:
     """Eq. (2)/(3) for every image that has an EOP; ``eop_cov`` (N, 6, 6) over X, Y, Z, omega, phi, kappa.
-    Jacobians by central differences over all images at once."""
+    Jacobians by central differences over all images at once. Returns the images and their exposures'
+    trajectory errors (from ``chain`` when given, else the Gauss–Markov fallback of ``opts``)."""
+    opts = opts or TwoStepOptions()
     img_idx = images.index()
     rows = [img_idx[i] for i in eop.image_ids]
     times = images.time[rows]
     pose = traj.interpolate(times, eop.image_ids)
-    if pose.sigma is None:
+    etimes, exposure = np.unique(times, return_inverse=True)
+    if chain is not None:
+        first = np.array([np.flatnonzero(exposure == k)[0] for k in range(len(etimes))])
+        cov = chain_parameter_covariance(chain, traj, etimes, pose.position[first], pose.rpy[first])
+        errs = TrajectoryErrors(SOURCE_CHAIN, etimes, cov, chain_file=chain.source or "trajectory_cov.npz")
+    else:
+        errs = TrajectoryErrors(SOURCE_GAUSS_MARKOV, etimes, None, opts.tau_pos_s, opts.tau_att_s)
+    if chain is None and pose.sigma is None:
         raise ValueError("the trajectory has no sigma columns: the two-step calibration needs them")
     x0 = np.hstack([eop.center, eop.opk, pose.position, pose.rpy])
     lever0, R0 = _body_from_cam(x0, traj)
@@ -97,33 +140,42 @@ def per_image(eop: EOPTable, eop_cov: np.ndarray, images: Images, traj: Trajecto
         J[:, :3, j] = (lp - lm) / (2 * steps[j])
         J[:, 3:, j] = (log_so3(R0T @ Rp) - log_so3(R0T @ Rm)) / (2 * steps[j])
     cov_eop = J[:, :, :6] @ eop_cov @ np.swapaxes(J[:, :, :6], -1, -2)
+    sigma = pose.sigma if pose.sigma is not None else np.full((len(times), 6), np.nan)
     return [ImageCalibration(img, images.camera_ids[rows[k]], float(times[k]), Rigid3(R0[k], lever0[k]),
-                             J[k, :, 6:], cov_eop[k], pose.sigma[k]) for k, img in enumerate(eop.image_ids)]
+                             J[k, :, 6:], cov_eop[k], sigma[k], int(exposure[k]))
+            for k, img in enumerate(eop.image_ids)], errs
 
 
 def _vec(p: Rigid3, R_ref: np.ndarray) -> np.ndarray:
     return np.concatenate([p.t, log_so3(R_ref.T @ p.R)])
 
 
-def _traj_cov(a: list[ImageCalibration], b: list[ImageCalibration], opts: TwoStepOptions) -> np.ndarray:
+def _traj_cov(a: list[ImageCalibration], b: list[ImageCalibration], errs: TrajectoryErrors) -> np.ndarray:
     """Trajectory-error covariance (6n_a, 6n_b) between the (lever, rotvec) vectors of two image sets:
-    J_i diag(sigma_i) rho(t_i - t_j) diag(sigma_j) J_j^T, rho = exp(-|dt| / tau)."""
+    J_i S_ij J_j^T with S_ij the chain's covariance of the two exposures' trajectory parameters, or
+    (fallback) S_ij = diag(sigma_i) rho(t_i - t_j) diag(sigma_j), rho = exp(-|dt| / tau)."""
+    if errs.cov is not None:
+        ia = (6 * np.array([it.exposure for it in a])[:, None] + np.arange(6)).ravel()
+        ib = (6 * np.array([it.exposure for it in b])[:, None] + np.arange(6)).ravel()
+        S = errs.cov[np.ix_(ia, ib)].reshape(len(a), 6, len(b), 6)
+        Ja, Jb = np.stack([it.jac_traj for it in a]), np.stack([it.jac_traj for it in b])
+        return np.einsum("iak,ikjl,jbl->iajb", Ja, S, Jb, optimize=True).reshape(6 * len(a), 6 * len(b))
     ta, tb = np.array([it.time for it in a]), np.array([it.time for it in b])
     dt = np.abs(ta[:, None] - tb[None, :])
     rho = np.empty((len(a), len(b), 6))
-    rho[..., :3] = np.exp(-dt / opts.tau_pos_s)[..., None]
-    rho[..., 3:] = np.exp(-dt / opts.tau_att_s)[..., None]
+    rho[..., :3] = np.exp(-dt / errs.tau_pos_s)[..., None]
+    rho[..., 3:] = np.exp(-dt / errs.tau_att_s)[..., None]
     JSa = np.stack([it.jac_traj * it.traj_sigma for it in a])  # (n, 6, 6): J diag(sigma)
     JSb = np.stack([it.jac_traj * it.traj_sigma for it in b])
     return np.einsum("iak,ijk,jbk->iajb", JSa, rho, JSb).reshape(6 * len(a), 6 * len(b))
 
 
-def _joint_cov(items: list[ImageCalibration], R_ref: np.ndarray, opts: TwoStepOptions) -> np.ndarray:
+def _joint_cov(items: list[ImageCalibration], R_ref: np.ndarray, errs: TrajectoryErrors) -> np.ndarray:
     """Covariance (6n, 6n) of the stacked per-image (lever, rotvec about R_ref) vectors.
 
     Each image's Jacobians are about its own rotation; the per-image rotations differ from R_ref by
     hundredths of a degree, so using them about R_ref is exact to first order."""
-    C = _traj_cov(items, items, opts)
+    C = _traj_cov(items, items, errs)
     for i, a in enumerate(items):
         C[6 * i:6 * i + 6, 6 * i:6 * i + 6] += a.cov_eop
     return C
@@ -138,11 +190,16 @@ def principal_point_rotation_cov(fx: float, fy: float, cov_cxcy: np.ndarray) -> 
 
 
 def calibrate_camera(items: list[ImageCalibration], opts: TwoStepOptions,
-                     common_rotation_cov: np.ndarray | None = None) -> CameraResult:
-    """GLS mean of one camera's per-image body_from_cam, with outlier rejection.
+                     common_rotation_cov: np.ndarray | None = None, errs: TrajectoryErrors | None = None,
+                     ) -> CameraResult:
+    """GLS mean of one camera's per-image body_from_cam, with outlier rejection; ``errs``: the
+    exposures' trajectory errors (default: the Gauss–Markov fallback of ``opts``).
 
     ``common_rotation_cov`` (3x3, camera-frame rotation vector, rad²): an error shared by all images of
     the camera (e.g. from its principal point, :func:`principal_point_rotation_cov`), added to the mean."""
+    if errs is None:
+        errs = TrajectoryErrors(SOURCE_GAUSS_MARKOV, np.unique([it.time for it in items]), None, opts.tau_pos_s,
+                                opts.tau_att_s)
     used = np.ones(len(items), bool)
     outliers: list[tuple[str, float]] = []
     while True:
@@ -152,7 +209,7 @@ def calibrate_camera(items: list[ImageCalibration], opts: TwoStepOptions,
             raise ValueError(f"camera {items[0].camera_id}: fewer than 2 usable images")
         R_ref = mean_rotation(np.stack([it.body_from_cam.R for it in sel]))
         x = np.concatenate([_vec(it.body_from_cam, R_ref) for it in sel])
-        C = _joint_cov(sel, R_ref, opts)
+        C = _joint_cov(sel, R_ref, errs)
         A = np.tile(np.eye(6), (n, 1))
         Ci = np.linalg.inv(C)
         N = A.T @ Ci @ A
@@ -211,30 +268,33 @@ def spread_test(r: np.ndarray, C: np.ndarray, dof: int, alpha: float) -> dict:
 
 def two_step(eop: EOPTable, images: Images, traj: Trajectory, eop_cov: np.ndarray | None = None,
              opts: TwoStepOptions | None = None, common_rotation_cov: dict[str, np.ndarray] | None = None,
-             ) -> tuple[SystemCalibration, dict[str, CameraResult]]:
+             chain: TrajectoryCovariance | None = None) -> tuple[SystemCalibration, dict[str, CameraResult]]:
     """Two-step lever-arm/boresight calibration of every camera with images in ``eop``.
 
     ``eop_cov`` (N, 6, 6) over X, Y, Z (m), omega, phi, kappa (rad); default: diagonal from
     ``eop.sigma`` (an error if neither is given). ``common_rotation_cov``: per camera id, the rotation
     error all its images share (see :func:`principal_point_rotation_cov`); without it the boresight
-    sigmas leave out the self-calibration's principal-point uncertainty.
+    sigmas leave out the self-calibration's principal-point uncertainty. ``chain``: the trajectory's
+    error chain (``project.trajectory_cov``); without it the exposures' trajectory errors correlate as
+    the Gauss–Markov fallback of ``opts``. ``calibration.meta["trajectory_errors"]`` says which was used.
     """
     opts = opts or TwoStepOptions()
     if eop_cov is None:
         if eop.sigma is None:
             raise ValueError("the EOPs have no sigmas: the two-step calibration needs their precision")
         eop_cov = np.stack([np.diag(s**2) for s in eop.sigma])
-    items = per_image(eop, eop_cov, images, traj)
+    items, errs = per_image(eop, eop_cov, images, traj, chain, opts)
     results = {}
     for cam in sorted({it.camera_id for it in items}):
         results[cam] = calibrate_camera([it for it in items if it.camera_id == cam], opts,
-                                        (common_rotation_cov or {}).get(cam))
+                                        (common_rotation_cov or {}).get(cam), errs)
     cal = SystemCalibration({c: r.calibration for c, r in results.items()}, "two-step",
-                            {"options": opts.__dict__}, _cross_covariances(results, opts))
+                            {"options": opts.__dict__, "trajectory_errors": errs.describe()},
+                            _cross_covariances(results, errs))
     return cal, results
 
 
-def _cross_covariances(results: dict[str, CameraResult], opts: TwoStepOptions) -> dict:
+def _cross_covariances(results: dict[str, CameraResult], errs: TrajectoryErrors) -> dict:
     """Cov(camera a, camera b) of the calibrations: their images share the trajectory's errors
     (EOP errors are independent between images, the principal point is each camera's own)."""
     cams = list(results)
@@ -245,20 +305,19 @@ def _cross_covariances(results: dict[str, CameraResult], opts: TwoStepOptions) -
         for b in cams[i + 1:]:
             rb = results[b]
             ib = [it for it, u in zip(rb.per_image, rb.used, strict=True) if u]
-            cov_vec = np.sqrt(ra.scale * rb.scale) * ra.gain @ _traj_cov(ia, ib, opts) @ rb.gain.T
+            cov_vec = np.sqrt(ra.scale * rb.scale) * ra.gain @ _traj_cov(ia, ib, errs) @ rb.gain.T
             out[(a, b)] = ra.to_opk @ cov_vec @ rb.to_opk.T
     return out
 
 
-def predicted_dg_error(cal: CameraCalibration, distance_m: float) -> float:
-    """3D RMS error (m) a calibration causes at a point ``distance_m`` along the camera's optical
-    axis: lever-arm variance plus the boresight variance about the camera's x and y axes times D²."""
-    cov = cal.covariance
-    R = cal.body_from_cam.R
-    # opk covariance → rotation vector in the camera frame (numerical Jacobian of the inverse map)
-    lever, opk0 = calibration_from_body_from_cam(cal.body_from_cam)
+def rotation_covariance(cal: CameraCalibration) -> np.ndarray:
+    """3x3 covariance (rad²) of the boresight as a rotation vector in the camera frame (right perturbation
+    of body_from_cam), from the calibration's omega-phi-kappa covariance (numerical Jacobian of the inverse
+    map; well defined at phi = ±90° too)."""
     from mmsba.geometry.rigid import body_from_cam_from_calibration
 
+    R = cal.body_from_cam.R
+    lever, opk0 = calibration_from_body_from_cam(cal.body_from_cam)
     J = np.empty((3, 3))
     for j in range(3):
         d = np.zeros(3)
@@ -266,5 +325,11 @@ def predicted_dg_error(cal: CameraCalibration, distance_m: float) -> float:
         Rp = body_from_cam_from_calibration(lever, *(opk0 + d)).R
         Rm = body_from_cam_from_calibration(lever, *(opk0 - d)).R
         J[:, j] = (log_so3(R.T @ Rp) - log_so3(R.T @ Rm)) / 2e-6
-    C_rot = J @ cov[3:, 3:] @ J.T
-    return float(np.sqrt(np.trace(cov[:3, :3]) + distance_m**2 * (C_rot[0, 0] + C_rot[1, 1])))
+    return J @ cal.covariance[3:, 3:] @ J.T
+
+
+def predicted_dg_error(cal: CameraCalibration, distance_m: float) -> float:
+    """3D RMS error (m) a calibration causes at a point ``distance_m`` along the camera's optical
+    axis: lever-arm variance plus the boresight variance about the camera's x and y axes times D²."""
+    C_rot = rotation_covariance(cal)
+    return float(np.sqrt(np.trace(cal.covariance[:3, :3]) + distance_m**2 * (C_rot[0, 0] + C_rot[1, 1])))

@@ -1,0 +1,108 @@
+"""NEES of the lever-arm/boresight calibration over seeds of the simulated calibration mission, end to end:
+``mmsba simulate`` (raw IMU + GNSS through the navigation filter and smoother) → ``mmsba field-ba`` →
+``mmsba boresight --method one-step`` (which also writes the two-step result), each seed's stated
+covariances against the simulator's truth.
+
+    PYTHONPATH=$PWD python benchmarks/calibration_nees.py --work /tmp/calnees --seeds 0-7 [--run-name after]
+
+Existing simulate/field-ba folders under --work are reused; --tau forces the Gauss–Markov fallback
+(``use_trajectory_chain=False``) for the comparison. Per method and component (lever x, y, z; omega, phi,
+kappa) the mean squared normalised error over seeds × cameras, and per group (6 lever arms, 6 boresights)
+the joint NEES with the cameras' cross covariances, chi-square with 18 dof per seed, pooled: a correct
+estimator lies in the 95 % interval shown.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import subprocess
+import sys
+from pathlib import Path
+
+import numpy as np
+from scipy.stats import chi2
+
+from mmsba.geometry.rigid import calibration_from_body_from_cam
+from mmsba.io.calibration import read_calibration
+
+
+def _seeds(text: str) -> list[int]:
+    a, _, b = text.partition("-")
+    return list(range(int(a), int(b or a) + 1))
+
+
+def _cli(*args: str) -> None:
+    subprocess.run([sys.executable, "-m", "cli.main", *args], check=True, stdout=subprocess.DEVNULL)
+
+
+def prepare(work: Path, seed: int, run: str, tau: bool) -> Path:
+    d = work / f"s{seed}"
+    if not (d / "ba" / "eop.csv").is_file():
+        _cli("simulate", "--scenario", "calibration", "--seed", str(seed), "--out", str(d / "sim"))
+        _cli("field-ba", str(d / "sim" / "project"), "--out", str(d / "ba"))
+    if not (d / run / "calibration.json").is_file():
+        if tau:
+            from mmsba.calibration.run import run_boresight
+
+            run_boresight(d / "sim" / "project", d / run, eop_path=d / "ba" / "eop.csv",
+                          cameras_path=d / "ba" / "cameras.json", method="one-step", use_trajectory_chain=False)
+        else:
+            _cli("boresight", str(d / "sim" / "project"), "--eop", str(d / "ba" / "eop.csv"), "--cameras",
+                 str(d / "ba" / "cameras.json"), "--method", "one-step", "--out", str(d / run))
+    return d
+
+
+def errors(cal_path: Path, truth_path: Path) -> tuple[np.ndarray, np.ndarray, str]:
+    """Stacked errors (6 cameras × 6) and their joint covariance (36, 36) with the cross covariances."""
+    cal, truth = read_calibration(cal_path), read_calibration(truth_path).cameras
+    cams = list(cal.cameras)
+    e, C = [], np.zeros((6 * len(cams), 6 * len(cams)))
+    for i, a in enumerate(cams):
+        t = truth[a].body_from_cam
+        d_opk = calibration_from_body_from_cam(cal.cameras[a].body_from_cam)[1] - calibration_from_body_from_cam(t)[1]
+        e.append(np.concatenate([cal.cameras[a].lever_arm - t.t, (d_opk + np.pi) % (2 * np.pi) - np.pi]))
+        C[6 * i:6 * i + 6, 6 * i:6 * i + 6] = cal.cameras[a].covariance
+        for j, b in enumerate(cams):
+            if j > i and (X := cal.cross_covariance(a, b)) is not None:
+                C[6 * i:6 * i + 6, 6 * j:6 * j + 6] = X
+                C[6 * j:6 * j + 6, 6 * i:6 * i + 6] = X.T
+    return np.concatenate(e), C, cal.meta.get("trajectory_errors", {}).get("source", "gauss-markov")
+
+
+def main() -> None:
+    ap = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
+    ap.add_argument("--work", type=Path, required=True)
+    ap.add_argument("--seeds", default="0-7")
+    ap.add_argument("--run-name", default="cal")
+    ap.add_argument("--tau", action="store_true", help="force the Gauss–Markov fallback (no error chain)")
+    args = ap.parse_args()
+    seeds = _seeds(args.seeds)
+    out = {}
+    for name in ("calibration_two_step.json", "calibration.json"):
+        z2, joint, src = [], {"lever": [], "boresight": []}, set()
+        for s in seeds:
+            d = prepare(args.work, s, args.run_name, args.tau)
+            e, C, source = errors(d / args.run_name / name, d / "sim" / "truth" / "calibration.json")
+            src.add(source)
+            z2.append((e / np.sqrt(np.diag(C))) ** 2)
+            for g, off in (("lever", 0), ("boresight", 3)):
+                idx = np.array([6 * k + off + m for k in range(len(e) // 6) for m in range(3)])
+                joint[g].append(float(e[idx] @ np.linalg.solve(C[np.ix_(idx, idx)], e[idx])))
+        z2 = np.array(z2).reshape(len(seeds), -1, 6)
+        n = len(seeds)
+        res = {"method": "one-step" if name == "calibration.json" else "two-step", "trajectory_errors": sorted(src),
+               "seeds": seeds, "nees_per_component": z2.mean(axis=(0, 1)).round(2).tolist(),
+               "components": ["lever_x", "lever_y", "lever_z", "omega", "phi", "kappa"],
+               "interval_95_if_seeds_independent_only": (chi2.ppf([0.025, 0.975], n) / n).round(2).tolist()}
+        for g, v in joint.items():
+            res[f"joint_nees_{g}_per_dof"] = round(float(np.sum(v)) / (18 * n), 2)
+            res[f"joint_nees_{g}_per_seed"] = np.round(np.array(v) / 18, 2).tolist()
+        res["joint_interval_95"] = (chi2.ppf([0.025, 0.975], 18 * n) / (18 * n)).round(2).tolist()
+        out[res["method"]] = res
+        print(json.dumps(res))
+    (args.work / f"nees_{args.run_name}.json").write_text(json.dumps(out, indent=1))
+
+
+if __name__ == "__main__":
+    main()
