@@ -70,14 +70,38 @@ def errors(cal_path: Path, truth_path: Path) -> tuple[np.ndarray, np.ndarray, st
     return np.concatenate(e), C, cal.meta.get("trajectory_errors", {}).get("source", "gauss-markov")
 
 
+def table(d: Path, run: str) -> None:
+    """Markdown table: per camera the lever-arm error norm (m) and boresight rotation error (deg) of both
+    methods, with the stated rotation sigma (largest axis)."""
+    from mmsba.calibration.two_step import rotation_covariance
+    from mmsba.geometry.rotations import angle_between
+
+    truth = read_calibration(d / "sim" / "truth" / "calibration.json").cameras
+    cals = [read_calibration(d / run / n).cameras for n in ("calibration_two_step.json", "calibration.json")]
+    print("| camera | two-step lever error (m) | two-step boresight error (deg) ± sigma | one-step lever error (m) "
+          "| one-step boresight error (deg) ± sigma |\n|---|---|---|---|---|")
+    for cid in cals[0]:
+        t = truth[cid].body_from_cam
+        cells = []
+        for cal in cals:
+            c = cal[cid]
+            s = np.degrees(np.sqrt(np.linalg.eigvalsh(rotation_covariance(c)).max()))
+            cells += [f"{np.linalg.norm(c.lever_arm - t.t):.4f}",
+                      f"{np.degrees(angle_between(c.body_from_cam.R, t.R)):.4f} ± {s:.4f}"]
+        print(f"| {cid} | " + " | ".join(cells) + " |")
+
+
 def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
     ap.add_argument("--work", type=Path, required=True)
     ap.add_argument("--seeds", default="0-7")
     ap.add_argument("--run-name", default="cal")
     ap.add_argument("--tau", action="store_true", help="force the Gauss–Markov fallback (no error chain)")
+    ap.add_argument("--table", action="store_true", help="also print the per-camera errors of the first seed")
     args = ap.parse_args()
     seeds = _seeds(args.seeds)
+    if args.table:
+        table(prepare(args.work, seeds[0], args.run_name, args.tau), args.run_name)
     out = {}
     for name in ("calibration_two_step.json", "calibration.json"):
         z2, joint, src = [], {"lever": [], "boresight": []}, set()
