@@ -91,6 +91,41 @@ def table(d: Path, run: str) -> None:
         print(f"| {cid} | " + " | ".join(cells) + " |")
 
 
+def markov(d: Path) -> None:
+    """Is a pose-only Markov chain between consecutive exposures (what a per-pair prior could carry) an
+    adequate stand-in for the chain's joint covariance C? Cov(x_i, x_j) ≈ Φ_i … Φ_{j−1} Σ_j with
+    Φ_k = C_{k,k+1} Σ_{k+1}⁻¹. Printed: the sigma of the GLS mean of a pose constant over all exposures
+    (E, N, U m; roll, pitch, heading deg) that each model states, and the actual one when the errors
+    follow C."""
+    from mmsba.georef.poses import chain_parameter_covariance
+    from mmsba.io.project import load_project
+    from mmsba.trajectory import Trajectory
+
+    p = load_project(d / "sim" / "project")
+    traj = Trajectory(p.trajectory, p.field.frame)
+    t = np.unique(p.images.time)
+    pose = traj.interpolate(t)
+    C = chain_parameter_covariance(p.trajectory_cov, traj, t, pose.position, pose.rpy)
+    K = len(t)
+
+    def blk(i, j):
+        return C[6 * i:6 * i + 6, 6 * j:6 * j + 6]
+
+    A = np.zeros_like(C)
+    for j in range(K):
+        A[6 * j:6 * j + 6, 6 * j:6 * j + 6] = M = blk(j, j)
+        for i in range(j - 1, -1, -1):
+            M = blk(i, i + 1) @ np.linalg.solve(blk(i + 1, i + 1), M)
+            A[6 * i:6 * i + 6, 6 * j:6 * j + 6], A[6 * j:6 * j + 6, 6 * i:6 * i + 6] = M, M.T
+    H = np.tile(np.eye(6), (K, 1))
+    sc = np.array([1.0] * 3 + [np.degrees(1.0)] * 3)
+    for name, S in (("exact chain", C), ("pose-only Markov", A)):
+        N = np.linalg.inv(H.T @ np.linalg.solve(S, H))
+        G = N @ H.T @ np.linalg.inv(S)
+        print(f"{name}: stated {np.round(np.sqrt(np.diag(N)) * sc, 4).tolist()}, "
+              f"actual {np.round(np.sqrt(np.diag(G @ C @ G.T)) * sc, 4).tolist()}")
+
+
 def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
     ap.add_argument("--work", type=Path, required=True)
@@ -98,8 +133,12 @@ def main() -> None:
     ap.add_argument("--run-name", default="cal")
     ap.add_argument("--tau", action="store_true", help="force the Gauss–Markov fallback (no error chain)")
     ap.add_argument("--table", action="store_true", help="also print the per-camera errors of the first seed")
+    ap.add_argument("--markov", action="store_true", help="also compare the chain with a pose-only Markov "
+                    "approximation on the first seed")
     args = ap.parse_args()
     seeds = _seeds(args.seeds)
+    if args.markov:
+        markov(prepare(args.work, seeds[0], args.run_name, args.tau))
     if args.table:
         table(prepare(args.work, seeds[0], args.run_name, args.tau), args.run_name)
     out = {}

@@ -119,8 +119,13 @@ def test_outlier_image_is_reported_and_left_out(tmp_path):
     cal, res = two_step(eop, sim.project.images, Trajectory(sim.project.trajectory, ORIGIN))
     assert [i for i, _ in res["cam3"].outliers] == ["cal0005_cam3"]
     assert res["cam3"].n_images == res["cam2"].n_images - 1
-    summary = write_report(tmp_path, res, distance_m=20.0)
+    # without the error chain: the Gauss-Markov fallback, and the report says so
+    assert cal.meta["trajectory_errors"] == {"source": "gauss-markov", "tau_pos_s": 30.0, "tau_att_s": 60.0,
+                                             "exposures": 96}
+    summary = write_report(tmp_path, res, distance_m=20.0, trajectory_errors=cal.meta["trajectory_errors"])
     md = (tmp_path / "report.md").read_text()
+    assert "assumed Gauss–Markov correlation (tau 30.0 s position" in md
+    assert summary["trajectory_errors"]["source"] == "gauss-markov"
     assert "| STD | Lever-Arm X (m)" in md and "cal0005_cam3" in md
     assert summary["cameras"]["cam3"]["outliers"][0]["image_id"] == "cal0005_cam3"
     assert (tmp_path / "per_image.csv").read_text().count("outlier") == 1

@@ -84,6 +84,10 @@ def test_boresight_command_one_step_sets_methods_side_by_side(sim, tmp_path):
     assert cal.method == "one-step" and set(cal.cameras) == set(sim.rig.body_from_cam)
     assert read_calibration(tmp_path / "out" / "calibration_two_step.json").method == "two-step"
     assert abs(summary["one_step"]["sigma0"] - 1) < 0.05
+    # the project has the smoother's error chain (trajectory_cov.npz): both methods used it, and say so
+    assert summary["trajectory_errors"]["source"] == summary["one_step"]["trajectory_errors"] == "smoother chain"
+    assert "the navigation smoother's error chain" in md and "pose priors: smoother chain" in md
+    assert cal.meta["trajectory_errors"]["source"] == "smoother chain"
     run = json.loads((tmp_path / "out" / "run.json").read_text())
     assert run["options"]["method"] == "one-step"
 
