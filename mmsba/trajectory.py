@@ -73,6 +73,11 @@ class Trajectory:
         """Raise TrajectoryError for the first time outside the span or inside a gap > max_gap_s."""
         times = np.atleast_1d(np.asarray(times, float))
         names = names if names is not None else [f"t={t:.3f}" for t in times]
+        unknown = np.flatnonzero(~np.isfinite(times))
+        if unknown.size:
+            i = unknown[0]
+            raise TrajectoryError(f"image '{names[i]}' has no exposure time (images.csv): the trajectory cannot "
+                                  f"be interpolated; {unknown.size} image(s) so", self.table.path)
         outside = np.flatnonzero((times < self.t_start) | (times > self.t_end))
         if outside.size:
             i = outside[0]

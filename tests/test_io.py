@@ -111,7 +111,10 @@ def test_images_and_observations(tmp_path):
     np.testing.assert_array_equal(o2.xy, obs.xy)
     assert np.isnan(o2.sigma_px[0]) and o2.sigma_px[1] == 0.3
     expect(read_images, write(tmp_path, "images.csv", "image_id,camera_id,time\ni1,c1,1\ni1,c1,2\n"), 3, "image_id")
-    expect(read_images, write(tmp_path, "images.csv", "image_id,camera_id,time\ni1,c1,\n"), 2, "time")
+    # an empty time is an unknown one (still photos): NaN, and two such images of one camera are no clash
+    unknown = read_images(write(tmp_path, "images.csv", "image_id,camera_id,time\ni1,c1,\ni2,c1,\n"))
+    assert np.isnan(unknown.time).all()
+    expect(read_images, write(tmp_path, "images.csv", "image_id,camera_id,time\ni1,c1,x\n"), 2, "time")
     expect(
         read_observations,
         write(tmp_path, "observations.csv", "image_id,point_id,x,y\ni1,A,1,2\ni1,A,3,4\n"),

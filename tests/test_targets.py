@@ -154,8 +154,8 @@ def test_measure_folder_rig_naming_unknown_ids_and_report(tmp_path):
 
     scene = wall_scene()
     spec = spec_for(scene)
-    cams = {"camA": camera(), "camB": CameraModel("camB", "FULL_OPENCV", W, H, PARAMS * [1.01] * 4 + PARAMS * 0)}
-    cams["camB"].params[4:] = PARAMS[4:]
+    cams = {"camA": camera(), "camB": CameraModel("camB", "FULL_OPENCV", W, H,
+                                                  np.r_[np.asarray(PARAMS[:4]) * 1.01, PARAMS[4:]])}
     imgdir = tmp_path / "images"
     imgdir.mkdir()
     poses = {"camA": looking_north(yaw_deg=-5.0), "camB": looking_north(yaw_deg=8.0)}

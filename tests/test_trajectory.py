@@ -41,3 +41,5 @@ def test_out_of_span_and_gap_name_the_image(mission):
     with pytest.raises(TrajectoryError, match="'img9'.*gap of 5.0"):
         traj.interpolate([tr.t_start + 1, tr.t_start + 52], ["img8", "img9"])
     Trajectory(traj.table, ORIGIN, max_gap_s=10).interpolate([tr.t_start + 52])  # a longer limit accepts it
+    with pytest.raises(TrajectoryError, match="'img3' has no exposure time"):  # unknown (empty) times
+        traj.interpolate([tr.t_start + 1, np.nan], ["img2", "img3"])

@@ -50,9 +50,11 @@ class Observations:
 
 def read_images(path: str | Path) -> Images:
     t = read_csv(path, ["image_id", "camera_id", "time"], min_rows=1)
-    images = Images(t.ids("image_id"), t.text("camera_id"), t.number("time"), t.lines)
+    images = Images(t.ids("image_id"), t.text("camera_id"), t.number("time", default=np.nan), t.lines)
     seen: dict[tuple[str, float], int] = {}
     for key, line in zip(zip(images.camera_ids, images.time.tolist(), strict=True), t.lines, strict=True):
+        if np.isnan(key[1]):  # unknown (e.g. still photos of a calibration board): nothing to compare
+            continue
         if key in seen:  # one camera cannot expose twice at one instant: an image listed under two ids
             raise InputError(t.path, f"camera '{key[0]}' has a second image at time {key[1]!r} (first on line "
                              f"{seen[key]})", line, "time")

@@ -6,7 +6,7 @@ camera or of the wrong size).
 Image ids are the file names without extension. The camera of an image comes from an images.csv
 (``--images``, which also gives the exposure time), else from the name's last ``_`` part when it is a
 camera id of cameras.json (the rig's naming ``cal0001_cam3``), else from the only camera there is.
-Without an images.csv the exposure times are unknown and written as 0.
+Without an images.csv the exposure times are unknown and written empty (NaN).
 """
 
 from __future__ import annotations
@@ -135,7 +135,7 @@ def measure_folder(image_dir: str | Path, field_path: str | Path, cameras_path: 
                 skipped["unknown camera"].append(iid)
                 continue
         else:
-            cid, t = camera_of(iid, cameras), 0.0
+            cid, t = camera_of(iid, cameras), float("nan")  # unknown: written empty
             if cid is None:
                 skipped["no camera"].append(iid)
                 continue
@@ -218,7 +218,7 @@ def _summary(spec: TargetSpec, paths, results: list[ImageResult], skipped, faile
         "unknown_ids": {str(k): v for k, v in sorted(unknown.items())},
         "sigma_px": ({"median": float(np.median(sig)), "p90": float(np.percentile(sig, 90))} if sig.size
                      else "none from the fit: the project default applies"),
-        "times": "from images.csv" if have_times else "unknown: written as 0",
+        "times": "from images.csv" if have_times else "unknown: written empty",
     }
 
 
