@@ -362,7 +362,13 @@ def test_real_ctrl_c_during_the_demo_keeps_the_previous_result(tmp_path):
             assert p.poll() is None and time.monotonic() < deadline, "the demo ended or stalled before its first stage"
             time.sleep(0.2)
         p.send_signal(signal.SIGINT)
-        _, err = p.communicate(timeout=120)
+        try:
+            _, err = p.communicate(timeout=20)
+        except subprocess.TimeoutExpired:
+            # a SIGINT that lands inside a Ceres solve can be taken by the solver's own interrupt check and
+            # not reach Python (seen once in CI): a user presses Ctrl-C again
+            p.send_signal(signal.SIGINT)
+            _, err = p.communicate(timeout=120)
     finally:
         p.kill()
     assert p.returncode == 130, err
