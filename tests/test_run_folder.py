@@ -363,7 +363,7 @@ def test_real_ctrl_c_during_the_demo_keeps_the_previous_result(tmp_path):
             time.sleep(0.2)
         p.send_signal(signal.SIGINT)
         try:
-            _, err = p.communicate(timeout=20)
+            _, err = p.communicate(timeout=10)
         except subprocess.TimeoutExpired:
             # a SIGINT that lands inside a Ceres solve can be taken by the solver's own interrupt check and
             # not reach Python (seen once in CI): a user presses Ctrl-C again
