@@ -21,7 +21,7 @@ one group every ~S m and repeats steps 3–5 for each S, into ``sweep/<S>m/``.
 from __future__ import annotations
 
 import shutil
-from collections.abc import Callable, Sequence
+from collections.abc import Callable
 from dataclasses import asdict, dataclass, field, replace
 from pathlib import Path
 
@@ -145,7 +145,7 @@ def _navigate(imu: Path, gnss: Path, cfg: NavConfig, out: Path, pose_updates=Non
 def _dg(project: Project, inputs: tuple, opts: DGOptions, out: Path, trajectory: Path, label: str) -> dict:
     from mmsba.georef.run import run_dg
 
-    cal_path, cams_path = inputs[:2]
+    cal_path, cams_path = inputs
     res = run_dg(project.folder, cal_path, out, cams_path, opts, command="feedback dg", trajectory_path=trajectory)
     s = res.summary
     return {"label": label, "run": str(out), "trajectory": str(trajectory), "table3": s["table3"],
@@ -163,8 +163,8 @@ def _resect(project: Project, cal, cams, opts: ResectOptions, trajectory: Path, 
 def _feedback_chain(project: Project, inputs: tuple, opt: FeedbackOptions, imu: Path, gnss: Path, cfg: NavConfig,
                     predicted_from: Path, out: Path, log: Callable[[str], None]) -> dict:
     """Steps 3–5 into ``out``: resect → nav with pose updates → DG. ``inputs``: (calibration path,
-    cameras path or None, calibration, cameras). Returns the rows' summaries."""
-    cal_path, cams_path = inputs[:2]
+    cameras path or None). Returns the rows' summaries."""
+    cal_path, cams_path = inputs
     log("resection of the exposures that see >= 3 control points")
     poses = out / "resection" / "poses.csv"
     rs = _resect(project, cal_path, cams_path, opt.resect, predicted_from, poses)
@@ -211,9 +211,10 @@ def _run_feedback(project_dir, calibration, cameras, out: Path, opt: FeedbackOpt
     project = load_project(project_dir)
     imu, gnss = raw_nav_files(project)
     base_cfg = nav_config(project)
-    cal = read_calibration(calibration)
-    cams = project.cameras if cameras is None else read_cameras(cameras)  # read now: bad input fails before work
-    inputs = (Path(calibration), Path(cameras) if cameras else None, cal, cams)
+    read_calibration(calibration)  # read now, so that bad input fails before any work
+    if cameras is not None:
+        read_cameras(cameras)
+    inputs = (Path(calibration), Path(cameras) if cameras else None)
     unknown = [b for b in (*opt.baselines, opt.feedback_on) if b not in BASELINES]
     if unknown:
         raise ValueError(f"unknown baseline(s) {', '.join(unknown)}: choose from {', '.join(BASELINES)}")
@@ -282,5 +283,5 @@ def parse_spacings(text: str) -> tuple[float, ...]:
     return vals
 
 
-__all__: Sequence[str] = ("FeedbackOptions", "FeedbackResult", "run_feedback", "thin_control", "parse_spacings",
+__all__ = ("FeedbackOptions", "FeedbackResult", "run_feedback", "thin_control", "parse_spacings",
                           "BASELINES")
