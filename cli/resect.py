@@ -23,8 +23,10 @@ def register(app: typer.Typer) -> None:
         prediction_test: bool = typer.Option(True, help="reject poses that disagree with the trajectory's"),
         max_sigma_pos: float = typer.Option(2.0, help="reject poses with a position sigma above this (m)"),
         max_sigma_att: float = typer.Option(2.0, help="reject poses with an attitude sigma above this (deg)"),
-        shared_control: str = typer.Option("inflate", help="control-survey errors shared by n poses: 'inflate' "
-                                                           "(each point's part x n) or 'independent'"),
+        shared_control: str = typer.Option("exact", help="errors shared by many poses (control survey, "
+                                                         "calibration): 'exact' (poses_shared.npz beside "
+                                                         "poses.csv, carried by mmsba nav), 'inflate' (each "
+                                                         "point's part x n) or 'independent'"),
     ) -> None:
         """Resect every rig exposure that sees >= 3 control points (generalized camera through the lever
         arms and boresights) into an IMU body pose with its 6x6 covariance (image noise, control survey

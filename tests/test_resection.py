@@ -372,3 +372,47 @@ def test_the_other_starts_are_skipped_only_when_the_predicted_start_settles_the_
     assert not (alone.converged and np.linalg.norm(pose_difference(alone.world_from_body, truth)[:3]) < 0.05)
     best = r.best_fit(model, [wrong], wrong, wide, more=lambda: r.starts(d, wrong)[1:])
     assert best is not None and np.linalg.norm(pose_difference(best.world_from_body, truth)[:3]) < 0.05
+
+
+def test_shared_error_sensitivities_predict_the_refit_and_the_sidecar_round_trips(sims, tmp_path):
+    """G of a pose: moving a control point's listed coordinates (or a camera's calibration) by δ moves the
+    re-fitted pose by G δ (first order); the poses' sidecar keeps G, the independent part and the prior,
+    and cov_independent + G prior Gᵀ is each pose's covariance."""
+    from mmsba.io.poses_shared import read_poses_shared, shared_errors, write_poses_shared
+
+    sim = sims[0]
+    cal = _calibration(sim, np.random.default_rng(4))
+    p = _small(sim, 10)
+    r = _Resector(p, cal, sim.rig.cameras, ResectOptions())
+    eid, t, imgs = next(g for g in _groups(p, False) if len(r.data(g[2])[0].cameras) >= 2
+                        and len(r.data(g[2])[0].X) >= 4)
+    d, _, _ = r.data(imgs)
+    pose, _ = predicted_pose(r.traj, t, eid)
+    f0 = fit_pose(ExposureModel(d, r.proj), pose)
+    q = int(d.point[0])
+    dX = np.array([0.01, -0.02, 0.015])
+    X1 = d.X.copy()
+    X1[q] += dX
+    f1 = fit_pose(ExposureModel(replace(d, X=X1), r.proj), f0.world_from_body)
+    moved = pose_difference(f1.world_from_body, f0.world_from_body)
+    np.testing.assert_allclose(moved, f0.control_sens[q] @ dX, atol=2e-3 * np.abs(moved).max())
+    c = str(d.camera_ids[0])  # a camera with measurements
+    ci = d.cameras.index(c)
+    p0 = np.concatenate(calibration_from_body_from_cam(d.body_from_cam[c]))
+    dc = np.r_[0.003, -0.002, 0.004, np.radians([0.02, -0.01, 0.03])]
+    bfc = dict(d.body_from_cam)
+    bfc[c] = body_from_cam_from_calibration((p0 + dc)[:3], *(p0 + dc)[3:])
+    f2 = fit_pose(ExposureModel(replace(d, body_from_cam=bfc), r.proj), f0.world_from_body)
+    moved = pose_difference(f2.world_from_body, f0.world_from_body)
+    np.testing.assert_allclose(moved, f0.calibration_sens[:, 6 * ci:6 * ci + 6] @ dc, atol=2e-3 * np.abs(moved).max())
+
+    res = resect_project(p, cal, None, ResectOptions())
+    sh = shared_errors(res.poses, p.field.frame, p.control_points, cal)
+    write_poses_shared(tmp_path / "poses_shared.npz", sh)
+    back = read_poses_shared(tmp_path / "poses_shared.npz", [x.exposure_id for x in res.poses])
+    np.testing.assert_array_equal(back.G, sh.G)
+    table = pose_table(res.poses, p.field.frame)
+    total = back.cov_independent + back.G @ back.prior @ np.swapaxes(back.G, 1, 2)
+    np.testing.assert_allclose(total, table.cov, rtol=1e-6, atol=1e-12)
+    with pytest.raises(InputError, match="exposure ids"):
+        read_poses_shared(tmp_path / "poses_shared.npz", ["nope"])

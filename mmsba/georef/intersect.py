@@ -258,6 +258,15 @@ def pose_parameter_covariance(poses: ImagePoses, images: np.ndarray, use_traj: b
                 i, j = cal_start[a], cal_start[b]
                 S[i:i + 6, j:j + 6] = cov
                 S[j:j + 6, i:i + 6] = np.asarray(cov).T
+    if use_traj and use_cal and poses.shared_rows is not None and poses.traj_sigma is not None:
+        # the fed-back trajectory's errors share the calibration's: Cov(traj_k, cal_c) from the chain
+        W = poses.shared_rows[ex].reshape(6 * len(ex), -1)
+        for c, i in cal_start.items():
+            if c in poses.shared_cal_cols:
+                q = poses.shared_cal_cols[c]
+                X = W @ poses.shared_cov[:, q:q + 6]
+                S[:6 * len(ex), i:i + 6] = X
+                S[i:i + 6, :6 * len(ex)] = X.T
     return traj_col, cal_col, S
 
 

@@ -73,6 +73,12 @@ class ImagePoses:
     time_jac: np.ndarray | None = None
     #: 1-sigma of the exposure times (trigger jitter), s
     time_sigma_s: float = 0.0
+    #: errors shared with the calibration (control-point feedback, :mod:`mmsba.nav.shared_errors`): the
+    #: trajectory parameters' sensitivity (K, 6, q) to θ, Cov θ (q, q), and camera → first column of its
+    #: 6 calibration errors in θ (Cov(traj_k, cal_c) = shared_rows[k] Cov θ[:, cols])
+    shared_rows: np.ndarray | None = None
+    shared_cov: np.ndarray | None = None
+    shared_cal_cols: dict = dataclass_field(default_factory=dict)
 
     def __len__(self) -> int:
         return len(self.image_ids)
@@ -160,16 +166,50 @@ def chain_parameter_covariance(chain: TrajectoryCovariance, trajectory: Trajecto
             raise ValueError(f"the trajectory's error chain ({chain.source or 'trajectory_cov.npz'}) does not "
                              f"belong to this trajectory: body positions differ by up to {gap.max():.2f} m")
     C = chain.pose_covariance(times, frame.ecef_from_world.T)
-    J = _attitude_jacobian(trajectory, position, rpy)
+    T = _parameter_transform(trajectory, position, rpy)
     K = len(times)
-    T = np.zeros((K, 6, 6))
+    C = C.reshape(K, 6, K, 6)
+    out = np.einsum("iab,ibjc,jdc->iajd", T, C, T, optimize=True).reshape(6 * K, 6 * K)
+    return 0.5 * (out + out.T)
+
+
+def _parameter_transform(trajectory: Trajectory, position: np.ndarray, rpy: np.ndarray) -> np.ndarray:
+    """(K, 6, 6): pose error [δp, ε] → trajectory parameters (E, N, U, roll, pitch, heading)."""
+    J = _attitude_jacobian(trajectory, position, rpy)
+    T = np.zeros((len(position), 6, 6))
     T[:, :3, :3] = np.eye(3)
     Jr_inv = np.linalg.inv(J[:, :, 3:6])
     T[:, 3:, :3] = -Jr_inv @ J[:, :, 0:3]
     T[:, 3:, 3:] = Jr_inv
-    C = C.reshape(K, 6, K, 6)
-    out = np.einsum("iab,ibjc,jdc->iajd", T, C, T, optimize=True).reshape(6 * K, 6 * K)
-    return 0.5 * (out + out.T)
+    return T
+
+
+def chain_shared_rows(chain: TrajectoryCovariance, trajectory: Trajectory, calibration: SystemCalibration,
+                      times: np.ndarray, position: np.ndarray, rpy: np.ndarray
+                      ) -> tuple[np.ndarray, np.ndarray, dict[str, int]] | None:
+    """The trajectory parameters' sensitivity (K, 6, q) to the chain's shared errors θ, Cov θ and the
+    column of each camera's calibration errors in θ; None when the chain has no shared part.
+
+    Raises ValueError when the chain's calibration errors refer to other calibration values than
+    ``calibration`` (the cross-covariance would not hold)."""
+    from mmsba.geometry.rigid import calibration_from_body_from_cam
+    from mmsba.io.poses_shared import CAL_PARAMS
+
+    sp = chain.shared
+    if sp is None:
+        return None
+    cols: dict[str, int] = {}
+    for c, vals in sp.calibration.items():
+        if c not in calibration.cameras:
+            continue
+        lever, opk = calibration_from_body_from_cam(calibration.cameras[c].body_from_cam)
+        if np.abs(np.concatenate([lever, opk]) - vals).max() > 1e-9:
+            raise ValueError(f"the trajectory's error chain ({chain.source or 'trajectory_cov.npz'}) carries the "
+                             f"calibration errors of other lever-arm/boresight values for camera {c} than the "
+                             f"calibration given to DG: use the calibration the pose updates were made with")
+        cols[c] = sp.names.index(f"cal:{c}:{CAL_PARAMS[0]}")
+    F = chain.shared_factor(times, trajectory.frame.ecef_from_world.T).reshape(len(times), 6, -1)
+    return _parameter_transform(trajectory, position, rpy) @ F, sp.cov, cols
 
 
 def image_poses(images: Images, trajectory: Trajectory, calibration: SystemCalibration,
@@ -216,14 +256,16 @@ def image_poses(images: Images, trajectory: Trajectory, calibration: SystemCalib
         # calibration part: body-frame perturbations rotated into the world frame
         G[i, :3, 6:] = wfb.R @ cal_J[cid][:3]
         G[i, 3:, 6:] = wfb.R @ cal_J[cid][3:]
-    traj_cov, sigma = None, sample.sigma
+    traj_cov, sigma, shared = None, sample.sigma, None
     if chain is not None:
         traj_cov = chain_parameter_covariance(chain, trajectory, etime, sample.position, sample.rpy)
         sigma = np.sqrt(np.diag(traj_cov)).reshape(-1, 6)
+        shared = chain_shared_rows(chain, trajectory, calibration, etime, sample.position, sample.rpy)
     time_jac = _time_jacobian(trajectory, etime) if time_sigma_s > 0 else None
     return ImagePoses(list(images.ids), list(images.camera_ids), R, C, exposure, etime, sigma, G,
                       {c: cal.covariance for c, cal in calibration.cameras.items()}, sample.position,
-                      dict(calibration.cross), traj_cov, time_jac, float(time_sigma_s))
+                      dict(calibration.cross), traj_cov, time_jac, float(time_sigma_s),
+                      *(shared if shared is not None else (None, None, {})))
 
 
 def trajectory_covariance(times: np.ndarray, sigma: np.ndarray, tau_pos_s: float = np.inf,

@@ -14,6 +14,12 @@ returns the joint covariance of the 6-DOF pose errors ``[δp (3), ε (3)]`` at a
 vector, R_world_from_body_est = exp([ε×]) R_world_from_body_true); between stored epochs the error is
 interpolated linearly in time (e(t) = (1 − w) e_m + w e_{m+1}), so cross-covariances stay consistent;
 a time within ``SNAP_S`` of a stored epoch takes that epoch's error.
+
+Errors shared by the pose updates of control-point feedback (:mod:`mmsba.nav.shared_errors`), optional:
+the pose error at epoch m is the chain's plus ``S_m θ`` (``shared_S`` (M, 6, q), rows δr, ψ in ECEF),
+θ (q,) named ``shared_names`` with covariance ``shared_cov``, independent of the chain's part; the
+calibration errors among θ (``cal:<camera>:<param>``) are those of the calibration values
+``shared_calibration_values`` (the ones DG must use for the cross-covariance to hold).
 Format: docs/formats.md.
 """
 
@@ -47,6 +53,17 @@ def sidecar_path(trajectory_path: str | Path) -> Path:
 
 
 @dataclass
+class SharedPart:
+    """The shared part of the pose errors: ``S`` (M, 6, q) ECEF rows [δr, ψ] per chain epoch, ``cov``
+    (q, q) of θ, ``names`` (q,), ``calibration`` camera → (6,) values the calibration errors refer to."""
+
+    S: np.ndarray
+    cov: np.ndarray
+    names: list[str]
+    calibration: dict = field(default_factory=dict)
+
+
+@dataclass
 class TrajectoryCovariance:
     """The chain: epochs ``t`` (M,) GPS s increasing, ``P`` (M, n, n) smoothed error-state covariances,
     ``B`` (M − 1, n, n) composed smoother gains, ``r_ecef`` (M, 3) m body positions (reference only)."""
@@ -57,6 +74,7 @@ class TrajectoryCovariance:
     r_ecef: np.ndarray
     state_names: tuple = field(default_factory=tuple)
     source: str = ""
+    shared: SharedPart | None = None
 
     def __post_init__(self) -> None:
         if not self.state_names:
@@ -109,7 +127,23 @@ class TrajectoryCovariance:
         rows = sum(wts[:, s, None, None, None] * C[pos[:, s]] for s in act)  # (K, 6, U, 6)
         out = sum(wts[None, None, :, s, None] * rows[:, :, pos[:, s], :] for s in act)  # (K, 6, K, 6)
         out = out.reshape(6 * K, 6 * K)
+        if self.shared is not None:
+            F = self.shared_factor(times, world_from_ecef)
+            out = out + F @ self.shared.cov @ F.T
         return 0.5 * (out + out.T)
+
+    def shared_factor(self, times, world_from_ecef: np.ndarray | None = None) -> np.ndarray | None:
+        """(6K, q): the pose errors' sensitivity to the shared errors θ at ``times`` (interpolated like the
+        errors), rows [δp, ε] in the axes ``world_from_ecef`` rotates into; None without a shared part."""
+        if self.shared is None:
+            return None
+        times = np.atleast_1d(np.asarray(times, float))
+        slots, wts = self._weights(times)
+        S = self.shared.S
+        F = wts[:, 0, None, None] * S[slots[:, 0]] + wts[:, 1, None, None] * S[np.minimum(slots[:, 1], len(S) - 1)]
+        R = np.eye(3) if world_from_ecef is None else np.asarray(world_from_ecef, float)
+        F = np.concatenate([R @ F[:, :3], R @ F[:, 3:]], axis=1)
+        return F.reshape(6 * len(times), -1)
 
     def epoch_pose_covariance(self, epochs: np.ndarray, S: np.ndarray | None = None) -> np.ndarray:
         """Joint covariance (6U, 6U) of ``S e`` (default: the ECEF pose errors) at stored epochs
@@ -146,15 +180,26 @@ class TrajectoryCovariance:
         Pn = S @ self.P[m2] @ S.T
         C = S @ self.B[np.minimum(m, len(self.t) - 2)] @ self.P[m2] @ S.T
         a, b = w[:, 0, None, None], w[:, 1, None, None]
-        return a * a * Pm + b * b * Pn + a * b * (C + np.swapaxes(C, 1, 2))
+        out = a * a * Pm + b * b * Pn + a * b * (C + np.swapaxes(C, 1, 2))
+        if self.shared is not None:
+            F = self.shared_factor(times, world_from_ecef).reshape(len(times), 6, -1)
+            out = out + F @ self.shared.cov @ np.swapaxes(F, 1, 2)
+        return out
 
 
 def write_trajectory_cov(path: str | Path, chain: TrajectoryCovariance) -> None:
     """Write the chain as an ``.npz`` (atomic; see docs/formats.md)."""
+    extra = {}
+    if chain.shared is not None:
+        sp = chain.shared
+        cams = sorted(sp.calibration)
+        extra = {"shared_S": sp.S, "shared_cov": sp.cov, "shared_names": np.array(sp.names, dtype=str),
+                 "shared_calibration_cameras": np.array(cams, dtype=str),
+                 "shared_calibration_values": np.array([sp.calibration[c] for c in cams]).reshape(-1, 6)}
     with atomic_open(path, "wb") as f:
-        np.savez(f, format=np.array(FORMAT), time=chain.t, P=chain.P, B=chain.B, r_ecef=chain.r_ecef,
-                 state_names=np.array(chain.state_names), pose_index=np.array(POSE_INDEX),
-                 error_definition=np.array(ERROR_DEFINITION), source=np.array(chain.source))
+        np.savez_compressed(f, format=np.array(FORMAT), time=chain.t, P=chain.P, B=chain.B, r_ecef=chain.r_ecef,
+                            state_names=np.array(chain.state_names), pose_index=np.array(POSE_INDEX),
+                            error_definition=np.array(ERROR_DEFINITION), source=np.array(chain.source), **extra)
 
 
 def read_trajectory_cov(path: str | Path) -> TrajectoryCovariance:
@@ -178,6 +223,7 @@ def read_trajectory_cov(path: str | Path) -> TrajectoryCovariance:
         names = tuple(str(s) for s in z["state_names"])
         pose_index = tuple(int(i) for i in z["pose_index"])
         source = str(z["source"]) if "source" in z.files else ""
+        shared = _read_shared(path, z, len(t))
     M = len(t)
     if t.ndim != 1 or M < 2:
         raise InputError(path, "time must be a vector of at least two epochs", column="time")
@@ -206,4 +252,29 @@ def read_trajectory_cov(path: str | Path) -> TrajectoryCovariance:
     neg = np.flatnonzero(ev[:, 0] <= 0)
     if neg.size:
         raise InputError(path, f"pose covariance not positive definite at epoch {neg[0]}", column="P")
-    return TrajectoryCovariance(t, P, B, r, names, source)
+    return TrajectoryCovariance(t, P, B, r, names, source, shared)
+
+
+def _read_shared(path: Path, z, M: int) -> SharedPart | None:
+    keys = ("shared_S", "shared_cov", "shared_names", "shared_calibration_cameras", "shared_calibration_values")
+    present = [k for k in keys if k in z.files]
+    if not present:
+        return None
+    for k in keys:
+        if k not in z.files:
+            raise InputError(path, f"missing array '{k}' (the shared-error part is incomplete)", column=k)
+    S, cov, vals = (np.asarray(z[k], float) for k in ("shared_S", "shared_cov", "shared_calibration_values"))
+    names = [str(x) for x in z["shared_names"]]
+    cams = [str(x) for x in z["shared_calibration_cameras"]]
+    q = len(names)
+    if S.shape != (M, 6, q):
+        raise InputError(path, f"shared_S must be ({M}, 6, {q}), got {S.shape}", column="shared_S")
+    if cov.shape != (q, q) or vals.shape != (len(cams), 6):
+        raise InputError(path, f"shared_cov must be ({q}, {q}) and shared_calibration_values ({len(cams)}, 6)",
+                         column="shared_cov")
+    for k, a in (("shared_S", S), ("shared_cov", cov), ("shared_calibration_values", vals)):
+        if not np.all(np.isfinite(a)):
+            raise InputError(path, "non-finite values", column=k)
+    if q and np.linalg.eigvalsh(0.5 * (cov + cov.T))[0] < -1e-12 * max(np.abs(cov).max(), 1e-300):
+        raise InputError(path, "not positive semi-definite", column="shared_cov")
+    return SharedPart(S, 0.5 * (cov + cov.T), names, {c: vals[i] for i, c in enumerate(cams)})

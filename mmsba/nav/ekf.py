@@ -36,6 +36,7 @@ from mmsba.nav.config import NavConfig
 from mmsba.nav.earth import OMEGA_IE, OMEGA_IE_ECEF, gravity_gradient_ecef
 from mmsba.nav.measurements import GnssFixes, PoseUpdate
 from mmsba.nav.mechanization import NavState, _exp_so3
+from mmsba.nav.shared_errors import SharedErrors, SharedTracker
 from mmsba.sim.imu import ImuData
 
 IP, IV, IA, IBG, IBA, ISG, ISA = (slice(0, 3), slice(3, 6), slice(6, 9), slice(9, 12), slice(12, 15),
@@ -132,8 +133,12 @@ class ForwardFilter:
 
     def __init__(self, imu: ImuData, cfg: NavConfig, state: NavState, alignment: Alignment,
                  gnss: GnssFixes | None = None, pose_updates: list[PoseUpdate] | None = None,
-                 static_windows=(), detect_stops: bool = True, epoch_times=()):
+                 static_windows=(), detect_stops: bool = True, epoch_times=(), shared: SharedErrors | None = None):
         self.imu, self.cfg, self.s = imu, cfg, state
+        self.shared = shared if shared is not None and shared.m > 0 else None
+        self.tracker: SharedTracker | None = None
+        #: epochs (bool mask over the epochs) where the smoother evaluates the shared part exactly
+        self.shared_keep: np.ndarray | None = None
         self.dts = imu.dt  # computed once (ImuData.dt is a property)
         self.grade = cfg.grade
         self.n = 21 if cfg.estimate_scale_factors else 15
@@ -216,13 +221,15 @@ class ForwardFilter:
         self.qc = qc
 
     # --- measurement update ---------------------------------------------------------------------
-    def _update(self, y, H, R, dx_total) -> float:
+    def _update(self, y, H, R, dx_total, G=None) -> float:
         P = self.P
         PHt = P @ H.T
         S = H @ PHt + R
         Sinv_y = np.linalg.solve(S, y)
         nis = float(y @ Sinv_y)
         K = np.linalg.solve(S, PHt.T).T
+        if self.tracker is not None:
+            self.tracker.update(K, H, G, S, y)
         dx = K @ y
         IKH = np.eye(self.n) - K @ H
         self.P = IKH @ P @ IKH.T + K @ R @ K.T
@@ -253,6 +260,8 @@ class ForwardFilter:
         idx = self.idx
         N = len(idx)
         store = store or EpochStore(N, n)
+        if self.shared is not None:  # keep: epochs where the smoother needs the shared part exactly
+            self.tracker = SharedTracker(self.shared, n, N, self.shared_keep)
         tau_g, tau_a = self.grade.gyro_bias_tau, self.grade.accel_bias_tau
         g_by_epoch = np.searchsorted(idx, self.g_idx)
         p_by_epoch = np.searchsorted(idx, self.p_idx)
@@ -294,6 +303,8 @@ class ForwardFilter:
             Pm = Phi @ P_prev @ Phi.T + Qd
             Pm = 0.5 * (Pm + Pm.T)
             store.A[e - 1] = np.linalg.solve(Pm, Phi @ P_prev).T
+            if self.tracker is not None:
+                self.tracker.propagate(Phi, e)
             store.Pm[e] = Pm
             self.P = Pm
             dx_total = np.zeros(n)
@@ -336,12 +347,14 @@ class ForwardFilter:
                 pu = self.poses[p_ptr]
                 y, H = pose_innovation(s, pu, pu.time - t_e, sums[6:9] / T, self.n)
                 S = H @ self.P @ H.T + pu.cov
+                if self.tracker is not None and pu.G is not None:  # the shared errors at their prior
+                    S = self.tracker.gate_covariance(S, H, pu.G)
                 nis = float(y @ np.linalg.solve(S, y))
                 gate = chi2_dist.ppf(1 - cfg.pose_gate_alpha, len(y)) if cfg.pose_gate_alpha > 0 else np.inf
                 accepted = nis <= gate
                 self.stats.pose_innovations.append((pu.time, nis, bool(accepted)))
                 if accepted:
-                    self._update(y, H, pu.cov, dx_total)
+                    self._update(y, H, pu.cov, dx_total, pu.G if self.tracker is not None else None)
                     self.stats.n_pose += 1
                 else:
                     self.stats.n_pose_rejected += 1
@@ -384,6 +397,8 @@ class ForwardFilter:
             store.x[e] = s.pack()
             store.P[e] = self.P
             store.dx[e] = dx_total
+            if self.tracker is not None:
+                self.tracker.end_epoch(e)
             if progress is not None and e % every == 0:
                 progress(e / N)
         store.A[N - 1] = 0.0

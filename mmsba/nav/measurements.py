@@ -78,6 +78,9 @@ class PoseUpdate:
     r_ecef: np.ndarray | None
     C_ecef_from_body: np.ndarray | None
     cov: np.ndarray
+    #: (6, m) sensitivity of this update's error (estimate − truth, ECEF [δr, ψ]) to the shared errors
+    #: (:class:`mmsba.nav.shared_errors.SharedErrors`); ``cov`` is then the independent part only
+    G: np.ndarray | None = None
 
     @staticmethod
     def from_world(frame: MappingFrame, time: float, position_world=None, world_from_body=None,
@@ -100,9 +103,11 @@ class PoseUpdate:
         return PoseUpdate(float(time), r, C, cov)
 
 
-def pose_updates_from_table(table) -> list[PoseUpdate]:
+def pose_updates_from_table(table, shared=None) -> list[PoseUpdate]:
     """Pose updates from a :class:`mmsba.io.poses.PoseTable` (poses.csv): body position and attitude
-    with the full 6x6 covariance, rotated from the local ENU frame at each body position into ECEF."""
+    with the full 6x6 covariance, rotated from the local ENU frame at each body position into ECEF.
+    With ``shared`` (:class:`mmsba.io.poses_shared.PoseSharedErrors` of the same poses) the covariance
+    is the independent part and each update carries its sensitivity G to the shared errors."""
     from mmsba.geometry.rotations import ENU_FROM_NED, rpy_to_matrix
 
     out = []
@@ -114,6 +119,7 @@ def pose_updates_from_table(table) -> list[PoseUpdate]:
         B = np.zeros((6, 6))
         B[:3, :3] = R
         B[3:, 3:] = R
-        cov = B @ table.cov[i] @ B.T
-        out.append(PoseUpdate(float(table.time[i]), r, C, 0.5 * (cov + cov.T)))
+        cov = B @ (table.cov[i] if shared is None else shared.cov_independent[i]) @ B.T
+        G = None if shared is None else B @ shared.G[i]
+        out.append(PoseUpdate(float(table.time[i]), r, C, 0.5 * (cov + cov.T), G))
     return out

@@ -33,7 +33,12 @@ def write_trajectory_cov(path: str | Path, sol: NavSolution, source: str = "") -
     if sol.chain is None:
         raise ValueError("the solution has no error chain (run the smoother with chain epochs)")
     c = sol.chain
-    write(path, TrajectoryCovariance(c.t, c.P, c.B, c.r_ecef, source=source))
+    shared = None
+    if c.shared_sens is not None:
+        from mmsba.io.trajectory_cov import SharedPart
+
+        shared = SharedPart(c.shared_sens, c.theta_cov, list(c.shared.names), dict(c.shared.calibration))
+    write(path, TrajectoryCovariance(c.t, c.P, c.B, c.r_ecef, source=source, shared=shared))
 
 
 def write_json_summary(path: str | Path, summary: dict) -> None:

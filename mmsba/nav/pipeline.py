@@ -13,6 +13,7 @@ from mmsba.nav.config import NavConfig
 from mmsba.nav.ekf import EpochStore, FilterStats, ForwardFilter, initial_state
 from mmsba.nav.measurements import GnssFixes, PoseUpdate
 from mmsba.nav.readers import ImuRates
+from mmsba.nav.shared_errors import SharedErrors
 from mmsba.nav.smoother import NavSolution, forward_solution, rts_smooth
 from mmsba.sim.imu import ImuData
 
@@ -49,7 +50,8 @@ def run_navigation(imu: ImuData, gnss: GnssFixes, cfg: NavConfig,
                    pose_updates: list[PoseUpdate] | None = None, static_windows=(),
                    detect_stops: bool = True, smooth: bool = True, store_ram_limit_bytes: float = 1.0e9,
                    progress: Callable[[str, float], None] | None = None,
-                   chain_rate_hz: float | None = None, chain_times=None) -> NavResult:
+                   chain_rate_hz: float | None = None, chain_times=None, shared: SharedErrors | None = None
+                   ) -> NavResult:
     """Align at the start (the vehicle must be at rest for ``cfg.align_static_s``), run the forward
     filter over the whole IMU record, then the RTS smoother. Body-frame IMU increments expected
     (apply :attr:`NavConfig.body_from_imu` before). ``progress(stage, fraction)`` is optional.
@@ -57,7 +59,8 @@ def run_navigation(imu: ImuData, gnss: GnssFixes, cfg: NavConfig,
     (:class:`mmsba.nav.smoother.SmootherChain`) at :func:`chain_epoch_indices`; the IMU samples on
     either side of each of ``chain_times`` (e.g. the camera exposures) also become output epochs, so
     the trajectory is interpolated over one IMU interval there, not over 1/epoch_rate_hz (a cart's
-    attitude changes too fast for that at the µrad level of a navigation-grade solution)."""
+    attitude changes too fast for that at the µrad level of a navigation-grade solution). ``shared``: the
+    errors the pose updates share (their ``G``), carried by :mod:`mmsba.nav.shared_errors`."""
     g = gnss.select(np.isin(gnss.q, cfg.gnss_accept_q))
     if len(g) == 0:
         raise ValueError("no usable GNSS fixes")
@@ -83,16 +86,22 @@ def run_navigation(imu: ImuData, gnss: GnssFixes, cfg: NavConfig,
     if chain_times is not None:  # the two IMU samples around each time, so it is never interpolated far
         h = 0.5 * float(np.median(imu.dt))
         extra = np.concatenate([np.asarray(chain_times, float) - h, np.asarray(chain_times, float) + h])
-    kf = ForwardFilter(imu, cfg, s0, al, g, pose_updates, static_windows, detect_stops, epoch_times=extra)
+    kf = ForwardFilter(imu, cfg, s0, al, g, pose_updates, static_windows, detect_stops, epoch_times=extra,
+                       shared=shared)
     store = EpochStore(len(kf.idx), kf.n, store_ram_limit_bytes)
-    kf.run(store, progress=None if progress is None else (lambda f: progress("filter", f)))
+    t_ep = imu.t[kf.idx]
     chain_ep = None
     if chain_rate_hz or chain_times is not None:
-        chain_ep = chain_epoch_indices(store.t, kf.is_regular, chain_rate_hz, chain_times)
+        chain_ep = chain_epoch_indices(t_ep, kf.is_regular, chain_rate_hz, chain_times)
+    if shared is not None:  # the shared part is exact at the chain epochs (else every 10th), linear between
+        kf.shared_keep = np.zeros(len(t_ep), bool)
+        kf.shared_keep[chain_ep if chain_ep is not None else np.arange(0, len(t_ep), 10)] = True
+        kf.shared_keep[[0, -1]] = True
+    kf.run(store, progress=None if progress is None else (lambda f: progress("filter", f)))
     try:
-        fwd = forward_solution(store)
+        fwd = forward_solution(store, kf.tracker)
         sm = rts_smooth(store, None if progress is None else (lambda f: progress("smoother", f)),
-                        chain_epochs=chain_ep) if smooth else None
+                        chain_epochs=chain_ep, tracker=kf.tracker) if smooth else None
     finally:
         store.close()
     return NavResult(fwd, sm, kf.stats, al.rpy.copy())
@@ -203,14 +212,23 @@ def _navigate(imu_path, gnss_path, cfg: NavConfig, out_path, fwd_path, tmp, prog
     elif cfg.time_scale != "week_seconds":
         raise ValueError(f"time_scale must be 'week_seconds' or 'gps_seconds', not {cfg.time_scale!r}")
     poses_path = None
+    shared = shared_path = None
     if pose_updates is not None and not isinstance(pose_updates, list):
         from mmsba.io.poses import read_poses
+        from mmsba.io.poses_shared import read_poses_shared
+        from mmsba.io.poses_shared import sidecar_path as poses_sidecar
         from mmsba.nav.measurements import pose_updates_from_table
 
         poses_path = str(pose_updates)
-        pose_updates = pose_updates_from_table(read_poses(pose_updates, time_span=(float(imu.t[0]), float(imu.t[-1]))))
+        table = read_poses(pose_updates, time_span=(float(imu.t[0]), float(imu.t[-1])))
+        sp = poses_sidecar(pose_updates)
+        sh = read_poses_shared(sp, table.exposure_ids) if sp.is_file() else None
+        if sh is not None:
+            shared_path = str(sp)
+            shared = SharedErrors(sh.names, sh.prior, sh.estimate, sh.calibration)
+        pose_updates = pose_updates_from_table(table, sh)
     res = run_navigation(imu, fixes, cfg, pose_updates=pose_updates, progress=progress, chain_rate_hz=chain_rate_hz,
-                         chain_times=chain_times)
+                         chain_times=chain_times, shared=shared)
     write_trajectory_csv(tmp / out_path.name, trajectory_table(res.smoothed))
     cov_path = None
     if res.smoothed.chain is not None:
@@ -231,6 +249,9 @@ def _navigate(imu_path, gnss_path, cfg: NavConfig, out_path, fwd_path, tmp, prog
         "nhc_updates": res.stats.n_nhc,
         "gnss_nis_mean": finite_or_none(res.stats.gnss_nis_mean),  # None: no GNSS update
         **pose_update_summary(res.stats, poses_path, len(pose_updates or [])),
+        "pose_shared_errors": None if shared is None else {
+            "file": shared_path, "control_point_errors": int(shared.estimate.sum()),
+            "calibration_errors": int((~shared.estimate).sum())},
         "alignment_rpy_deg": np.degrees(res.alignment_rpy).tolist(),
         "smoothed_sigma_enu_m_max": sig_p.max(0).tolist(),
         "smoothed_sigma_rpy_deg_max": np.degrees(sig_a.max(0)).tolist(),

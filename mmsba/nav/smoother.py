@@ -32,6 +32,7 @@ from scipy.spatial.transform import Rotation
 from mmsba.geometry.frames import ecef_from_enu_rotation
 from mmsba.geometry.rotations import ENU_FROM_NED, matrix_to_rpy, rot_y, rot_z
 from mmsba.nav.ekf import IA, IP, IV, EpochStore
+from mmsba.nav.shared_errors import POSE_ROWS, SharedErrors, SharedTracker
 
 
 @dataclass
@@ -101,19 +102,39 @@ class SmootherChain:
     P: np.ndarray
     B: np.ndarray
     r_ecef: np.ndarray
+    #: errors shared by pose updates (:mod:`mmsba.nav.shared_errors`): the pose error at chain epoch k is
+    #: the chain's plus ``S[k] θ`` (rows δr, ψ; ECEF), Cov θ = ``theta_cov``; None without them
+    shared_sens: np.ndarray | None = None
+    theta_cov: np.ndarray | None = None
+    shared: SharedErrors | None = None
 
 
-def forward_solution(store: EpochStore) -> NavSolution:
-    """The filtered (forward) solution of each epoch."""
-    return _solution_from(store.t, store.x, store.P)
+def forward_solution(store: EpochStore, tracker: SharedTracker | None = None) -> NavSolution:
+    """The filtered (forward) solution of each epoch; with the filter's ``tracker`` its pose
+    covariances include the shared errors at their prior (``N⁺ Σ N⁺ᵀ``)."""
+    sol = _solution_from(store.t, store.x, store.P)
+    if tracker is not None:
+        sol.cov_r += tracker.forward_add[:, :3, :3]
+        sol.cov_att += tracker.forward_add[:, 3:, 3:]
+    return sol
 
 
 def rts_smooth(store: EpochStore, progress: Callable[[float], None] | None = None,
-               chain_epochs: np.ndarray | None = None) -> NavSolution:
+               chain_epochs: np.ndarray | None = None, tracker: SharedTracker | None = None) -> NavSolution:
     """Backward RTS pass over ``store``; returns the smoothed solution (biases left as filtered, plus
     their smoothed correction). With ``chain_epochs`` (epoch indices) the solution's ``chain`` holds
-    the :class:`SmootherChain` at those epochs (the first and last epoch are always included)."""
+    the :class:`SmootherChain` at those epochs (the first and last epoch are always included). With the
+    filter's ``tracker`` (shared pose-update errors) the smoothed state is corrected by the estimated
+    control-point errors and its covariances and chain carry the shared part
+    (:mod:`mmsba.nav.shared_errors`)."""
     N, n = store.dx.shape
+    sol_sh = tracker.solve() if tracker is not None else None
+    if sol_sh is not None:
+        a_full = sol_sh.full(sol_sh.a_hat)
+        nvec = tracker.forward_correction(a_full)  # N⁺_k â
+        Dd = np.zeros((n, tracker.sh.m))  # sensitivity of the smoother's correction d_k
+        S_at: dict[int, np.ndarray] = {}
+        zero_rows = np.zeros((6, tracker.sh.m))
     keep = None
     if chain_epochs is not None:
         ce = np.unique(np.concatenate([np.asarray(chain_epochs, int), [0, N - 1]]))
@@ -132,6 +153,14 @@ def rts_smooth(store: EpochStore, progress: Callable[[float], None] | None = Non
     Ps = np.array(store.P[N - 1])
     cov_r[N - 1], cov_a[N - 1] = Ps[IP, IP], Ps[IA, IA]
     ds = np.zeros(n)
+
+    def shared_part(k: int) -> None:  # Ns_k = N⁺_k − Dd_k; the estimate moves by − Ns_k â
+        d[k] += nvec[k] - Dd @ a_full
+        if tracker.keep[k]:
+            S_at[k] = sol_sh.S(tracker.rows_at.get(k, zero_rows) - Dd[POSE_ROWS])
+
+    if sol_sh is not None:
+        shared_part(N - 1)
     every = max(1, N // 100)
     chunk = 4096
     for hi in range(N - 1, 0, -chunk):  # read the stores in chunks (memory-mapped for long missions)
@@ -147,6 +176,10 @@ def rts_smooth(store: EpochStore, progress: Callable[[float], None] | None = Non
             Ps = P_c[j] + A @ (Ps - Pm_c[j]) @ A.T
             d[k] = ds
             cov_r[k], cov_a[k] = Ps[IP, IP], Ps[IA, IA]
+            if sol_sh is not None:  # Dd_k = A_k (Dd_{k+1} + K D_{k+1})
+                KD = tracker.KD(k + 1)
+                Dd = A @ (Dd if KD is None else Dd + KD)
+                shared_part(k)
             if keep is not None:
                 gain = A @ gain
                 if keep[k]:
@@ -155,6 +188,16 @@ def rts_smooth(store: EpochStore, progress: Callable[[float], None] | None = Non
                     gain = np.eye(n)
             if progress is not None and k % every == 0:
                 progress(1.0 - k / N)
+    if sol_sh is not None:  # the shared part of the pose covariance: exact at the kept epochs, linear between
+        ks = np.array(sorted(S_at))
+        Sk = np.stack([S_at[k] for k in ks])
+        add = Sk @ sol_sh.theta_cov @ np.swapaxes(Sk, 1, 2)
+        tt = np.asarray(store.t)
+        for a, b in ((0, 3), (3, 6)):
+            tgt = cov_r if a == 0 else cov_a
+            for i in range(a, b):
+                for j in range(a, b):
+                    tgt[:, i - a, j - a] += np.interp(tt, tt[ks], add[:, i, j])
     x = np.asarray(store.x)
     sol = _solution_from(store.t, x, store.P, d)
     sol.cov_r, sol.cov_att = cov_r, cov_a
@@ -162,4 +205,11 @@ def rts_smooth(store: EpochStore, progress: Callable[[float], None] | None = Non
     sol.ba = x[:, 18:21] - d[:, 12:15]
     if keep is not None:
         sol.chain = SmootherChain(np.asarray(store.t)[keep].copy(), chain_P, chain_B, sol.r[keep].copy())
+        if sol_sh is not None:
+            missing = [int(k) for k in np.flatnonzero(keep) if int(k) not in S_at]
+            if missing:
+                raise ValueError(f"chain epochs {missing[:3]} have no shared part (tracker.keep must cover them)")
+            sol.chain.shared_sens = np.stack([S_at[int(k)] for k in np.flatnonzero(keep)])
+            sol.chain.theta_cov = sol_sh.theta_cov
+            sol.chain.shared = tracker.sh
     return sol

@@ -189,6 +189,12 @@ class PoseFit:
     iterations: int
     #: the control part split by control point (index into ``ExposureData.X``): sums to cov_parts["control"]
     control_by_point: dict = field(default_factory=dict)
+    #: first-order sensitivities of the pose error e = estimate ⊖ truth ([dp, eps], mapping frame) to the
+    #: shared errors: control point q (index into ``ExposureData.X``) -> (6, 3) per listed − true
+    #: coordinate (m); ``calibration_sens`` (6, 6C) per used − true calibration parameter of ``cameras``
+    #: (or None). e = v + sum_q G_q s_q + G_c s_c with Cov(v) = cov_parts["image"].
+    control_sens: dict = field(default_factory=dict)
+    calibration_sens: np.ndarray | None = None
 
 
 def _pinv_2x2(Q: np.ndarray) -> np.ndarray:
@@ -253,6 +259,9 @@ def fit_pose(model: ExposureModel, start: Rigid3, max_iter: int = 30, tol_m: flo
     KJ = K @ model.jacobian_points(pose)
     control_by_point = {int(q): KJ[:, 3 * q:3 * q + 3] @ d.X_cov[q] @ KJ[:, 3 * q:3 * q + 3].T
                         for q in np.unique(d.point)}
+    # e = K (noise - J_X s_X - J_c s_c): the estimate moves against a shift of what the model assumes
+    control_sens = {int(q): -KJ[:, 3 * q:3 * q + 3] for q in np.unique(d.point)}
+    cal_G = -K @ model.jacobian_calibration(pose, J) if d.cal_cov is not None else None
     chi2 = float(r @ Si @ r)
     # covariance of the residuals and the per-measurement (2-dof) normalised residual
     Qr = S - J @ cov @ J.T
@@ -261,4 +270,5 @@ def fit_pose(model: ExposureModel, start: Rigid3, max_iter: int = 30, tol_m: flo
     Qi = (Si @ Qr @ Si).reshape(n, 2, n, 2)[np.arange(n), :, np.arange(n), :]  # (n, 2, 2) diagonal blocks
     w = np.einsum("ni,nij,nj->n", ri, _pinv_2x2(Qi), ri)
     return PoseFit(pose, 0.5 * (cov + cov.T), cov_parts, chi2, 2 * len(d) - 6, w,
-                   r / np.repeat(d.sigma_px, 2), converged and bool(np.all(np.isfinite(cov))), it, control_by_point)
+                   r / np.repeat(d.sigma_px, 2), converged and bool(np.all(np.isfinite(cov))), it, control_by_point,
+                   control_sens, cal_G)

@@ -46,6 +46,8 @@ from mmsba.resection.model import ExposureData, ExposureModel, PoseFit, fit_pose
 from mmsba.trajectory import Trajectory
 
 #: the start of every exposure rejection reason (the JSON summary counts by these)
+#: how errors shared by many poses are handled (ResectOptions.shared_control)
+SHARED_MODES = ("exact", "inflate", "independent")
 REASONS = ("no converged pose", "redundancy", "chi2", "control points nearly collinear", "weak geometry",
            "disagrees with the predicted pose")
 
@@ -64,10 +66,13 @@ class ResectOptions:
     per_image: bool = False
     control_covariance: bool = True
     calibration_covariance: bool = True
-    #: errors of a control point shared by n accepted poses: "inflate" multiplies that point's part of
-    #: each pose's control covariance by n, so that n updates fused as if independent carry that error
-    #: once; "independent" leaves it (honest per pose, overconfident after fusion)
-    shared_control: str = "inflate"
+    #: errors shared by many poses (a control point's survey error, the calibration): "exact" writes each
+    #: pose's own covariance and, beside poses.csv, the poses' sensitivities to those errors
+    #: (``<stem>_shared.npz``, :mod:`mmsba.io.poses`) for the filter to carry them
+    #: (:mod:`mmsba.nav.shared_errors`); "inflate" multiplies a point's part of each pose's control
+    #: covariance by the n accepted poses using it (n updates fused as independent then carry it once,
+    #: an upper bound); "independent" leaves it (honest per pose, overconfident after fusion)
+    shared_control: str = "exact"
     ransac_max_error_px: float = 12.0
     #: refine from every start even when the predicted start's fit passes the tests (see ``_Resector.settled``)
     all_starts: bool = False
@@ -95,6 +100,12 @@ class PoseEstimate:
     control_sharing: int = 1
     #: the control part of the covariance by control point id (before any inflation)
     control_by_point: dict = field(default_factory=dict)
+    #: sensitivities of the pose error (estimate ⊖ truth, mapping frame) to the survey error (listed −
+    #: true, m) of each control point id (6, 3), and to the calibration errors (used − true) of
+    #: ``calibration_cameras`` (6, 6C, calibration.json's parameter order per camera); see PoseFit
+    control_sens: dict = field(default_factory=dict)
+    calibration_sens: np.ndarray | None = None
+    calibration_cameras: list[str] = field(default_factory=list)
 
 
 @dataclass
@@ -299,8 +310,10 @@ class _Resector:
             return None, rej + [Rejection(eid, time, "exposure", reason, names)]
         cams = sorted({p.images.camera_ids[self.image_index[n]] for n in names})
         by_point = {used.point_ids[q]: c for q, c in fit.control_by_point.items()}
+        G = {used.point_ids[q]: g for q, g in fit.control_sens.items()}
         return PoseEstimate(eid, time, names, cams, fit.world_from_body, fit.cov, fit.cov_parts, n_pts, len(used),
-                            fit.redundancy, fit.chi2, d2, 1, by_point), rej
+                            fit.redundancy, fit.chi2, d2, 1, by_point, G, fit.calibration_sens,
+                            list(used.cameras) if fit.calibration_sens is not None else []), rej
 
 
 def _share_control(poses: list[PoseEstimate], inflate: bool) -> None:
@@ -323,6 +336,8 @@ def resect_project(project: Project, calibration: SystemCalibration | str | Path
                    options: ResectOptions | None = None) -> ResectionResult:
     """Resect every exposure (or image, ``per_image``) that sees >= 3 distinct control points."""
     opt = options or ResectOptions()
+    if opt.shared_control not in SHARED_MODES:
+        raise ValueError(f"shared_control must be one of {', '.join(SHARED_MODES)}, not {opt.shared_control!r}")
     if project.trajectory is None:
         raise ValueError(f"project {project.folder} has no trajectory.csv: the resection needs the predicted pose")
     cal = calibration if isinstance(calibration, SystemCalibration) else read_calibration(calibration)
@@ -344,8 +359,8 @@ def resect_project(project: Project, calibration: SystemCalibration | str | Path
         rejections += rj
         if pe is not None:
             poses.append(pe)
-    if opt.shared_control not in ("inflate", "independent"):
-        raise ValueError(f"shared_control must be 'inflate' or 'independent', not {opt.shared_control!r}")
+    if opt.shared_control not in SHARED_MODES:
+        raise ValueError(f"shared_control must be one of {', '.join(SHARED_MODES)}, not {opt.shared_control!r}")
     _share_control(poses, opt.shared_control == "inflate")
     counts = {"exposures_with_1_2_control_points": few, "resected": len(poses),
               "rejected": sum(1 for x in rejections if x.kind == "exposure"),
@@ -370,6 +385,8 @@ def run_resect(project_dir: str | Path | Project, calibration_path: str | Path |
     from mmsba.io.atomic import write_json, write_text
     from mmsba.io.csvtable import write_csv
     from mmsba.io.poses import pose_table, write_poses
+    from mmsba.io.poses_shared import shared_errors, write_poses_shared
+    from mmsba.io.poses_shared import sidecar_path as poses_sidecar
     from mmsba.provenance import record_run
 
     opt = options or ResectOptions()
@@ -381,6 +398,13 @@ def run_resect(project_dir: str | Path | Project, calibration_path: str | Path |
     out_path = Path(out_path)
     out_path.parent.mkdir(parents=True, exist_ok=True)
     write_poses(out_path, pose_table(res.poses, project.field.frame))
+    shared_path = poses_sidecar(out_path)
+    if opt.shared_control == "exact":
+        cal = (calibration_path if isinstance(calibration_path, SystemCalibration)
+               else read_calibration(calibration_path))
+        write_poses_shared(shared_path, shared_errors(res.poses, project.field.frame, project.control_points, cal))
+    elif shared_path.exists():  # a stale sidecar would be read with these poses
+        shared_path.unlink()
     rj = res.rejections
     rej_path = out_path.with_name(out_path.stem + "_rejections.csv")
     write_csv(rej_path, {"exposure_id": [x.exposure_id for x in rj], "time": [x.time for x in rj],
@@ -389,6 +413,7 @@ def run_resect(project_dir: str | Path | Project, calibration_path: str | Path |
     sig = np.array([np.sqrt(np.diag(p.cov)) for p in res.poses]).reshape(-1, 6)
     summary = {"project": str(project_dir), "calibration": str(calibration_path),
                "cameras": str(cameras_path) if cameras_path else None, "poses": str(out_path),
+               "shared_errors": str(shared_path) if opt.shared_control == "exact" else None,
                "rejections": str(rej_path), "options": asdict(opt), "counts": res.counts,
                "median_sigma_enu_m": np.median(sig[:, :3], 0).tolist() if len(sig) else None,
                "median_sigma_att_deg": np.degrees(np.median(sig[:, 3:], 0)).tolist() if len(sig) else None}
