@@ -27,7 +27,7 @@ STAGES = {
     "resection (start poses)": [("mmsba/ba/resection.py", "resect_images")],
     "build Ceres problem": [("mmsba/ba/adjust.py", "build_problem")],
     "Ceres solve": [("~", "<built-in method pyceres.solve>")],
-    "statistics (hat diagonal, Schur inverse)": [("mmsba/ba/adjust.py", "block_stats")],
+    "statistics (hat diagonal, Schur inverse)": [("mmsba/adjust/stats.py", "block_stats")],
     "covariances (EOP, points, cameras)": [("mmsba/ba/adjust.py", "add_covariances")],
     "check points": [("mmsba/ba/checkpoints.py", "evaluate_check_points")],
     "write reports": [("mmsba/ba/report.py", "write_field_ba")],

@@ -6,13 +6,14 @@ import numpy as np
 import pyceres
 import pytest
 
+from mmsba.adjust.tangent import quat_left_plus
 from mmsba.ba.adjust import (
     AdjustOptions,
     IntrinsicsGroups,
     adjust,
+    block_stats,
     eop_jacobian,
     eop_of_pose_params,
-    normal_stats,
 )
 from mmsba.ba.resection import resect_images, start_points
 from mmsba.ba.synthetic import make_scene
@@ -52,36 +53,34 @@ def test_sigma0_and_camera_within_stated_sigmas():
 
 def test_redundancy_numbers_sum_to_degrees_of_freedom():
     _, res, ba = _run(seed=3, n_stations=4, n_points=120, n_control=25, n_check=5)
-    stats = normal_stats(ba)
+    stats = block_stats(ba, "points")
     assert np.isclose(np.sum(1.0 - stats.h), res.redundancy_total, rtol=1e-6)
     assert np.all((stats.h > -1e-9) & (stats.h < 1 + 1e-9))
 
 
 def test_schur_covariance_matches_ceres_covariance():
     _, res, ba = _run(seed=4, n_stations=3, n_points=80, n_control=30, n_check=0)
-    stats = normal_stats(ba)
+    stats = block_stats(ba, "points")
     cov = pyceres.Covariance(pyceres.CovarianceOptions())
     iid = ba.image_ids[1]
     pose, cam = ba.pose_block(iid), ba.camera_block(1)
     pid = ba.point_ids[0]
     assert cov.compute([(pose, pose), (cam, cam), (ba.point_block(pid), ba.point_block(pid))], ba.problem)
     np.testing.assert_allclose(
-        stats.Qcc[stats.pose_cols[iid], stats.pose_cols[iid]],
+        stats.cov("pose", iid),
         cov.get_covariance_block_tangent_space(pose, pose, ba.problem),
         rtol=1e-5,
         atol=1e-14,
     )
-    sl = stats.camera_cols[1]
     np.testing.assert_allclose(
-        stats.Qcc[sl, sl], cov.get_covariance_block_tangent_space(cam, cam, ba.problem), rtol=1e-5, atol=1e-14
+        stats.cov("camera", 1), cov.get_covariance_block_tangent_space(cam, cam, ba.problem), rtol=1e-5, atol=1e-14
     )
     pb = ba.point_block(pid)
-    np.testing.assert_allclose(stats.point_cov(pid), cov.get_covariance_block(pb, pb), rtol=1e-5, atol=1e-14)
+    np.testing.assert_allclose(stats.cov("point", pid), cov.get_covariance_block(pb, pb), rtol=1e-5, atol=1e-14)
 
 
 def test_pose_tangent_convention_matches_ceres_jacobian():
     """The plus operation used for EOP Jacobians is the one of pycolmap's pose manifold."""
-    from mmsba.ba.adjust import _quat_left_plus
 
     _, res, ba = _run(seed=5, n_stations=3, n_points=60, n_control=30, n_check=0)
     iid = ba.image_ids[0]
@@ -98,7 +97,7 @@ def test_pose_tangent_convention_matches_ceres_jacobian():
     for k in range(3):
         d = np.zeros(3)
         d[k] = h
-        pose[:4] = _quat_left_plus(p0[:4], d)
+        pose[:4] = quat_left_plus(p0[:4], d)
         num = (np.asarray(ba.problem.evaluate_residuals(ba.obs_blocks)) - e0) / h
         pose[:] = p0
         assert np.abs(num - J[:, k]).max() < 1e-4 * np.abs(J[:, k]).max()
@@ -220,7 +219,6 @@ def test_left_out_measurements_are_counted():
 
 @pytest.mark.parametrize("datum", ["control", "free"])
 def test_pose_and_point_elimination_agree(datum):
-    from mmsba.ba.adjust import block_stats
 
     sc = make_scene(seed=3, n_stations=4, n_points=120, n_control=25, n_check=5)
     rep = resect_images(sc.data)

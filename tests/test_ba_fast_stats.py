@@ -15,9 +15,9 @@ import numpy as np
 import pyceres
 import pytest
 
+from mmsba.adjust.tangent import quat_left_plus
 from mmsba.ba.adjust import (
     AdjustOptions,
-    _quat_left_plus,
     adjust,
     block_stats,
     eop_jacobian,
@@ -39,7 +39,7 @@ def _numerical_eop_jacobian(params: np.ndarray, step: float = 1e-7) -> np.ndarra
             d = np.zeros(6)
             d[k] = sgn * step
             p = params.copy()
-            p[:4] = _quat_left_plus(params[:4], d[:3])
+            p[:4] = quat_left_plus(params[:4], d[:3])
             p[4:] = params[4:] + d[3:]
             cols.append(eop_of_pose_params(p))
         diff = cols[0] - cols[1]

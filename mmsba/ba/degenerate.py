@@ -19,15 +19,9 @@ from collections import Counter
 
 import numpy as np
 
+from mmsba.adjust.degenerate import MIN_RCOND, DegenerateAdjustmentError, check_blocks, conditioned_inverse
 from mmsba.ba.problem import ROLE_CONTROL, FieldData
 from mmsba.geometry.rigid import Rigid3
-
-#: smallest acceptable reciprocal condition number of the (Jacobi-scaled) normal equations
-MIN_RCOND = 1e-13
-
-
-class DegenerateAdjustmentError(ValueError):
-    """The data do not determine the adjustment (exit 1): the message names what is degenerate."""
 
 
 def _file(data: FieldData, key: str, default: str) -> str:
@@ -171,59 +165,17 @@ def cameras_without_images(data: FieldData, adjusted: set[int], failed: dict[int
     return out
 
 
-def conditioned_inverse(S: np.ndarray, labels: list[str], what: str) -> np.ndarray:
-    """Inverse of the normal equations ``S`` (symmetric, unit weight) by Cholesky of its Jacobi-scaled form;
-    refuses (:class:`DegenerateAdjustmentError`) when ``S`` is singular or its reciprocal condition number is
-    below :data:`MIN_RCOND`, naming the parameters of the weakest direction. ``labels``: one per column;
-    ``what``: which system, for the message."""
-    if not len(S):
-        return np.zeros((0, 0))
-    from scipy.linalg import LinAlgError, cho_factor, cho_solve
-    from scipy.linalg.lapack import dpocon
-
-    diag = np.diag(S)
-    bad = np.flatnonzero(~np.isfinite(diag) | (diag <= 0))
-    if len(bad) or not np.isfinite(S).all():
-        j = int(bad[0]) if len(bad) else int(np.flatnonzero(~np.isfinite(S).all(axis=0))[0])
-        raise DegenerateAdjustmentError(f"{what}: {labels[j]} is not determined by any measurement (rank deficient)")
-    d = np.sqrt(diag)
-    Sc = S / np.outer(d, d)
-    rcond, c = 0.0, None
-    try:
-        c = cho_factor(Sc, lower=False, check_finite=False)
-        rcond = float(dpocon(c[0], np.abs(Sc).sum(axis=0).max())[0])
-    except LinAlgError:
-        pass
-    if rcond >= MIN_RCOND:
-        return cho_solve(c, np.eye(len(S)), check_finite=False) / np.outer(d, d)
-    raise DegenerateAdjustmentError(f"{what}: {_weakest(Sc, labels, rcond)}")
-
-
-def check_blocks(A: np.ndarray, labels: list[str], what: str) -> None:
-    """Refuse small diagonal blocks ``A`` (n, k, k) of the normal equations (the eliminated points or poses)
-    that are singular or numerically so (eigenvalue ratio below :data:`MIN_RCOND`; not scaled: a point's
-    three coordinates share their unit, and a depth the rays do not fix shows as one tiny eigenvalue)."""
-    if not len(A):
-        return
-    w = np.linalg.eigvalsh(A)
-    ratio = w[:, 0] / np.maximum(w[:, -1], 1e-300)
-    bad = np.flatnonzero(~(ratio >= MIN_RCOND))
-    if not len(bad):
-        return
-    worst = bad[np.argsort(ratio[bad])[:3]]
-    raise DegenerateAdjustmentError(
-        f"{what}: {len(bad)} block(s) of the normal equations are singular or numerically so, e.g. "
-        + ", ".join(f"{labels[i]} (eigenvalue ratio {max(ratio[i], 0):.1e})" for i in worst)
-        + ": their measurements do not determine them (rays from one position or nearly parallel, identical "
-        "images?)")
-
-
-def _weakest(Sc: np.ndarray, labels: list[str], rcond: float) -> str:
-    w, V = np.linalg.eigh(Sc)
-    v = V[:, 0]
-    top = [j for j in np.argsort(-np.abs(v))[:4] if abs(v[j]) > 0.1]
-    names = ", ".join(f"{labels[j]} ({abs(v[j]):.2f})" for j in top)
-    return (f"the normal equations are {'singular' if w[0] <= 1e-14 else 'numerically singular'} (reciprocal "
-            f"condition {max(rcond, 0.0):.1e} < {MIN_RCOND:g}); the weakest direction involves {names}. Typical "
-            "causes: images with identical poses or observations, too few or collinear control points, a "
-            "point seen from one position only")
+__all__ = [
+    "MIN_RCOND",
+    "DegenerateAdjustmentError",
+    "cameras_without_images",
+    "check_blocks",
+    "conditioned_inverse",
+    "control_rms_px",
+    "require_distinct_images",
+    "require_measured_control",
+    "require_oriented_images",
+    "require_something_to_adjust",
+    "require_two_images",
+    "screen_start_poses",
+]
