@@ -94,8 +94,10 @@ def test_boresight_command_one_step_sets_methods_side_by_side(sim, tmp_path):
 
 def test_joint_pose_prior_whitens_with_the_chain_covariance():
     """The chain's joint prior over all exposures: |r|² = eᵀ C⁻¹ e for pose errors e of a known
-    covariance C (strongly correlated, as the filter's attitude errors), Jacobians = finite differences."""
-    from mmsba.calibration.one_step import _pose_error, _PoseJointPrior
+    covariance C (strongly correlated, as the filter's attitude errors), analytic Jacobians = finite differences
+    in all 7 numbers of each pose block."""
+    from mmsba.adjust.residuals import PoseErrorPrior, whitening
+    from mmsba.adjust.tangent import body_pose_error
     from mmsba.geometry.rotations import ENU_FROM_NED, matrix_to_quat_xyzw, rpy_to_matrix
 
     rng = np.random.default_rng(5)
@@ -103,19 +105,19 @@ def test_joint_pose_prior_whitens_with_the_chain_covariance():
     ins = [(rng.normal(0, 50, 3), np.radians([1.0, -2.0, 30.0 * k]), ENU_FROM_NED) for k in range(K)]
     A = rng.normal(size=(6 * K, 6 * K))
     C = 1e-4 * (A @ A.T / (6 * K) + 0.01 * np.eye(6 * K)) + 1e-4 * np.kron(np.ones((K, K)), np.eye(6))
-    cost = _PoseJointPrior(ins, C)
+    cost = PoseErrorPrior(ins, whitening(C, "test"))
     blocks = []
     for pos0, rpy0, M in ins:
         R_wb = exp_so3(rng.normal(0, 0.01, 3)) @ M @ rpy_to_matrix(*rpy0)
         p = pos0 + rng.normal(0, 0.02, 3)
         blocks.append(np.concatenate([matrix_to_quat_xyzw(R_wb.T), -R_wb.T @ p]))
-    e = np.concatenate([_pose_error(b, i) for b, i in zip(blocks, ins, strict=True)])
+    e = np.concatenate([body_pose_error(b, *i) for b, i in zip(blocks, ins, strict=True)])
     res = np.empty(6 * K)
     jac = [np.empty(6 * K * 7) for _ in range(K)]
     assert cost.Evaluate(blocks, res, jac)
     np.testing.assert_allclose(res @ res, e @ np.linalg.solve(C, e), rtol=1e-8)
     for b in range(K):
-        for j in (0, 5):
+        for j in range(7):
             h = np.zeros(7)
             h[j] = 1e-6
             rp, rm = np.empty(6 * K), np.empty(6 * K)

@@ -172,11 +172,21 @@ def block_stats(problem: pyceres.Problem, blocks: list[Block], residual_blocks: 
     return BlockStats(h, n_cols, "points" if ekind == "point" else "poses", Qkk, kept, elim, elim_size, Ainv, P, Y)
 
 
-def _row_quadratic_forms(J: sp.csr_matrix, Q: np.ndarray, chunk: int = 4096) -> np.ndarray:
-    """diag(J Q Jᵀ) of a sparse J with few non-zeros per row (rows padded to the largest count)."""
+def _row_quadratic_forms(J: sp.csr_matrix, Q: np.ndarray, chunk: int = 4096, dense_from: int = 32) -> np.ndarray:
+    """diag(J Q Jᵀ) of a sparse J: rows with few non-zeros padded to their largest count and gathered from Q;
+    rows with ``dense_from`` or more (a prior over many poses) as dense products."""
     n = J.shape[0]
     out = np.zeros(n)
     nnz = np.diff(J.indptr)
+    wide = np.flatnonzero(nnz >= dense_from)
+    for s0 in range(0, len(wide), 256):
+        rr = wide[s0 : s0 + 256]
+        G = J[rr].toarray()
+        out[rr] = np.einsum("ra,ra->r", G @ Q, G)
+    if len(wide):
+        narrow = np.flatnonzero(nnz < dense_from)
+        out[narrow] = _row_quadratic_forms(J[narrow], Q, chunk, dense_from)
+        return out
     L = int(nnz.max()) if n else 0
     if L == 0:
         return out
