@@ -10,6 +10,14 @@ Existing simulate/field-ba folders under --work are reused; --tau forces the Gau
 kappa) the mean squared normalised error over seeds × cameras, and per group (6 lever arms, 6 boresights)
 the joint NEES with the cameras' cross covariances, chi-square with 18 dof per seed, pooled: a correct
 estimator lies in the 95 % interval shown.
+
+``--variants`` (two-step only, in process, no one-step run) compares the EOP error models on the same
+field adjustments: ``sigmas`` (eop.csv's diagonal sigmas, independent images, plus the principal-point
+term: the behaviour before the covariance columns), ``full6`` (each image's full 6×6, still independent
+images, plus the principal-point term) and ``joint`` (eop_cov.npz: the joint covariance between images,
+which holds the intrinsics' uncertainty itself):
+
+    PYTHONPATH=$PWD python benchmarks/calibration_nees.py --work /tmp/calnees --seeds 0-23 --variants
 """
 
 from __future__ import annotations
@@ -126,6 +134,68 @@ def markov(d: Path) -> None:
               f"actual {np.round(np.sqrt(np.diag(G @ C @ G.T)) * sc, 4).tolist()}")
 
 
+VARIANTS = ("sigmas", "full6", "joint")
+
+
+def variant_errors(d: Path, variant: str) -> tuple[np.ndarray, np.ndarray]:
+    """Two-step on seed folder ``d`` with the EOP error model ``variant`` (see the module docstring):
+    the stacked errors (cameras × 6) and their joint covariance, as :func:`errors`."""
+    import tempfile
+    import warnings
+
+    from mmsba.calibration.run import _cameras_with_eops, _eop_joint, _principal_point_common
+    from mmsba.calibration.two_step import TwoStepOptions, two_step
+    from mmsba.io.calibration import write_calibration
+    from mmsba.io.eop import EOPTable, read_eop
+    from mmsba.io.project import load_project
+    from mmsba.trajectory import Trajectory
+
+    project = load_project(d / "sim" / "project")
+    eop_file = d / "ba" / "eop.csv"
+    eop = read_eop(eop_file)
+    if variant == "sigmas":
+        eop = EOPTable(eop.image_ids, eop.center, eop.opk, eop.sigma, eop.lines)
+    elif variant == "full6" and eop.cov is None:
+        raise SystemExit(f"{eop_file} has no covariance columns: rerun field-ba")
+    opts = TwoStepOptions()
+    traj = Trajectory(project.trajectory, project.field.frame, max_gap_s=opts.max_gap_s)
+    with warnings.catch_warnings():
+        warnings.simplefilter("ignore")
+        common = _principal_point_common(eop_file.parent / "camera_precision.json")
+    n_images = {c: project.images.camera_ids.count(c) for c in sorted(set(project.images.camera_ids))}
+    eop, _ = _cameras_with_eops(eop, project.images, n_images, eop_file)
+    joint = _eop_joint(eop, eop_file) if variant == "joint" else None
+    if variant == "joint" and joint is None:
+        raise SystemExit(f"no eop_cov.npz beside {eop_file}: rerun field-ba")
+    cal, _ = two_step(eop, project.images, traj, opts=opts, common_rotation_cov=common,
+                      chain=project.trajectory_cov, eop_joint=joint)
+    with tempfile.TemporaryDirectory() as tmp:
+        write_calibration(Path(tmp) / "c.json", cal)  # through the file, as DG would read it
+        e, C, _ = errors(Path(tmp) / "c.json", d / "sim" / "truth" / "calibration.json")
+    return e, C
+
+
+def nees_summary(pairs: list[tuple[np.ndarray, np.ndarray]], seeds: list[int]) -> dict:
+    """Per-component NEES (mean over seeds × cameras) and the joint lever / boresight NEES per dof pooled
+    over seeds, each with its 95 % chi-square interval."""
+    z2, joint = [], {"lever": [], "boresight": []}
+    for e, C in pairs:
+        z2.append((e / np.sqrt(np.diag(C))) ** 2)
+        for g, off in (("lever", 0), ("boresight", 3)):
+            idx = np.array([6 * k + off + m for k in range(len(e) // 6) for m in range(3)])
+            joint[g].append(float(e[idx] @ np.linalg.solve(C[np.ix_(idx, idx)], e[idx])))
+    n, dof = len(seeds), 3 * (len(pairs[0][0]) // 6)
+    z2 = np.array(z2).reshape(n, -1, 6)
+    res = {"seeds": seeds, "nees_per_component": z2.mean(axis=(0, 1)).round(2).tolist(),
+           "components": ["lever_x", "lever_y", "lever_z", "omega", "phi", "kappa"],
+           "interval_95_if_seeds_independent_only": (chi2.ppf([0.025, 0.975], n) / n).round(2).tolist()}
+    for g, v in joint.items():
+        res[f"joint_nees_{g}_per_dof"] = round(float(np.sum(v)) / (dof * n), 2)
+        res[f"joint_nees_{g}_per_seed"] = np.round(np.array(v) / dof, 2).tolist()
+    res["joint_interval_95"] = (chi2.ppf([0.025, 0.975], dof * n) / (dof * n)).round(2).tolist()
+    return res
+
+
 def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
     ap.add_argument("--work", type=Path, required=True)
@@ -135,8 +205,24 @@ def main() -> None:
     ap.add_argument("--table", action="store_true", help="also print the per-camera errors of the first seed")
     ap.add_argument("--markov", action="store_true", help="also compare the chain with a pose-only Markov "
                     "approximation on the first seed")
+    ap.add_argument("--variants", action="store_true", help="two-step only: compare the EOP error models "
+                    f"{', '.join(VARIANTS)} on existing simulate/field-ba folders")
     args = ap.parse_args()
     seeds = _seeds(args.seeds)
+    if args.variants:
+        out = {}
+        for v in VARIANTS:
+            pairs = []
+            for s in seeds:
+                d = args.work / f"s{s}"
+                if not (d / "ba" / "eop.csv").is_file():
+                    _cli("simulate", "--scenario", "calibration", "--seed", str(s), "--out", str(d / "sim"))
+                    _cli("field-ba", str(d / "sim" / "project"), "--out", str(d / "ba"))
+                pairs.append(variant_errors(d, v))
+            out[v] = {"eop_errors": v, **nees_summary(pairs, seeds)}
+            print(json.dumps(out[v]))
+        (args.work / "nees_variants.json").write_text(json.dumps(out, indent=1))
+        return
     if args.markov:
         markov(prepare(args.work, seeds[0], args.run_name, args.tau))
     if args.table:

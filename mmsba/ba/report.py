@@ -1,4 +1,5 @@
-"""Write the outputs of a field bundle adjustment: eop.csv, cameras.json, Australis parameters,
+"""Write the outputs of a field bundle adjustment: eop.csv (with full 6×6 covariances) and eop_cov.npz
+(their joint covariance between images), cameras.json, Australis parameters,
 precision, residual reports and the summary (Markdown and JSON).
 
 Units in the files: metres, degrees for angles (eop.csv), pixels for image residuals, mm for
@@ -12,6 +13,7 @@ from pathlib import Path
 import numpy as np
 
 from mmsba.ba.australis import australis_from_camera, write_australis
+from mmsba.ba.eop_joint import joint_eop_covariance
 from mmsba.ba.pipeline import FieldBAResult
 from mmsba.ba.problem import FieldData
 from mmsba.ba.project import IdMaps
@@ -19,6 +21,7 @@ from mmsba.io.atomic import write_json, write_text
 from mmsba.io.cameras import CameraModel, write_cameras
 from mmsba.io.csvtable import write_csv
 from mmsba.io.eop import EOPTable, write_eop
+from mmsba.io.eop_cov import write_eop_cov
 
 
 def _names(camera) -> list[str]:
@@ -45,8 +48,10 @@ def write_field_ba(
     # eop.csv
     iids = sorted(res.eop)
     eop = np.array([res.eop[i] for i in iids]).reshape(-1, 6)
-    sig = np.array([res.eop_sigma(i) for i in iids]).reshape(-1, 6)
-    write_eop(out / "eop.csv", EOPTable([inv_img[i] for i in iids], eop[:, :3], eop[:, 3:], sig))
+    cov = np.array([res.eop_cov[i] for i in iids]).reshape(-1, 6, 6)
+    names = [inv_img[i] for i in iids]
+    write_eop(out / "eop.csv", EOPTable(names, eop[:, :3], eop[:, 3:], cov=cov))
+    eop_joint = _write_joint(out / "eop_cov.npz", fb, iids, names)
 
     # cameras.json, Australis, precision
     cams, aus, prec, aus_cams = {}, {}, {}, {}
@@ -204,10 +209,20 @@ def write_field_ba(
                                  for k, v in fb.start_poses_not_used.items()},
         "australis_max_fit_residual_px": {k: v["max_fit_residual_px"] for k, v in aus.items()},
         "covariances": "all scaled by sigma0^2",
+        "eop_joint_covariance": eop_joint,
     }
     write_json(out / "summary.json", summary)
     write_text(out / "summary.md", summary_markdown(summary, prec))
     return summary
+
+
+def _write_joint(path: Path, fb: FieldBAResult, iids: list[int], names: list[str]) -> str:
+    """Write the EOPs' joint covariance between images (eop_cov.npz, :mod:`mmsba.io.eop_cov`); returns
+    the file name, or why there is none (the inner datum)."""
+    if fb.result.datum == "inner" or fb.problem.stats is None:
+        return f"none: not available for the {fb.result.datum} datum"
+    write_eop_cov(path, joint_eop_covariance(fb.problem, fb.result, iids, names))
+    return path.name
 
 
 def summary_markdown(s: dict, prec: dict) -> str:

@@ -74,7 +74,8 @@ def side_by_side_markdown(two: dict[str, CameraCalibration], one: dict[str, Came
 
 def write_report(out: str | Path, results: dict[str, CameraResult], distance_m: float = 20.0,
                  title: str | None = None, one_step=None, left_out: dict[str, str] | None = None,
-                 warnings: list[str] | None = None, trajectory_errors: dict | None = None) -> dict:
+                 warnings: list[str] | None = None, trajectory_errors: dict | None = None,
+                 eop_errors: dict | None = None) -> dict:
     """Write report.md, summary.json and per_image.csv into ``out``; returns the summary.
 
     ``one_step`` (a OneStepResult) adds the rig adjustment beside the two-step result; ``left_out``: the
@@ -120,6 +121,10 @@ def write_report(out: str | Path, results: dict[str, CameraResult], distance_m: 
             f"the navigation smoother's error chain ({te.get('chain')})" if te.get("source") == "smoother chain" else
             f"assumed Gauss–Markov correlation (tau {te.get('tau_pos_s')} s position, {te.get('tau_att_s')} s "
             "attitude; no trajectory_cov.npz)") + f", {te.get('exposures')} exposures.", ""]
+    if eop_errors is not None:
+        md += [f"EOP errors: {eop_errors.get('source')}; correlated between images: "
+               f"{'yes' if eop_errors.get('between_images') else 'no (treated as independent)'}; principal-point "
+               f"term added: {'yes' if eop_errors.get('principal_point_term') else 'no'}.", ""]
     if one_step is not None:
         md += ["## One-step rig adjustment beside the two-step result", "",
                side_by_side_markdown(cals, one_step.calibration.cameras),
@@ -143,6 +148,7 @@ def write_report(out: str | Path, results: dict[str, CameraResult], distance_m: 
         "cameras_left_out": dict(left_out or {}),
         "warnings": list(warnings or []),
         "trajectory_errors": trajectory_errors,
+        "eop_errors": eop_errors,
     }
     if one_step is not None:
         summary["one_step"] = {

@@ -11,6 +11,8 @@ from mmsba.calibration.two_step import TwoStepOptions, two_step
 from mmsba.io.calibration import write_calibration
 from mmsba.io.cameras import read_cameras, write_cameras
 from mmsba.io.eop import EOPTable, read_eop
+from mmsba.io.eop_cov import EOPJointCovariance, check_against_eop, read_eop_cov
+from mmsba.io.eop_cov import sidecar_path as eop_sidecar_path
 from mmsba.io.errors import InputError
 from mmsba.io.project import load_project
 from mmsba.io.run_folder import staged_run_folder
@@ -64,8 +66,11 @@ def _boresight(project_dir: str | Path, out: Path, eop_path: str | Path | None, 
     n_images = {c: project.images.camera_ids.count(c) for c in sorted(set(project.images.camera_ids))}
     eop, left_out = _cameras_with_eops(eop, project.images, n_images, eop_file)
     chain = project.trajectory_cov if opts.use_trajectory_chain else None
-    cal, results = two_step(eop, project.images, traj, opts=opts, common_rotation_cov=common, chain=chain)
+    joint = _eop_joint(eop, eop_file) if opts.use_eop_joint else None
+    cal, results = two_step(eop, project.images, traj, opts=opts, common_rotation_cov=common, chain=chain,
+                            eop_joint=joint)
     traj_errors = cal.meta["trajectory_errors"]
+    eop_errors = cal.meta["eop_errors"]
     warnings = spread_verdicts(results, max_spread_ratio, str(eop_file))
     for w in warnings:
         if log:
@@ -74,7 +79,7 @@ def _boresight(project_dir: str | Path, out: Path, eop_path: str | Path | None, 
     if method == "two-step":
         write_calibration(out / "calibration.json", cal)
         summary = write_report(out, results, distance_m, left_out=left_out, warnings=warnings,
-                               trajectory_errors=traj_errors)
+                               trajectory_errors=traj_errors, eop_errors=eop_errors)
     else:
         cameras_file = Path(cameras_path) if cameras_path is not None else (
             Path(project_dir) / project.meta["files"]["cameras"])
@@ -92,7 +97,7 @@ def _boresight(project_dir: str | Path, out: Path, eop_path: str | Path | None, 
         write_cameras(out / "cameras.json", one.cameras)
         write_calibration(out / "calibration_two_step.json", cal)
         summary = write_report(out, results, distance_m, one_step=one, left_out=left_out, warnings=warnings,
-                               trajectory_errors=traj_errors)
+                               trajectory_errors=traj_errors, eop_errors=eop_errors)
     record_run(out, "boresight", {"project": str(project_dir), "eop": str(eop_path), "method": method,
                                   "cameras": str(cameras_path),
                                   "pose": pose, "distance_m": distance_m, "max_spread_ratio": max_spread_ratio,
@@ -117,10 +122,20 @@ def _cameras_with_eops(eop: EOPTable, images, n_images: dict[str, int], eop_file
         raise InputError(eop_file, "no camera has 2 images with EOPs: nothing to calibrate", column="image_id")
     keep = [k for k, c in enumerate(cams) if c not in left_out]
     if len(keep) < len(cams):
-        eop = EOPTable([eop.image_ids[k] for k in keep], eop.center[keep], eop.opk[keep],
-                       None if eop.sigma is None else eop.sigma[keep],
-                       None if eop.lines is None else [eop.lines[k] for k in keep])
+        eop = eop.subset(keep)
     return eop, left_out
+
+
+def _eop_joint(eop: EOPTable, eop_file: Path) -> EOPJointCovariance | None:
+    """The EOPs' joint covariance from ``eop_cov.npz`` beside eop.csv (restricted to ``eop``'s images and
+    checked against its per-image covariances), or None when there is none."""
+    path = eop_sidecar_path(eop_file)
+    if not path.is_file():
+        import warnings
+
+        warnings.warn(f"no {path}: the two-step treats the EOP errors as independent between images", stacklevel=2)
+        return None
+    return check_against_eop(read_eop_cov(path), eop, eop_file, path)
 
 
 def _principal_point_common(path: Path) -> dict | None:

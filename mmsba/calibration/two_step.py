@@ -6,7 +6,10 @@ interpolated at each exposure, per image
 i.e. body_from_cam = world_from_body(t)^-1 * world_from_cam, with the EOP and trajectory covariances
 propagated to first order; then per camera a generalised-least-squares mean on SO(3) x R^3.
 
-Error model of the mean: EOP errors independent between images; trajectory errors correlated between
+Error model of the mean: EOP errors correlated between images as the field adjustment's joint
+covariance says (``eop_cov.npz`` beside eop.csv, :mod:`mmsba.io.eop_cov`: shared control and tie points,
+shared intrinsics) when there is one, else independent between images with each image's full 6×6
+(eop.csv's covariance columns, or its sigmas); trajectory errors correlated between
 exposures as the navigation smoother's error chain says (``trajectory_cov.npz``, the joint 6×6-per-
 exposure covariance through :func:`mmsba.georef.poses.chain_parameter_covariance`) when the project has
 one, else as an assumed first-order Gauss–Markov process, exp(-|dt| / tau) per component with
@@ -19,6 +22,7 @@ the mean, 99.9 %) are reported and left out, one at a time.
 from __future__ import annotations
 
 from dataclasses import dataclass, field
+from pathlib import Path
 
 import numpy as np
 from scipy.stats import chi2
@@ -28,6 +32,7 @@ from mmsba.geometry.rotations import CAM_FROM_PHOTO, exp_so3, log_so3, mean_rota
 from mmsba.georef.poses import chain_parameter_covariance
 from mmsba.io.calibration import CameraCalibration, SystemCalibration
 from mmsba.io.eop import EOPTable
+from mmsba.io.eop_cov import EOPJointCovariance
 from mmsba.io.images import Images
 from mmsba.io.trajectory_cov import TrajectoryCovariance
 from mmsba.trajectory import Trajectory
@@ -42,6 +47,9 @@ class TwoStepOptions:
     spread_alpha: float = 0.001  # significance of the chi-square test of the per-image spread (a warning)
     #: use the trajectory's error chain (trajectory_cov.npz) when the project has one; False forces the tau fallback
     use_trajectory_chain: bool = True
+    #: use the EOPs' joint covariance between images (eop_cov.npz beside eop.csv) when there is one; False
+    #: treats the EOP errors as independent between images (each image's full 6×6 still used)
+    use_eop_joint: bool = True
 
 
 @dataclass
@@ -57,6 +65,8 @@ class ImageCalibration:
     cov_eop: np.ndarray
     traj_sigma: np.ndarray  # (6,)
     exposure: int = -1  # index into TrajectoryErrors.times
+    jac_eop: np.ndarray | None = None  # d(lever, rotvec) / d(X, Y, Z, omega, phi, kappa)
+    eop_row: int = -1  # row of the image in the EOP table (and its joint covariance)
 
 
 #: where the trajectory-error correlation between exposures comes from
@@ -142,7 +152,7 @@ def per_image(eop: EOPTable, eop_cov: np.ndarray, images: Images, traj: Trajecto
     cov_eop = J[:, :, :6] @ eop_cov @ np.swapaxes(J[:, :, :6], -1, -2)
     sigma = pose.sigma if pose.sigma is not None else np.full((len(times), 6), np.nan)
     return [ImageCalibration(img, images.camera_ids[rows[k]], float(times[k]), Rigid3(R0[k], lever0[k]),
-                             J[k, :, 6:], cov_eop[k], sigma[k], int(exposure[k]))
+                             J[k, :, 6:], cov_eop[k], sigma[k], int(exposure[k]), J[k, :, :6], k)
             for k, img in enumerate(eop.image_ids)], errs
 
 
@@ -170,15 +180,30 @@ def _traj_cov(a: list[ImageCalibration], b: list[ImageCalibration], errs: Trajec
     return np.einsum("iak,ijk,jbk->iajb", JSa, rho, JSb).reshape(6 * len(a), 6 * len(b))
 
 
-def _joint_cov(items: list[ImageCalibration], R_ref: np.ndarray, errs: TrajectoryErrors) -> np.ndarray:
-    """Covariance (6n, 6n) of the stacked per-image (lever, rotvec about R_ref) vectors.
+def _eop_cov(a: list[ImageCalibration], b: list[ImageCalibration], joint: EOPJointCovariance | None) -> np.ndarray:
+    """EOP-error covariance (6n_a, 6n_b) between the (lever, rotvec) vectors of two image sets:
+    J_i Cov(EOP_i, EOP_j) J_jᵀ from the joint covariance, or (without one) the per-image blocks only."""
+    if joint is None:
+        out = np.zeros((6 * len(a), 6 * len(b)))
+        pos = {id(it): j for j, it in enumerate(b)}
+        for i, it in enumerate(a):
+            if (j := pos.get(id(it))) is not None:
+                out[6 * i:6 * i + 6, 6 * j:6 * j + 6] = it.cov_eop
+        return out
+    S = joint.block([it.eop_row for it in a], [it.eop_row for it in b]).reshape(len(a), 6, len(b), 6)
+    Ja, Jb = np.stack([it.jac_eop for it in a]), np.stack([it.jac_eop for it in b])
+    return np.einsum("iak,ikjl,jbl->iajb", Ja, S, Jb, optimize=True).reshape(6 * len(a), 6 * len(b))
+
+
+def _joint_cov(items: list[ImageCalibration], R_ref: np.ndarray, errs: TrajectoryErrors,
+               joint: EOPJointCovariance | None = None) -> np.ndarray:
+    """Covariance (6n, 6n) of the stacked per-image (lever, rotvec about R_ref) vectors: trajectory
+    errors plus EOP errors (correlated between images when ``joint`` is given).
 
     Each image's Jacobians are about its own rotation; the per-image rotations differ from R_ref by
     hundredths of a degree, so using them about R_ref is exact to first order."""
-    C = _traj_cov(items, items, errs)
-    for i, a in enumerate(items):
-        C[6 * i:6 * i + 6, 6 * i:6 * i + 6] += a.cov_eop
-    return C
+    C = _traj_cov(items, items, errs) + _eop_cov(items, items, joint)
+    return 0.5 * (C + C.T)
 
 
 def principal_point_rotation_cov(fx: float, fy: float, cov_cxcy: np.ndarray) -> np.ndarray:
@@ -191,9 +216,10 @@ def principal_point_rotation_cov(fx: float, fy: float, cov_cxcy: np.ndarray) -> 
 
 def calibrate_camera(items: list[ImageCalibration], opts: TwoStepOptions,
                      common_rotation_cov: np.ndarray | None = None, errs: TrajectoryErrors | None = None,
-                     ) -> CameraResult:
+                     eop_joint: EOPJointCovariance | None = None) -> CameraResult:
     """GLS mean of one camera's per-image body_from_cam, with outlier rejection; ``errs``: the
-    exposures' trajectory errors (default: the Gauss–Markov fallback of ``opts``).
+    exposures' trajectory errors (default: the Gauss–Markov fallback of ``opts``); ``eop_joint``: the
+    EOPs' joint covariance (rows ``ImageCalibration.eop_row``; default: EOP errors independent between images).
 
     ``common_rotation_cov`` (3x3, camera-frame rotation vector, rad²): an error shared by all images of
     the camera (e.g. from its principal point, :func:`principal_point_rotation_cov`), added to the mean."""
@@ -209,7 +235,7 @@ def calibrate_camera(items: list[ImageCalibration], opts: TwoStepOptions,
             raise ValueError(f"camera {items[0].camera_id}: fewer than 2 usable images")
         R_ref = mean_rotation(np.stack([it.body_from_cam.R for it in sel]))
         x = np.concatenate([_vec(it.body_from_cam, R_ref) for it in sel])
-        C = _joint_cov(sel, R_ref, errs)
+        C = _joint_cov(sel, R_ref, errs, eop_joint)
         A = np.tile(np.eye(6), (n, 1))
         Ci = np.linalg.inv(C)
         N = A.T @ Ci @ A
@@ -268,35 +294,59 @@ def spread_test(r: np.ndarray, C: np.ndarray, dof: int, alpha: float) -> dict:
 
 def two_step(eop: EOPTable, images: Images, traj: Trajectory, eop_cov: np.ndarray | None = None,
              opts: TwoStepOptions | None = None, common_rotation_cov: dict[str, np.ndarray] | None = None,
-             chain: TrajectoryCovariance | None = None) -> tuple[SystemCalibration, dict[str, CameraResult]]:
+             chain: TrajectoryCovariance | None = None, eop_joint: EOPJointCovariance | None = None,
+             ) -> tuple[SystemCalibration, dict[str, CameraResult]]:
     """Two-step lever-arm/boresight calibration of every camera with images in ``eop``.
 
-    ``eop_cov`` (N, 6, 6) over X, Y, Z (m), omega, phi, kappa (rad); default: diagonal from
-    ``eop.sigma`` (an error if neither is given). ``common_rotation_cov``: per camera id, the rotation
-    error all its images share (see :func:`principal_point_rotation_cov`); without it the boresight
-    sigmas leave out the self-calibration's principal-point uncertainty. ``chain``: the trajectory's
-    error chain (``project.trajectory_cov``); without it the exposures' trajectory errors correlate as
-    the Gauss–Markov fallback of ``opts``. ``calibration.meta["trajectory_errors"]`` says which was used.
+    ``eop_cov`` (N, 6, 6) over X, Y, Z (m), omega, phi, kappa (rad); default: ``eop.cov`` (eop.csv's
+    covariance columns), else diagonal from ``eop.sigma`` (an error if none is given). ``eop_joint``: the
+    EOPs' joint covariance between images (``eop_cov.npz``; every image of ``eop`` in it); with it the
+    per-image blocks come from it and ``common_rotation_cov`` is not added (the joint covariance already
+    holds the intrinsics' uncertainty, the principal point's included). ``common_rotation_cov``: per camera
+    id, the rotation error all its images share (see :func:`principal_point_rotation_cov`); without it (and
+    without ``eop_joint``) the boresight sigmas leave out the self-calibration's principal-point
+    uncertainty. ``chain``: the trajectory's error chain (``project.trajectory_cov``); without it the
+    exposures' trajectory errors correlate as the Gauss–Markov fallback of ``opts``.
+    ``calibration.meta["trajectory_errors"]`` and ``["eop_errors"]`` say which models were used.
     """
     opts = opts or TwoStepOptions()
-    if eop_cov is None:
-        if eop.sigma is None:
-            raise ValueError("the EOPs have no sigmas: the two-step calibration needs their precision")
-        eop_cov = np.stack([np.diag(s**2) for s in eop.sigma])
+    if eop_joint is not None:
+        idx = eop_joint.index()
+        missing = [i for i in eop.image_ids if i not in idx]
+        if missing:
+            raise ValueError(f"{len(missing)} EOP image(s) not in the joint covariance, e.g. '{missing[0]}'")
+        if list(eop_joint.image_ids) != list(eop.image_ids):
+            eop_joint = eop_joint.subset(list(eop.image_ids))
+        eop_cov = eop_joint.marginals()
+        source = f"joint ({Path(eop_joint.source).name or 'eop_cov.npz'})"
+        common_rotation_cov = None
+    elif eop_cov is not None:
+        source = "per-image 6x6 (given)"
+    elif eop.cov is not None:
+        eop_cov, source = eop.cov, "per-image 6x6 (eop.csv covariance columns)"
+    elif eop.sigma is not None:
+        eop_cov, source = eop.covariance(), "per-image sigmas (eop.csv, no correlations)"
+    else:
+        raise ValueError("the EOPs have no sigmas: the two-step calibration needs their precision")
     items, errs = per_image(eop, eop_cov, images, traj, chain, opts)
     results = {}
     for cam in sorted({it.camera_id for it in items}):
         results[cam] = calibrate_camera([it for it in items if it.camera_id == cam], opts,
-                                        (common_rotation_cov or {}).get(cam), errs)
+                                        (common_rotation_cov or {}).get(cam), errs, eop_joint)
+    eop_errors = {"source": source, "between_images": eop_joint is not None,
+                  "principal_point_term": bool(common_rotation_cov)}
     cal = SystemCalibration({c: r.calibration for c, r in results.items()}, "two-step",
-                            {"options": opts.__dict__, "trajectory_errors": errs.describe()},
-                            _cross_covariances(results, errs))
+                            {"options": opts.__dict__, "trajectory_errors": errs.describe(),
+                             "eop_errors": eop_errors},
+                            _cross_covariances(results, errs, eop_joint))
     return cal, results
 
 
-def _cross_covariances(results: dict[str, CameraResult], errs: TrajectoryErrors) -> dict:
-    """Cov(camera a, camera b) of the calibrations: their images share the trajectory's errors
-    (EOP errors are independent between images, the principal point is each camera's own)."""
+def _cross_covariances(results: dict[str, CameraResult], errs: TrajectoryErrors,
+                       eop_joint: EOPJointCovariance | None = None) -> dict:
+    """Cov(camera a, camera b) of the calibrations: their images share the trajectory's errors and, with
+    the joint EOP covariance, the field points and intrinsics (without it EOP errors are independent between
+    images and the principal point is each camera's own)."""
     cams = list(results)
     out = {}
     for i, a in enumerate(cams):
@@ -305,7 +355,10 @@ def _cross_covariances(results: dict[str, CameraResult], errs: TrajectoryErrors)
         for b in cams[i + 1:]:
             rb = results[b]
             ib = [it for it, u in zip(rb.per_image, rb.used, strict=True) if u]
-            cov_vec = np.sqrt(ra.scale * rb.scale) * ra.gain @ _traj_cov(ia, ib, errs) @ rb.gain.T
+            X = _traj_cov(ia, ib, errs)
+            if eop_joint is not None:
+                X = X + _eop_cov(ia, ib, eop_joint)
+            cov_vec = np.sqrt(ra.scale * rb.scale) * ra.gain @ X @ rb.gain.T
             out[(a, b)] = ra.to_opk @ cov_vec @ rb.to_opk.T
     return out
 
