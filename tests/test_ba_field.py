@@ -118,5 +118,11 @@ def test_field_ba_command(tmp_path):
     from mmsba.io.cameras import read_cameras
     from mmsba.io.eop import read_eop
 
-    assert len(read_eop(tmp_path / "ba" / "eop.csv")) == s["counts"]["images_adjusted"]
+    eop = read_eop(tmp_path / "ba" / "eop.csv")
+    assert len(eop) == s["counts"]["images_adjusted"] and eop.cov is not None
+    # the joint covariance between images: its per-image blocks are eop.csv's (checked on reading)
+    from mmsba.io.eop_cov import check_against_eop, read_eop_cov
+
+    assert s["eop_joint_covariance"] == "eop_cov.npz"
+    check_against_eop(read_eop_cov(tmp_path / "ba" / "eop_cov.npz"), eop, "eop.csv", "eop_cov.npz")
     assert len(read_cameras(tmp_path / "ba" / "cameras.json")) == s["counts"]["cameras_adjusted"]

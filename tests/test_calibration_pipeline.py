@@ -23,6 +23,8 @@ def test_field_ba_then_two_step_and_one_step(tmp_path):
     # the simulated project has the smoother's error chain beside trajectory.csv: both methods use it
     assert summary["trajectory_errors"]["source"] == "smoother chain"
     assert summary["one_step"]["trajectory_errors"] == "smoother chain"
+    # field-ba wrote the EOPs' joint covariance beside eop.csv: the two-step uses it (no separate principal-point term)
+    assert summary["eop_errors"]["between_images"] and not summary["eop_errors"]["principal_point_term"]
     for name in ("calibration_two_step.json", "calibration.json"):
         cal = read_calibration(tmp_path / "cal" / name)
         assert set(cal.cameras) == set(true)  # every camera, the up-looking one included
