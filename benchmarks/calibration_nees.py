@@ -186,7 +186,12 @@ def nees_summary(pairs: list[tuple[np.ndarray, np.ndarray]], seeds: list[int]) -
             joint[g].append(float(e[idx] @ np.linalg.solve(C[np.ix_(idx, idx)], e[idx])))
     n, dof = len(seeds), 3 * (len(pairs[0][0]) // 6)
     z2 = np.array(z2).reshape(n, -1, 6)
+    units = np.array([1e3] * 3 + [np.degrees(1.0)] * 3)  # mm, deg
+    sig = np.array([np.sqrt(np.diag(C)) for _, C in pairs]).reshape(n, -1, 6) * units
+    err = np.array([e for e, _ in pairs]).reshape(n, -1, 6) * units
     res = {"seeds": seeds, "nees_per_component": z2.mean(axis=(0, 1)).round(2).tolist(),
+           "rms_error_mm_deg": np.sqrt((err**2).mean(axis=(0, 1))).round(4).tolist(),
+           "rms_stated_sigma_mm_deg": np.sqrt((sig**2).mean(axis=(0, 1))).round(4).tolist(),
            "components": ["lever_x", "lever_y", "lever_z", "omega", "phi", "kappa"],
            "interval_95_if_seeds_independent_only": (chi2.ppf([0.025, 0.975], n) / n).round(2).tolist()}
     for g, v in joint.items():
