@@ -21,7 +21,7 @@ import numpy as np
 import scipy.sparse as sp
 
 from mmsba.io.atomic import atomic_open
-from mmsba.io.errors import InputError
+from mmsba.io.errors import InputError, load_npz
 
 FORMAT = "mmsba-eop-cov/1"
 UNITS = "X, Y, Z m; omega, phi, kappa rad (world_from_photo, docs/conventions.md); Cov = D + G M G^T"
@@ -99,24 +99,12 @@ def write_eop_cov(path: str | Path, joint: EOPJointCovariance) -> None:
 def read_eop_cov(path: str | Path) -> EOPJointCovariance:
     """Read and validate ``eop_cov.npz``: names the file and the array at fault."""
     path = Path(path)
-    if not path.is_file():
-        raise InputError(path, "file not found")
-    try:
-        z = np.load(path, allow_pickle=False)
-    except (OSError, ValueError) as e:
-        raise InputError(path, f"not a readable .npz file ({e})") from None
-    with z:
-        for k in ("format", "image_id", "D", "G_data", "G_indices", "G_indptr", "G_shape", "M_upper"):
-            if k not in z.files:
-                raise InputError(path, f"missing array '{k}'", column=k)
-        fmt = str(z["format"])
-        if fmt != FORMAT:
-            raise InputError(path, f"format '{fmt}' is not '{FORMAT}'", column="format")
-        ids = [str(s) for s in z["image_id"]]
-        D, upper = np.asarray(z["D"], float), np.asarray(z["M_upper"], float)
-        data, indices, indptr = np.asarray(z["G_data"], float), z["G_indices"], z["G_indptr"]
-        shape = tuple(int(s) for s in z["G_shape"])
-        sigma0 = float(z["sigma0"]) if "sigma0" in z.files else 1.0
+    z = load_npz(path, ("image_id", "D", "G_data", "G_indices", "G_indptr", "G_shape", "M_upper"), FORMAT)
+    ids = [str(s) for s in z["image_id"]]
+    D, upper = np.asarray(z["D"], float), np.asarray(z["M_upper"], float)
+    data, indices, indptr = np.asarray(z["G_data"], float), z["G_indices"], z["G_indptr"]
+    shape = tuple(int(s) for s in z["G_shape"])
+    sigma0 = float(z["sigma0"]) if "sigma0" in z else 1.0
     n = len(ids)
     if len(set(ids)) != n:
         dup = next(i for i in ids if ids.count(i) > 1)

@@ -112,6 +112,29 @@ def _parse_object_unique(s_and_end, strict, scan_once, object_hook, object_pairs
     return dict(pairs), end
 
 
+def load_npz(path: str | Path, required: tuple[str, ...], fmt: str) -> dict:
+    """The arrays of a NumPy ``.npz`` file as a dict (no pickles); a missing or unreadable file, a missing
+    array of ``required`` or a ``format`` array other than ``fmt`` become an InputError naming the array."""
+    import zipfile
+
+    import numpy as np
+
+    path = Path(path)
+    if not path.is_file():
+        raise InputError(path, "file not found")
+    try:
+        with np.load(path, allow_pickle=False) as z:
+            arrays = {k: z[k] for k in z.files}
+    except (OSError, ValueError, EOFError, zipfile.BadZipFile) as e:
+        raise InputError(path, f"not a readable .npz file ({e})") from None
+    for k in ("format", *required):
+        if k not in arrays:
+            raise InputError(path, f"missing array '{k}'", column=k)
+    if str(arrays["format"]) != fmt:
+        raise InputError(path, f"format '{arrays['format']}' is not '{fmt}'", column="format")
+    return arrays
+
+
 def load_json(path: str | Path, missing: str = "file not found"):
     """Parse a JSON file; a missing file, bytes that are not UTF-8, a syntax error or a key given twice
     in one object become an InputError with the line."""
