@@ -62,11 +62,12 @@ def _boresight(project_dir: str | Path, out: Path, eop_path: str | Path | None, 
                          f"e.g. '{unknown[0]}'", column="image_id")
     opts = TwoStepOptions(**{k: v for k, v in options.items() if v is not None})
     traj = Trajectory(project.trajectory, project.field.frame, max_gap_s=opts.max_gap_s)
-    common = _principal_point_common(eop_file.parent / "camera_precision.json")
     n_images = {c: project.images.camera_ids.count(c) for c in sorted(set(project.images.camera_ids))}
     eop, left_out = _cameras_with_eops(eop, project.images, n_images, eop_file)
     chain = project.trajectory_cov if opts.use_trajectory_chain else None
     joint = _eop_joint(eop, eop_file) if opts.use_eop_joint else None
+    # the joint covariance holds the intrinsics' uncertainty; without it the principal point's is added
+    common = _principal_point_common(eop_file.parent / "camera_precision.json") if joint is None else None
     cal, results = two_step(eop, project.images, traj, opts=opts, common_rotation_cov=common, chain=chain,
                             eop_joint=joint)
     traj_errors = cal.meta["trajectory_errors"]
