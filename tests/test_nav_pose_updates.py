@@ -99,48 +99,74 @@ def test_pose_updates_cut_the_outage_error_with_honest_sigmas(mission):
 
 
 def _shared_updates(m, rng, every_s=2.0, block=8, sig_img=(0.01, np.radians(0.03)),
-                    sig_ctl=(0.05, np.radians(0.3)), inflate=False):
+                    sig_ctl=(0.05, np.radians(0.3)), inflate=False, exact=False):
     """Updates every ``every_s`` whose control-survey error is shared by ``block`` consecutive updates
-    (as resected poses sharing control points are), stated as independent or with the control part
-    inflated by ``block`` (what `mmsba resect` does by default)."""
+    (as resected poses sharing control points are), stated as independent, with the control part
+    inflated by ``block``, or (``exact``) as the independent part plus a sensitivity G to the shared
+    errors of their block (returned as (updates, SharedErrors); the position parts estimated, the
+    attitude parts considered, so that both paths of the two-stage estimator run)."""
+    from mmsba.nav.shared_errors import SharedErrors
+
     t0, t1 = m.outages[0]
     Ci = np.diag(np.r_[np.full(3, sig_img[0] ** 2), np.full(3, sig_img[1] ** 2)])
     Cc = np.diag(np.r_[np.full(3, sig_ctl[0] ** 2), np.full(3, sig_ctl[1] ** 2)])
-    stated = Ci + (block if inflate else 1) * Cc
+    stated = Ci if exact else Ci + (block if inflate else 1) * Cc
     B = np.kron(np.eye(2), m.frame.ecef_from_world)
+    times = np.arange(t0 + every_s, t1, every_s) + 0.0071
+    n_blocks = (len(times) + block - 1) // block
     out = []
     shared = None
-    for i, tm in enumerate(np.arange(t0 + every_s, t1, every_s) + 0.0071):
+    for i, tm in enumerate(times):
         if i % block == 0:
             shared = np.sqrt(np.diag(Cc)) * rng.normal(size=6)
-        e = np.sqrt(np.diag(Ci)) * rng.normal(size=6) + shared
+        e = np.sqrt(np.diag(Ci)) * rng.normal(size=6) + shared  # truth − measurement (world-side)
         R = exp_so3(-e[3:]) @ m.traj.world_from_body(tm)
         pu = PoseUpdate.from_world(m.frame, tm, m.traj.position(tm) - e[:3], R, stated[:3, :3], stated[3:, 3:])
         pu.cov = B @ stated @ B.T
+        if exact:  # measurement ⊖ truth = −e: G = −B on the block's six shared errors
+            pu.G = np.zeros((6, 6 * n_blocks))
+            j = i // block
+            pu.G[:, 6 * j:6 * j + 6] = -B
         out.append(pu)
-    return out
+    if not exact:
+        return out
+    est = np.tile(np.r_[np.ones(3, bool), np.zeros(3, bool)], n_blocks)
+    return out, SharedErrors([f"s{k}" for k in range(6 * n_blocks)], np.kron(np.eye(n_blocks), Cc), est)
 
 
 @pytest.mark.slow
 def test_shared_control_errors_stated_independent_are_overconfident_and_inflation_fixes_it(mission):
+    """Independent: overconfident; inflated: an upper bound; carried exactly (two-stage): honest and the
+    most accurate. 6 seeds, samples every 10 s per axis."""
     m, imu0 = mission
     t0, t1 = m.outages[0]
     g = IMU_GRADES["tactical"]
-    z = {False: [], True: []}
-    for seed in range(3):
+    modes = ("independent", "inflate", "exact")
+    z = {k: [] for k in modes}
+    err = {k: [] for k in modes}
+    for seed in range(6):
         imu, _ = add_imu_errors(imu0, g, seed=300 + seed)
         gnss, _ = simulate_gnss(m.traj, m.frame, LEVER, sigma_enu=(0.02, 0.02, 0.04), outages=m.outages,
                                 seed=400 + seed)
         cfg = NavConfig(imu_grade="tactical", lever_arm_antenna_m=LEVER, align_static_s=50.0, nhc=False,
                         pose_gate_alpha=0.0)
-        for inflate in (False, True):
-            ups = _shared_updates(m, np.random.default_rng(seed), inflate=inflate)
-            res = run_navigation(imu, gnss, cfg, pose_updates=ups, static_windows=m.stops, detect_stops=False)
+        for mode in modes:
+            ups = _shared_updates(m, np.random.default_rng(seed), inflate=mode == "inflate", exact=mode == "exact")
+            shared = None
+            if mode == "exact":
+                ups, shared = ups
+            res = run_navigation(imu, gnss, cfg, pose_updates=ups, static_windows=m.stops, detect_stops=False,
+                                 shared=shared)
             e = errors_against_truth(res.smoothed, m.traj, m.frame).window(t0 + 10, t1 - 10)
-            z[inflate].append(np.c_[e.pos / e.sigma_pos, e.att / e.sigma_att][::50])
+            z[mode].append(np.c_[e.pos / e.sigma_pos, e.att / e.sigma_att][::100])
+            err[mode].append(e.pos[::100])
     nees = {k: float(np.mean(np.vstack(v) ** 2)) for k, v in z.items()}
-    print(f"NEES per axis (position + attitude), shared control errors stated independent: {nees[False]:.2f}, "
-          f"inflated by the sharing count: {nees[True]:.2f}")
-    assert nees[False] > 2.0
-    assert nees[True] < 1.5
-    assert nees[True] < 0.5 * nees[False]
+    rms = {k: float(np.sqrt(np.mean(np.vstack(v) ** 2))) for k, v in err.items()}
+    n = np.vstack(z["exact"]).size
+    print(f"NEES per axis (position + attitude, {n} samples): independent {nees['independent']:.2f}, inflated "
+          f"{nees['inflate']:.2f}, exact {nees['exact']:.2f}; position RMS (m) {rms}")
+    assert nees["independent"] > 2.0
+    assert nees["inflate"] < 0.5 * nees["independent"]
+    # samples of one seed correlate (shared errors, slow INS drift): a wide band, both sides bounded
+    assert 0.6 < nees["exact"] < 1.6, nees
+    assert rms["exact"] <= 1.05 * rms["inflate"], rms
