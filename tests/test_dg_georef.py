@@ -239,6 +239,14 @@ def test_bad_rays_and_weak_angles_are_flagged(perfect):
     r2 = intersect_points(p2, proj, images.ids, ["K003", "K003"], np.vstack([obs.xy[k], obs.xy[k]]),
                           np.array([0.5, 0.5]))
     assert "weak intersection angle" in r2.flag[0]
+    # the very same ray twice (same pose, same pixel): singular, flagged as failed, not an exception
+    images = Images([obs.image_ids[k], "twin"], [poses.camera_ids[i]] * 2,
+                    np.array([poses.exposure_time[poses.exposure[i]]] * 2))
+    p3 = image_poses(images, Trajectory(sim.true_trajectory, sim.project.field.frame), truth_calibration(sim))
+    r3 = intersect_points(p3, proj, images.ids, ["K003", "K003"], np.vstack([obs.xy[k], obs.xy[k]]),
+                          np.array([0.5, 0.5]))
+    assert r3.flag[0].startswith("failed"), r3.flag[0]
+    assert np.isnan(r3.xyz[0]).all()
 
 
 def test_projected_crs_columns(tmp_path, sims):

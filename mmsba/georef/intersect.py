@@ -196,6 +196,10 @@ def _intersect_points(poses: ImagePoses, projector: Projector, image_ids: list[s
         J = Jx[rows].reshape(-1, 3)
         wr = np.repeat(w[rows], 2)
         Nm = J.T @ (wr[:, None] * J)
+        if not np.isfinite(Nm).all() or np.linalg.cond(Nm) > 1e14:  # rays (nearly) parallel at the solution
+            flags[p] = "; ".join(filter(None, ["failed: singular intersection (the rays are parallel)", weak]))
+            X[p] = np.nan
+            continue
         Ninv = np.linalg.inv(Nm)
         cov_img[p] = Ninv
         A, Sp, A_rep, Sp_rep = _pose_part(poses, im[rows], Xc[rows], D[rows], R[rows], X[p], C[rows], opt)
