@@ -416,3 +416,20 @@ def test_shared_error_sensitivities_predict_the_refit_and_the_sidecar_round_trip
     np.testing.assert_allclose(total, table.cov, rtol=1e-6, atol=1e-12)
     with pytest.raises(InputError, match="exposure ids"):
         read_poses_shared(tmp_path / "poses_shared.npz", ["nope"])
+
+
+def test_a_degenerate_measurement_covariance_gives_no_pose_instead_of_an_exception(sims, monkeypatch):
+    """Seen on the tactical sweep: a start far off made the propagated covariance singular; the fit must
+    report "not converged" (the exposure is then rejected with a reason), not raise."""
+    sim = sims[0]
+    cal = _calibration(sim, np.random.default_rng(6))
+    p = _small(sim, 5)
+    r = _Resector(p, cal, sim.rig.cameras, ResectOptions())
+    eid, t, imgs = next(g for g in _groups(p, False) if len(r.data(g[2])[0].X) >= 3)
+    d, _, _ = r.data(imgs)
+    pose, _ = predicted_pose(r.traj, t, eid)
+    m = ExposureModel(d, r.proj)
+    monkeypatch.setattr(m, "measurement_covariance",
+                        lambda pose, J=None: (np.zeros((2 * len(d), 2 * len(d))), {}))
+    f = fit_pose(m, pose)
+    assert not f.converged and not np.isfinite(f.chi2)

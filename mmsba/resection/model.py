@@ -227,7 +227,10 @@ def fit_pose(model: ExposureModel, start: Rigid3, max_iter: int = 30, tol_m: flo
             break
         if it <= 3:
             S, _ = model.measurement_covariance(pose, J)
-            Si = np.linalg.inv(S)
+            try:
+                Si = np.linalg.inv(S)
+            except np.linalg.LinAlgError:  # a start so far off that the propagated covariance degenerates
+                break
         N = J.T @ Si @ J
         try:
             step = np.linalg.solve(N, J.T @ Si @ (obs - pred))
@@ -241,12 +244,17 @@ def fit_pose(model: ExposureModel, start: Rigid3, max_iter: int = 30, tol_m: flo
     pred = model.linearise(pose)[0].ravel()
     r = obs - pred
     J = model.jacobian_pose(pose)
-    if not (np.all(np.isfinite(r)) and np.all(np.isfinite(J))):  # a point behind a camera
+    S, parts = (model.measurement_covariance(pose, J) if np.all(np.isfinite(J)) else (None, {}))
+    Si = None
+    if S is not None and np.all(np.isfinite(S)):
+        try:
+            Si = np.linalg.inv(S)
+        except np.linalg.LinAlgError:
+            Si = None
+    if not (np.all(np.isfinite(r)) and np.all(np.isfinite(J))) or Si is None:  # behind a camera, or degenerate
         nan = np.full((6, 6), np.inf)
         return PoseFit(pose, nan, {}, np.inf, 2 * len(d) - 6, np.full(len(d), np.nan), np.where(np.isfinite(r), r, 0.0),
                        False, it)
-    S, parts = model.measurement_covariance(pose, J)
-    Si = np.linalg.inv(S)
     N = J.T @ Si @ J
     try:
         cov = np.linalg.inv(N)
