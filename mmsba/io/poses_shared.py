@@ -27,7 +27,7 @@ from pathlib import Path
 import numpy as np
 
 from mmsba.io.atomic import atomic_open
-from mmsba.io.errors import InputError
+from mmsba.io.errors import InputError, load_npz
 
 FORMAT = "mmsba-poses-shared/1"
 CAL_PARAMS = ("lever_x", "lever_y", "lever_z", "omega", "phi", "kappa")
@@ -118,25 +118,14 @@ def read_poses_shared(path: str | Path, exposure_ids: list[str] | None = None) -
     """Read and check the sidecar; with ``exposure_ids`` (poses.csv's, in order) they must match.
     Failures are InputErrors naming the file and the array (and pose) at fault."""
     path = Path(path)
-    if not path.is_file():
-        raise InputError(path, "file not found")
-    try:
-        z = np.load(path, allow_pickle=False)
-    except (OSError, ValueError) as e:
-        raise InputError(path, f"not a readable .npz file ({e})") from None
-    with z:
-        for k in ("format", "exposure_id", "cov_independent", "G", "names", "prior", "estimate",
-                  "calibration_cameras", "calibration_values"):
-            if k not in z.files:
-                raise InputError(path, f"missing array '{k}'", column=k)
-        if str(z["format"]) != FORMAT:
-            raise InputError(path, f"format '{z['format']}' is not '{FORMAT}'", column="format")
-        ids = [str(x) for x in z["exposure_id"]]
-        ci, G, prior = (np.asarray(z[k], float) for k in ("cov_independent", "G", "prior"))
-        names = [str(x) for x in z["names"]]
-        est = np.asarray(z["estimate"], bool)
-        cams = [str(x) for x in z["calibration_cameras"]]
-        vals = np.asarray(z["calibration_values"], float)
+    z = load_npz(path, ("exposure_id", "cov_independent", "G", "names", "prior", "estimate", "calibration_cameras",
+                        "calibration_values"), FORMAT)
+    ids = [str(x) for x in z["exposure_id"]]
+    ci, G, prior = (np.asarray(z[k], float) for k in ("cov_independent", "G", "prior"))
+    names = [str(x) for x in z["names"]]
+    est = np.asarray(z["estimate"], bool)
+    cams = [str(x) for x in z["calibration_cameras"]]
+    vals = np.asarray(z["calibration_values"], float)
     n, m = len(ids), len(names)
     if ci.shape != (n, 6, 6):
         raise InputError(path, f"cov_independent must be ({n}, 6, 6), got {ci.shape}", column="cov_independent")

@@ -31,7 +31,7 @@ from pathlib import Path
 import numpy as np
 
 from mmsba.io.atomic import atomic_open
-from mmsba.io.errors import InputError
+from mmsba.io.errors import InputError, load_npz
 
 FORMAT = "mmsba-trajectory-cov/1"
 #: the filter's error-state names (15 or the first 21)
@@ -205,25 +205,12 @@ def write_trajectory_cov(path: str | Path, chain: TrajectoryCovariance) -> None:
 def read_trajectory_cov(path: str | Path) -> TrajectoryCovariance:
     """Read and validate ``trajectory_cov.npz``: names the file and the array (and epoch) at fault."""
     path = Path(path)
-    if not path.is_file():
-        raise InputError(path, "file not found")
-    try:
-        z = np.load(path, allow_pickle=False)
-    except (OSError, ValueError) as e:
-        raise InputError(path, f"not a readable .npz file ({e})") from None
-    with z:
-        need = ("format", "time", "P", "B", "r_ecef", "state_names", "pose_index")
-        for k in need:
-            if k not in z.files:
-                raise InputError(path, f"missing array '{k}'", column=k)
-        fmt = str(z["format"])
-        if fmt != FORMAT:
-            raise InputError(path, f"format '{fmt}' is not '{FORMAT}'", column="format")
-        t, P, B, r = (np.asarray(z[k], float) for k in ("time", "P", "B", "r_ecef"))
-        names = tuple(str(s) for s in z["state_names"])
-        pose_index = tuple(int(i) for i in z["pose_index"])
-        source = str(z["source"]) if "source" in z.files else ""
-        shared = _read_shared(path, z, len(t))
+    z = load_npz(path, ("time", "P", "B", "r_ecef", "state_names", "pose_index"), FORMAT)
+    t, P, B, r = (np.asarray(z[k], float) for k in ("time", "P", "B", "r_ecef"))
+    names = tuple(str(s) for s in z["state_names"])
+    pose_index = tuple(int(i) for i in z["pose_index"])
+    source = str(z["source"]) if "source" in z else ""
+    shared = _read_shared(path, z, len(t))
     M = len(t)
     if t.ndim != 1 or M < 2:
         raise InputError(path, "time must be a vector of at least two epochs", column="time")
@@ -257,11 +244,10 @@ def read_trajectory_cov(path: str | Path) -> TrajectoryCovariance:
 
 def _read_shared(path: Path, z, M: int) -> SharedPart | None:
     keys = ("shared_S", "shared_cov", "shared_names", "shared_calibration_cameras", "shared_calibration_values")
-    present = [k for k in keys if k in z.files]
-    if not present:
+    if not any(k in z for k in keys):
         return None
     for k in keys:
-        if k not in z.files:
+        if k not in z:
             raise InputError(path, f"missing array '{k}' (the shared-error part is incomplete)", column=k)
     S, cov, vals = (np.asarray(z[k], float) for k in ("shared_S", "shared_cov", "shared_calibration_values"))
     names = [str(x) for x in z["shared_names"]]

@@ -10,7 +10,9 @@ alone, as if ``a`` were zero, and tracks the sensitivity ``N_k = d(error of its 
 where G is the update's sensitivity (zero for GNSS, ZUPT, NHC). Its innovations are then
 ``ν = ν̃ + D a`` with ν̃ white of covariance S (the filter's), which gives the information about ``a``:
 ``Λ = Σ⁻¹ + Σ_k Dᵀ S⁻¹ D``, ``b = Σ_k Dᵀ S⁻¹ ν``. The smoother's sensitivity is the RTS recursion of N,
-``Ns_k = N⁺_k + A_k (Ns_{k+1} − Φ_k N⁺_k)``, so its error is ``ε̃_k + Ns_k a`` with ε̃ the known-``a``
+``Ns_k = N⁺_k + A_k (Ns_{k+1} − Φ_k N⁺_k)``, computed in the equivalent d-form ``Ns_k = N⁺_k − Dd_k``,
+``Dd_k = A_k (Dd_{k+1} + K D at epoch k+1)`` (only the updates' K, D and the pose rows of N⁺ are kept),
+so its error is ``ε̃_k + Ns_k a`` with ε̃ the known-``a``
 smoother's error (covariance and chain as usual) and independent of ``a`` and of the data's
 information about it.
 
