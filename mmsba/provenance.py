@@ -27,7 +27,13 @@ def versions() -> dict[str, str]:
 
 def record_run(folder: str | Path, command: str, options: dict[str, Any], **extra: Any) -> Path:
     """Write ``folder/run.json`` describing how the folder was made."""
-    path = Path(folder) / "run.json"
+    return record_file(Path(folder) / "run.json", command, options, **extra)
+
+
+def record_file(path: str | Path, command: str, options: dict[str, Any], **extra: Any) -> Path:
+    """Write the provenance record (command, argv, options, versions, platform, UTC time, ``extra``) to
+    ``path`` (JSON, atomically): ``run.json`` of a run folder, or the sidecar of a single output file."""
+    path = Path(path)
     write_json(path, {
         "command": command,
         "argv": sys.argv,

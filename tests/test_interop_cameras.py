@@ -3,6 +3,8 @@ conversion checked by projecting rays over the whole image with both models."""
 
 from __future__ import annotations
 
+import json
+
 import numpy as np
 import pytest
 from typer.testing import CliRunner
@@ -205,6 +207,10 @@ def test_cli_cameras_to_metashape_to_australis_and_back(tmp_path):
                             str(tmp_path / "back.json")])
     assert r.exit_code == 0, r.output
     np.testing.assert_allclose(read_cameras(tmp_path / "back.json")["cam1"].params, cam.params, atol=1e-9)
+    rec = json.loads((tmp_path / "back.convert.json").read_text())  # what made back.json, beside it
+    assert rec["command"] == "convert" and rec["options"]["from"] == "metashape-xml"
+    assert rec["options"]["to"] == "cameras" and rec["options"]["camera"] == "cam1" and "numpy" in rec["versions"]
+    assert rec["written"] == [str(tmp_path / "back.json")] and rec["fit_px"] == {"cam1": 0.0}
     r = runner.invoke(app, ["convert", str(tmp_path / "cameras.json"), "--to", "australis", "--out",
                             str(tmp_path / "a.txt")])
     assert r.exit_code == 2 and "--pixel-size-mm" in r.output

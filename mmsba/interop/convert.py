@@ -359,7 +359,25 @@ def convert(inp: str | Path, to: str, out: str | Path, o: ConvertOptions | None 
         _write_model(inp, fmt, to, out, o, rep)
     else:
         _write_control(inp, out, o, rep)
+    _record(inp, fmt, to, out, o, rep)
     return rep
+
+
+def provenance_path(out: Path) -> Path:
+    """Where :func:`convert` records what made ``out``: ``OUT/convert.json`` for a folder (a COLMAP
+    model), else ``<out>.convert.json`` beside the file (``trajectory.csv`` → ``trajectory.convert.json``)."""
+    out = Path(out)
+    return out / "convert.json" if out.is_dir() else out.with_name(out.stem + ".convert.json")
+
+
+def _record(inp: Path, fmt: str, to: str, out: Path, o: ConvertOptions, rep: ConvertReport) -> None:
+    from dataclasses import asdict
+
+    from mmsba.provenance import record_file
+
+    record_file(provenance_path(out), "convert",
+                {"input": str(inp), "from": fmt, "to": to, "out": str(out), **asdict(o)},
+                written=[str(p) for p in rep.written], notes=rep.notes, fit_px=rep.fit_px)
 
 
 def _write_trajectory(tr, to: str, out: Path, rep: ConvertReport) -> None:
