@@ -1,6 +1,6 @@
-"""Benchmark: the field bundle adjustment and two-step lever-arm/boresight calibration from measured
-(rendered → `mmsba measure`) images beside the same from the simulator's own observations of the same
-images.
+"""Benchmark: the field bundle adjustment and the two-step and one-step lever-arm/boresight calibration
+from measured (rendered → `mmsba measure`) images beside the same from the simulator's own
+observations of the same images.
 
 Run (a reduced mission: the first N exposures of the calibration mission):
     PYTHONPATH=. python -m cli.main simulate --scenario calibration --render --max-exposures 16 --out SIM
@@ -35,12 +35,19 @@ def simulator_project_of_same_images(sim: Path, measured: Path, out: Path) -> Pa
     return save_project(out, p)
 
 
+METHODS = ("two-step", "one-step")
+
+
 def calibrate(project: Path, work: Path) -> dict:
+    """`mmsba field-ba` then `mmsba boresight` two-step and one-step (the latter from the field
+    adjustment's cameras, as the commands would be run), each into its own folder."""
     from mmsba.ba.job import field_ba_job
     from mmsba.calibration.run import run_boresight
 
     ba = field_ba_job(project, work / "ba")
-    run_boresight(project, work / "calib", eop_path=work / "ba" / "eop.csv")
+    for m in METHODS:
+        run_boresight(project, work / m, eop_path=work / "ba" / "eop.csv", method=m,
+                      cameras_path=work / "ba" / "cameras.json" if m == "one-step" else None)
     return ba
 
 
@@ -73,24 +80,30 @@ def main() -> None:
                         ("measured from rendered images", args.measured)]:
         work = args.work / label.split()[0]
         ba = calibrate(proj, work)
-        rows[label] = (ba, errors(work / "calib" / "calibration.json", args.sim / "truth" / "calibration.json"))
-    print("| observations | images | measurements | flagged | sigma0 | lever arm error mm (RMS over cameras) "
-          "| boresight error deg (RMS) |")
-    print("|---|---|---|---|---|---|---|")
-    for label, (ba, e) in rows.items():
+        rows[label] = (ba, {m: errors(work / m / "calibration.json", args.sim / "truth" / "calibration.json")
+                            for m in METHODS})
+    print("| observations | images adjusted | measurements used | flagged | sigma0 | method "
+          "| lever arm error mm (RMS over cameras) | boresight error deg (RMS) |")
+    print("|" + "---|" * 8)
+    for label, (ba, em) in rows.items():
         c = ba["counts"]
-        lever = np.sqrt(np.mean([v["lever_mm"] ** 2 for v in e.values()]))
-        bore = np.sqrt(np.mean([v["bore_deg"] ** 2 for v in e.values()]))
-        print(f"| {label} | {c['images_adjusted']} | {c['observations_used']} | {c['observations_flagged']} "
-              f"| {ba['sigma0']:.3f} | {lever:.1f} | {bore:.4f} |")
+        for k, (m, e) in enumerate(em.items()):
+            lever = np.sqrt(np.mean([v["lever_mm"] ** 2 for v in e.values()]))
+            bore = np.sqrt(np.mean([v["bore_deg"] ** 2 for v in e.values()]))
+            head = (f"{label} | {c['images_adjusted']} | {c['observations_used']} | {c['observations_flagged']} "
+                    f"| {ba['sigma0']:.3f}") if k == 0 else " | | | |"
+            print(f"| {head} | {m} | {lever:.1f} | {bore:.4f} |")
     print()
-    print("| camera | " + " | ".join(f"{k.split()[0]}: lever mm, bore deg" for k in rows) + " |")
-    print("|---|" + "---|" * len(rows))
-    for cid in next(iter(rows.values()))[1]:
-        cells = [f"{e[cid]['lever_mm']:.1f}, {e[cid]['bore_deg']:.4f}" for _, e in rows.values()]
+    heads = [f"{k.split()[0]} {m}" for k in rows for m in METHODS]
+    print("| camera | " + " | ".join(f"{h}: lever mm, bore deg" for h in heads) + " |")
+    print("|---|" + "---|" * len(heads))
+    first = next(iter(rows.values()))[1][METHODS[0]]
+    for cid in first:
+        cells = [f"{em[m][cid]['lever_mm']:.1f}, {em[m][cid]['bore_deg']:.4f}" for _, em in rows.values()
+                 for m in METHODS]
         print(f"| {cid} | " + " | ".join(cells) + " |")
-    (args.work / "targets_ba.json").write_text(json.dumps({k: {"sigma0": v[0]["sigma0"], "errors": v[1]}
-                                                           for k, v in rows.items()}, indent=1))
+    (args.work / "targets_ba.json").write_text(json.dumps(
+        {k: {"sigma0": v[0]["sigma0"], "counts": v[0]["counts"], "errors": v[1]} for k, v in rows.items()}, indent=1))
 
 
 if __name__ == "__main__":
