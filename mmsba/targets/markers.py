@@ -28,14 +28,19 @@ MAX_OUTLIER_FRACTION = 0.34
 OUTLIER_FLOOR_PX = 0.15  # residuals below this are never outliers (a small MAD from few points)
 MIN_POINTS_PER_SIDE = 4
 DETECT_PAD_PX = 32
-#: the edge method's own error (per axis) on a marker 30 px across, from noise-free renders with 16 x 16
-#: samples per pixel (docs/targets.md); it is not in the lines' scatter (it varies slowly along an edge)
-#: and is added in quadrature, shrinking as 1 / sqrt(size) as more pixels average it.
-METHOD_SIGMA_PX_AT_30 = 0.03
+#: the edge method's own error (per axis) on a marker 30 px across that the lines' scatter does not
+#: state: on noise-free renders (true camera) the error beyond the fit's stated part,
+#: sqrt(RMS^2 - fit^2), is 0.026 px at 32 px, 0.020 at 42, 0.015 at 52, 0.009 at 62 and no larger
+#: below 30 px (docs/targets.md). It varies slowly along an edge (so the scatter misses it) and is
+#: added in quadrature, falling as 1 / size above 30 px and held below. (Until 2026-12 the term was
+#: the whole noise-free RMS, 0.03 px falling as 1 / sqrt(size): that counted the quantisation and
+#: pixel-phase scatter twice, once in the fit; the pooled normalised error of 20-60 px markers was
+#: 0.63-0.66, conservative.)
+METHOD_SIGMA_PX_AT_30 = 0.025
 
 
 def method_sigma_px(size_px: float) -> float:
-    return METHOD_SIGMA_PX_AT_30 * float(np.sqrt(30.0 / max(size_px, 10.0)))
+    return METHOD_SIGMA_PX_AT_30 * min(1.0, 30.0 / max(size_px, 1.0))
 
 
 def half_window_px(cell_px: float) -> float:
