@@ -24,6 +24,7 @@ from __future__ import annotations
 
 import argparse
 import json
+import shutil
 import subprocess
 import sys
 from pathlib import Path
@@ -65,12 +66,32 @@ def errors(cal: SystemCalibration, truth: SystemCalibration, cams: list[str]) ->
     return np.concatenate(e)
 
 
-def evaluate(pred: SystemCalibration, runs: list[tuple[SystemCalibration, SystemCalibration]]) -> dict:
+def seed_record(cal: SystemCalibration, truth: SystemCalibration) -> dict:
+    """One seed's errors (6 per camera: lever m, rotation about the camera axes rad) and the pipeline's
+    stated covariance of them (the full 6n × 6n with the cross covariances): a line of --results."""
+    cams, S = cam_axis_covariance(cal)
+    return {"cameras": cams, "errors": errors(cal, truth, cams).tolist(), "stated_cov": S.tolist()}
+
+
+def ratio_interval(rms_over_sigma: float, n: int, level: float = 0.99) -> list[float]:
+    """Chi-square interval of the ratio (true RMS error) / (predicted sigma) from ``n`` independent
+    errors whose RMS over the predicted sigma is ``rms_over_sigma``: n·r̂²/r² ~ χ²(n)."""
+    a = (1 - level) / 2
+    return [float(rms_over_sigma * np.sqrt(n / chi2.ppf(1 - a, n))),
+            float(rms_over_sigma * np.sqrt(n / chi2.ppf(a, n)))]
+
+
+def evaluate(pred: SystemCalibration, records: list[dict]) -> dict:
+    """Errors and stated covariances of ``records`` (see :func:`seed_record`) against the predicted
+    covariance ``pred``."""
     cams, C = cam_axis_covariance(pred)
-    n = len(runs)
-    E = np.array([errors(cal, truth, cams) for cal, truth in runs])  # (n, 6k)
-    stated = np.array([np.sqrt(np.diag(cam_axis_covariance(cal)[1])) for cal, _ in runs])
-    lo, hi = chi2.ppf([0.005, 0.995], 3 * n) / (3 * n)
+    n = len(records)
+    for r in records:
+        if r["cameras"] != cams:
+            raise ValueError(f"a result's cameras {r['cameras']} are not the plan's {cams}")
+    E = np.array([r["errors"] for r in records])  # (n, 6k)
+    stated = np.array([np.sqrt(np.diag(r["stated_cov"])) for r in records])
+    lo, hi = (float(x) for x in chi2.ppf([0.005, 0.995], 3 * n) / (3 * n))
     out = {"seeds": n, "interval_99_per_camera": [round(lo, 3), round(hi, 3)],
            "interval_99_per_axis": (chi2.ppf([0.005, 0.995], n) / n).round(3).tolist(), "per_camera": {}}
     for i, c in enumerate(cams):
@@ -87,9 +108,20 @@ def evaluate(pred: SystemCalibration, runs: list[tuple[SystemCalibration, System
                       "rms_error_over_predicted": round(rms_err / rms_pred, 3),
                       "predicted_over_stated": round(rms_pred / float(np.sqrt(np.mean(stated[:, idx] ** 2))), 3),
                       "rms_error": rms_err, "rms_predicted": rms_pred}
+            # per component: RMS error / predicted sigma with its 99 % chi-square interval (n seeds);
+            # passes when the interval reaches into [1/1.3, 1.3]
+            comp = []
+            for k in idx:
+                r = float(np.sqrt(np.mean(E[:, k] ** 2) / C[k, k]))
+                lo_r, hi_r = ratio_interval(r, n)
+                comp.append({"ratio": round(r, 3), "interval_99": [round(lo_r, 3), round(hi_r, 3)],
+                             "within_30": bool(hi_r >= 1 / 1.3 and lo_r <= 1.3),
+                             "predicted_sigma": float(np.sqrt(C[k, k])),
+                             "stated_sigma": float(np.sqrt(np.mean(stated[:, k] ** 2)))})
+            row[g]["components"] = comp
         out["per_camera"][c] = row
     dof = 3 * len(cams)
-    jlo, jhi = chi2.ppf([0.005, 0.995], dof * n) / (dof * n)
+    jlo, jhi = (float(x) for x in chi2.ppf([0.005, 0.995], dof * n) / (dof * n))
     for g, off in (("lever", 0), ("boresight", 3)):
         idx = np.array([6 * k + off + m for k in range(len(cams)) for m in range(3)])
         Ci = np.linalg.inv(C[np.ix_(idx, idx)])
@@ -122,6 +154,10 @@ def main() -> None:
     ap.add_argument("--run-name", default="cal")
     ap.add_argument("--rounds", type=int, default=None, help="missions of this many rounds (plan and seeds)")
     ap.add_argument("--ready-only", action="store_true", help="evaluate only the seeds already run (no new runs)")
+    ap.add_argument("--results", type=Path, default=None, help="JSON lines, one per seed and run (errors and stated "
+                    "covariances): seeds already in it are not run again, new ones are appended (resumable); "
+                    "--drop then removes each seed's folder once its line is written")
+    ap.add_argument("--drop", action="store_true", help="with --results: delete WORK/sN after its line is written")
     ap.add_argument("--figure", type=Path, default=None, help="also draw RMS error / predicted sigma per camera "
                     "(PNG, e.g. docs/plan_nees.png)")
     args = ap.parse_args()
@@ -133,8 +169,25 @@ def main() -> None:
         subprocess.run([sys.executable, "-m", "cli.main", "plan", "--mission", str(args.work / "empty.toml"),
                         "--out", str(plan), "--sweep", str(args.rounds or 3)], check=True)
     runs: dict[str, list] = {m: [] for m in FILES}
+    done = {}
+    if args.results is not None and args.results.is_file():
+        for k, line in enumerate(args.results.read_text().splitlines(), 1):
+            if not line.strip():
+                continue
+            try:
+                rec = json.loads(line)
+                key = (int(rec["seed"]), rec.get("rounds"), rec.get("run_name", "cal"))
+                rec["methods"]
+            except (ValueError, KeyError, TypeError) as exc:
+                raise SystemExit(f"{args.results}:{k}: not a plan_nees result line ({exc})") from exc
+            done[key] = rec
     for s in seeds:
         d = args.work / f"s{s}"
+        if (rec := done.get((s, args.rounds, args.run_name))) is not None:
+            for m in FILES:
+                runs[m].append(rec["methods"][m])
+            print(f"seed {s} from {args.results}", flush=True)
+            continue
         if args.link is not None:
             d.mkdir(parents=True, exist_ok=True)
             for sub in ("sim", "ba"):
@@ -147,16 +200,40 @@ def main() -> None:
         else:
             prepare(args.work, s, args.run_name, False)
         truth = read_calibration(d / "sim" / "truth" / "calibration.json")
-        for m, name in FILES.items():
-            runs[m].append((read_calibration(d / args.run_name / name), truth))
+        rec = {"seed": s, "rounds": args.rounds, "run_name": args.run_name,
+               "methods": {m: seed_record(read_calibration(d / args.run_name / name), truth)
+                           for m, name in FILES.items()}}
+        for m in FILES:
+            runs[m].append(rec["methods"][m])
+        if args.results is not None:
+            args.results.parent.mkdir(parents=True, exist_ok=True)
+            with args.results.open("a") as f:
+                f.write(json.dumps(rec) + "\n")
+            if args.drop:
+                shutil.rmtree(d)
         print(f"seed {s} ready", flush=True)
     res = {}
     for m in FILES:
         res[m] = evaluate(read_calibration(plan / f"calibration_predicted_{m}.json"), runs[m])
-        print(m, json.dumps(res[m]))
+        print_table(m, res[m])
     (args.work / "plan_nees.json").write_text(json.dumps(res, indent=1))
     if args.figure is not None:
         figure(res, args.figure, " ".join(["PYTHONPATH=$PWD python benchmarks/plan_nees.py", *sys.argv[1:]]))
+
+
+def print_table(method: str, r: dict) -> None:
+    """Per camera and component: RMS error / predicted sigma [99 % interval], pooled NEES per group."""
+    names = ("lever x", "lever y", "lever z", "rot cam x", "rot cam y", "rot cam z")
+    print(f"\n{method}, {r['seeds']} seeds: RMS error / predicted sigma [99 % chi-square interval] per component "
+          f"(* : interval misses [0.77, 1.3]); pooled NEES per group (99 % interval {r['interval_99_per_camera']})")
+    print("| camera | " + " | ".join(names) + " | NEES lever | NEES boresight |")
+    print("|---" * (len(names) + 3) + "|")
+    for c, row in r["per_camera"].items():
+        cells = [f"{x['ratio']:.2f} [{x['interval_99'][0]:.2f}, {x['interval_99'][1]:.2f}]"
+                 + ("" if x["within_30"] else " *") for g in ("lever", "boresight") for x in row[g]["components"]]
+        print(f"| {c} | " + " | ".join(cells) + f" | {row['lever']['nees']:.2f} | {row['boresight']['nees']:.2f} |")
+    print(f"joint NEES lever {r['joint_nees_lever']}, boresight {r['joint_nees_boresight']} "
+          f"(99 % interval {r['joint_interval_99']})", flush=True)
 
 
 def figure(res: dict, path: Path, command: str) -> None:
