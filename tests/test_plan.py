@@ -41,6 +41,9 @@ def test_mission_toml_reads_and_refuses_bad_values(tmp_path):
     _expect(tmp_path, "[mission]\nstations = [[1, 2]]\n", "mission.stations", "at least 2")
     _expect(tmp_path, "[survey]\npos_sigma_m = [0.1, -1, 0.1]\n", "survey.pos_sigma_m", "positive")
     _expect(tmp_path, "[images]\nnoise_px = \"half\"\n", "images.noise_px", "must be")
+    _expect(tmp_path, "[pos]\nmodel = \"stated\"\n", "pos.model", "imu | filter")
+    p.write_text("[pos]\nmodel = \"filter\"\n")
+    assert read_mission(p).pos_model == "filter" and d.pos_model == "imu"
     with pytest.raises(InputError, match="unknown section"):
         (tmp_path / "m.toml").write_text("[rig]\nx = 1\n")
         read_mission(tmp_path / "m.toml")
@@ -61,7 +64,7 @@ def test_noise_free_prediction_matches_the_pipelines_stated_covariance(small_pre
     geometry, same filter chain), at the a-posteriori variance factor: the noise-free estimates sit at the
     truth, and the stated sigmas of a noisy run agree with the prediction to within the spread of σ0
     (a few %) and the scaling of the variance factor (≥ 1)."""
-    from mmsba.plan.predict import _two_step, field_ba_a_priori
+    from mmsba.plan.predict import _two_step, field_ba_a_priori, plan_sim_options
     from mmsba.sim.scenario import SimOptions, run_simulation, write_simulation
 
     pred = small_prediction
@@ -71,7 +74,7 @@ def test_noise_free_prediction_matches_the_pipelines_stated_covariance(small_pre
         for c, k in pred.methods[m].cameras.items():
             assert np.all(np.isfinite(k.covariance)) and np.all(k.rotation_sigma_cam > 0), (m, c)
     # the same mission with noise, through the pipeline (the a-posteriori factor of a noisy run is ≈ 1)
-    sim = run_simulation(SimOptions(**pred.spec.sim_options(), exact_cameras=True, trigger_jitter_s=0.0))
+    sim = run_simulation(SimOptions(**plan_sim_options(pred.spec), exact_cameras=True, trigger_jitter_s=0.0))
     write_simulation(sim, tmp_path / "sim")
     field_ba_a_priori(tmp_path / "sim" / "project", tmp_path / "ba")
     *_, cal, _ = _two_step(tmp_path / "sim" / "project", tmp_path / "ba")
@@ -82,6 +85,24 @@ def test_noise_free_prediction_matches_the_pipelines_stated_covariance(small_pre
         # a noisy run's GLS may scale up by its variance factor (never down): ratios in [0.9, 1.6]
         assert np.all((r_rot > 0.9) & (r_rot < 1.6)), (c, r_rot)
         assert np.all((r_lev > 0.9) & (r_lev < 1.6)), (c, r_lev)
+
+
+def test_plan_pos_model_runs_the_filter_at_the_imus_own_noise():
+    """POS model "imu": the plan's filter runs at the grade's ARW, not at the project's tuned one (whose
+    isotropic cover of the misalignment's roll/pitch states the heading about 2x its actual error:
+    benchmarks/plan_nees.py); "filter" keeps the project's tuning."""
+    from dataclasses import replace
+
+    from mmsba.nav.imu import IMU_GRADES
+    from mmsba.plan.predict import plan_sim_options
+
+    for grade in ("navigation", "tactical", "mems"):
+        o = plan_sim_options(replace(MissionSpec(), imu_grade=grade))
+        arw = o["sensors"]["nav"]["imu"]["arw_deg_rth"]
+        assert np.radians(arw) / 60.0 == pytest.approx(IMU_GRADES[grade].arw, rel=1e-12)
+        assert o["sensors"]["imu_grade"] == grade
+        assert "nav" not in plan_sim_options(replace(MissionSpec(), imu_grade=grade, pos_model="filter"))["sensors"]
+    assert "nav" not in plan_sim_options(replace(MissionSpec(), pos_source="error-model"))["sensors"]
 
 
 def test_dg_prediction_parts(small_prediction):

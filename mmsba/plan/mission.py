@@ -14,6 +14,7 @@ control survey sigma and the object distances of the survey that will use the ca
     source = "nav"                  # nav: raw IMU + GNSS through mmsba nav (its error chain) | error-model
     imu_grade = "navigation"        # navigation | tactical | mems
     imu_rate_hz = 100.0
+    model = "imu"                   # the POS error model of the plan (mmsba.plan.predict): imu | filter
     [images]
     noise_px = 0.5                  # image measurement sigma (px)
     [control]
@@ -38,6 +39,10 @@ from mmsba.io.errors import InputError, load_toml, read_text, toml_key_line
 
 GRADES = ("navigation", "tactical", "mems")
 POS_SOURCES = ("nav", "error-model")
+#: the plan's POS error model with ``source = "nav"``: "imu" the filter's error chain with the IMU's own
+#: noise densities (what the filter delivers), "filter" the chain the project's filter states (its ARW
+#: tuned up isotropically to cover the roll/pitch of unmodelled misalignment: conservative in heading)
+POS_MODELS = ("imu", "filter")
 DEFAULT_STATIONS = ((-12, -7), (0, -8), (12, -7), (13, 0), (12, 7), (0, 8), (-12, 7), (-13, 0))
 
 
@@ -60,6 +65,7 @@ class MissionSpec:
     pos_source: str = "nav"
     imu_grade: str = "navigation"
     imu_rate_hz: float = 100.0
+    pos_model: str = "imu"
     noise_px: float = 0.5
     control_sigma_m: float | None = None
     distances_m: tuple[float, ...] = (3.0, 5.0, 7.0, 10.0, 15.0, 20.0)
@@ -84,7 +90,8 @@ class MissionSpec:
         return {"rounds": self.rounds, "stations": [list(s) for s in self.stations],
                 "headings_deg": np.degrees(self.headings_rad).round(6).tolist(), "settle_s": self.settle_s,
                 "seed": self.seed, "pos_source": self.pos_source, "imu_grade": self.imu_grade,
-                "imu_rate_hz": self.imu_rate_hz, "noise_px": self.noise_px, "control_sigma_m": self.control_sigma_m,
+                "imu_rate_hz": self.imu_rate_hz, "pos_model": self.pos_model, "noise_px": self.noise_px,
+                "control_sigma_m": self.control_sigma_m,
                 "distances_m": list(self.distances_m),
                 "survey_pos_sigma_m": None if self.survey_pos_sigma_m is None else self.survey_pos_sigma_m.tolist(),
                 "survey_att_sigma_deg": None if self.survey_att_sigma_rad is None
@@ -93,7 +100,7 @@ class MissionSpec:
 
 _KEYS = {
     "mission": {"rounds", "stations", "station_count", "headings_deg", "settle_s", "seed"},
-    "pos": {"source", "imu_grade", "imu_rate_hz"},
+    "pos": {"source", "imu_grade", "imu_rate_hz", "model"},
     "images": {"noise_px"},
     "control": {"sigma_m"},
     "survey": {"distances_m", "pos_sigma_m", "att_sigma_deg"},
@@ -171,6 +178,7 @@ def read_mission(path: str | Path) -> MissionSpec:
     spec.imu_grade = get("pos", "imu_grade", str, spec.imu_grade, lambda v: v in GRADES, " | ".join(GRADES))
     spec.imu_rate_hz = get("pos", "imu_rate_hz", float, spec.imu_rate_hz, lambda v: 10 <= v <= 2000,
                            "a number in 10..2000 Hz")
+    spec.pos_model = get("pos", "model", str, spec.pos_model, lambda v: v in POS_MODELS, " | ".join(POS_MODELS))
     spec.noise_px = get("images", "noise_px", float, spec.noise_px, lambda v: 0 < v <= 20, "a number in (0, 20] px")
     spec.control_sigma_m = get("control", "sigma_m", float, None, lambda v: 0 < v <= 10, "a number in (0, 10] m")
     d = numbers("survey", "distances_m", None, positive=True)

@@ -67,13 +67,30 @@ class Prediction:
                          for c, k in self.methods[method].cameras.items()))
 
 
+def plan_sim_options(spec: MissionSpec) -> dict:
+    """:class:`~mmsba.sim.scenario.SimOptions` keywords of the plan's noise-free run of ``spec``. With the
+    POS model "imu" the plan's navigation filter runs with the IMU grade's own angle random walk: a
+    project's nav.toml raises it isotropically (:func:`mmsba.sim.raw_sensors.tuned_arw_deg_rth`, about
+    6x for the navigation grade on the default mission) so that the filter covers the roll and pitch
+    steps of the unmodelled gyro misalignment, and its stated heading is then about twice the heading
+    error it makes (docs/plan.md); roll and pitch lose the cover, which moves a boresight or a DG point
+    by less than 1 % of its sigma."""
+    from mmsba.nav.imu import IMU_GRADES
+
+    o = spec.sim_options()
+    if spec.pos_source == "nav" and spec.pos_model == "imu":
+        arw = float(np.degrees(IMU_GRADES[spec.imu_grade].arw) * 60.0)  # deg/√h
+        o["sensors"] = o["sensors"] | {"nav": {"imu": {"arw_deg_rth": arw}}}
+    return o
+
+
 def simulate_mission(field_folder: str | Path | None, spec: MissionSpec, out: Path, *, control_known: bool = False):
     """Noise-free simulation of ``spec`` on the field written to ``out`` (project/, truth/); returns the
     Simulation. ``control_known``: the control sigmas set to 0.1 mm (the 'control survey removed' variant)."""
     from mmsba.io.control_points import ControlPoints
     from mmsba.sim.scenario import SimOptions, run_simulation, write_simulation
 
-    opts = SimOptions(**spec.sim_options(), field_folder=None if field_folder is None else str(field_folder),
+    opts = SimOptions(**plan_sim_options(spec), field_folder=None if field_folder is None else str(field_folder),
                       noise_free=True, exact_cameras=True)
     sim = run_simulation(opts)
     cp = sim.project.control_points
@@ -145,9 +162,11 @@ def _parts(results: dict, errs, joint) -> dict:
     return out
 
 
-def predict(field_folder: str | Path | None, spec: MissionSpec, work: str | Path, one_step: bool = True) -> Prediction:
+def predict(field_folder: str | Path | None, spec: MissionSpec, work: str | Path, one_step: bool = True,
+            control_known: bool = False) -> Prediction:
     """Predicted covariances of ``spec`` on the field (None: the shipped courtyard); intermediate files
-    (the noise-free project, the field adjustment) go to ``work``."""
+    (the noise-free project, the field adjustment) go to ``work``. ``control_known``: the control sigmas
+    at 0.1 mm (the prediction without the control survey's share)."""
     from mmsba.calibration.one_step import OneStepOptions
     from mmsba.calibration.one_step import one_step as run_one_step
     from mmsba.calibration.two_step import TrajectoryErrors
@@ -155,7 +174,7 @@ def predict(field_folder: str | Path | None, spec: MissionSpec, work: str | Path
 
     t0 = time.perf_counter()
     work = Path(work)
-    sim = simulate_mission(field_folder, spec, work / "sim")
+    sim = simulate_mission(field_folder, spec, work / "sim", control_known=control_known)
     summary = field_ba_a_priori(work / "sim" / "project", work / "ba")
     project, traj, eop, joint, cal, results = _two_step(work / "sim" / "project", work / "ba")
     methods = {"two-step": cal}
