@@ -41,9 +41,9 @@ def test_mission_toml_reads_and_refuses_bad_values(tmp_path):
     _expect(tmp_path, "[mission]\nstations = [[1, 2]]\n", "mission.stations", "at least 2")
     _expect(tmp_path, "[survey]\npos_sigma_m = [0.1, -1, 0.1]\n", "survey.pos_sigma_m", "positive")
     _expect(tmp_path, "[images]\nnoise_px = \"half\"\n", "images.noise_px", "must be")
-    _expect(tmp_path, "[pos]\nmodel = \"stated\"\n", "pos.model", "imu | filter")
-    p.write_text("[pos]\nmodel = \"filter\"\n")
-    assert read_mission(p).pos_model == "filter" and d.pos_model == "imu"
+    _expect(tmp_path, "[pos]\nmodel = \"stated\"\n", "pos.model", "filter | imu")
+    p.write_text("[pos]\nmodel = \"imu\"\n")
+    assert read_mission(p).pos_model == "imu" and d.pos_model == "filter"
     with pytest.raises(InputError, match="unknown section"):
         (tmp_path / "m.toml").write_text("[rig]\nx = 1\n")
         read_mission(tmp_path / "m.toml")
@@ -89,20 +89,21 @@ def test_noise_free_prediction_matches_the_pipelines_stated_covariance(small_pre
 
 def test_plan_pos_model_runs_the_filter_at_the_imus_own_noise():
     """POS model "imu": the plan's filter runs at the grade's ARW, not at the project's tuned one (whose
-    isotropic cover of the misalignment's roll/pitch states the heading about 2x its actual error:
-    benchmarks/plan_nees.py); "filter" keeps the project's tuning."""
+    isotropic cover of the misalignment's roll/pitch states the heading at 1/0.60 of its actual error:
+    benchmarks/plan_nees.py --pos); "filter" (the default) keeps the project's tuning."""
     from dataclasses import replace
 
     from mmsba.nav.imu import IMU_GRADES
     from mmsba.plan.predict import plan_sim_options
 
     for grade in ("navigation", "tactical", "mems"):
-        o = plan_sim_options(replace(MissionSpec(), imu_grade=grade))
+        o = plan_sim_options(replace(MissionSpec(), imu_grade=grade, pos_model="imu"))
         arw = o["sensors"]["nav"]["imu"]["arw_deg_rth"]
         assert np.radians(arw) / 60.0 == pytest.approx(IMU_GRADES[grade].arw, rel=1e-12)
         assert o["sensors"]["imu_grade"] == grade
         assert "nav" not in plan_sim_options(replace(MissionSpec(), imu_grade=grade, pos_model="filter"))["sensors"]
-    assert "nav" not in plan_sim_options(replace(MissionSpec(), pos_source="error-model"))["sensors"]
+    assert "nav" not in plan_sim_options(MissionSpec())["sensors"]
+    assert "nav" not in plan_sim_options(replace(MissionSpec(), pos_source="error-model", pos_model="imu"))["sensors"]
 
 
 def test_dg_prediction_parts(small_prediction):

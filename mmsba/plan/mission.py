@@ -14,7 +14,7 @@ control survey sigma and the object distances of the survey that will use the ca
     source = "nav"                  # nav: raw IMU + GNSS through mmsba nav (its error chain) | error-model
     imu_grade = "navigation"        # navigation | tactical | mems
     imu_rate_hz = 100.0
-    model = "imu"                   # the POS error model of the plan (mmsba.plan.predict): imu | filter
+    model = "filter"                # the POS error model of the plan (mmsba.plan.predict): filter | imu
     [images]
     noise_px = 0.5                  # image measurement sigma (px)
     [control]
@@ -39,10 +39,11 @@ from mmsba.io.errors import InputError, load_toml, read_text, toml_key_line
 
 GRADES = ("navigation", "tactical", "mems")
 POS_SOURCES = ("nav", "error-model")
-#: the plan's POS error model with ``source = "nav"``: "imu" the filter's error chain with the IMU's own
-#: noise densities (what the filter delivers), "filter" the chain the project's filter states (its ARW
-#: tuned up isotropically to cover the roll/pitch of unmodelled misalignment: conservative in heading)
-POS_MODELS = ("imu", "filter")
+#: the plan's POS error model with ``source = "nav"``: "filter" the chain the project's filter states (its
+#: ARW tuned up isotropically to cover the roll/pitch of unmodelled misalignment: its heading is 1/0.60 of
+#: the heading error the filter makes), "imu" the chain of the filter run at the IMU's own ARW (the
+#: optimal filter's: the suboptimal filter's heading error is 1.35x it) — docs/plan.md
+POS_MODELS = ("filter", "imu")
 DEFAULT_STATIONS = ((-12, -7), (0, -8), (12, -7), (13, 0), (12, 7), (0, 8), (-12, 7), (-13, 0))
 
 
@@ -65,7 +66,7 @@ class MissionSpec:
     pos_source: str = "nav"
     imu_grade: str = "navigation"
     imu_rate_hz: float = 100.0
-    pos_model: str = "imu"
+    pos_model: str = "filter"
     noise_px: float = 0.5
     control_sigma_m: float | None = None
     distances_m: tuple[float, ...] = (3.0, 5.0, 7.0, 10.0, 15.0, 20.0)

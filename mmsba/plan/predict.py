@@ -72,9 +72,11 @@ def plan_sim_options(spec: MissionSpec) -> dict:
     POS model "imu" the plan's navigation filter runs with the IMU grade's own angle random walk: a
     project's nav.toml raises it isotropically (:func:`mmsba.sim.raw_sensors.tuned_arw_deg_rth`, about
     6x for the navigation grade on the default mission) so that the filter covers the roll and pitch
-    steps of the unmodelled gyro misalignment, and its stated heading is then about twice the heading
-    error it makes (docs/plan.md); roll and pitch lose the cover, which moves a boresight or a DG point
-    by less than 1 % of its sigma."""
+    steps of the unmodelled gyro misalignment, and its stated heading is then 1/0.60 of the heading error
+    it makes; the chain at the IMU's own ARW states 1/1.35 of it (the tuned filter is suboptimal), so
+    "imu" bounds the heading-driven sigmas from below, "filter" (the default) from above (docs/plan.md,
+    24 seeds). Roll and pitch lose the cover with "imu", which moves a boresight or a DG point by less
+    than 1 % of its sigma."""
     from mmsba.nav.imu import IMU_GRADES
 
     o = spec.sim_options()
