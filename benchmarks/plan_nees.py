@@ -81,15 +81,19 @@ def ratio_interval(rms_over_sigma: float, n: int, level: float = 0.99) -> list[f
             float(rms_over_sigma * np.sqrt(n / chi2.ppf(a, n)))]
 
 
-def evaluate(pred: SystemCalibration, records: list[dict]) -> dict:
+def evaluate(pred: SystemCalibration | tuple[list[str], np.ndarray], records: list[dict],
+             offset: np.ndarray | None = None) -> dict:
     """Errors and stated covariances of ``records`` (see :func:`seed_record`) against the predicted
-    covariance ``pred``."""
-    cams, C = cam_axis_covariance(pred)
+    covariance ``pred`` (a calibration, or its :func:`cam_axis_covariance`); ``offset`` (6k,) is subtracted
+    from every seed's errors first (the control survey's fixed share, :func:`control_draw`)."""
+    cams, C = cam_axis_covariance(pred) if isinstance(pred, SystemCalibration) else pred
     n = len(records)
     for r in records:
         if r["cameras"] != cams:
             raise ValueError(f"a result's cameras {r['cameras']} are not the plan's {cams}")
     E = np.array([r["errors"] for r in records])  # (n, 6k)
+    if offset is not None:
+        E = E - offset[None, :]
     stated = np.array([np.sqrt(np.diag(r["stated_cov"])) for r in records])
     lo, hi = (float(x) for x in chi2.ppf([0.005, 0.995], 3 * n) / (3 * n))
     out = {"seeds": n, "interval_99_per_camera": [round(lo, 3), round(hi, 3)],
@@ -130,6 +134,121 @@ def evaluate(pred: SystemCalibration, records: list[dict]) -> dict:
     return out
 
 
+def control_draw(work: Path, rounds: int | None) -> dict[str, SystemCalibration]:
+    """The field's one control survey, taken apart from the seeds: every seed of the shipped field uses the
+    same surveyed coordinates (calibration_fields/courtyard/control_points.csv, one draw of its 2 cm
+    sigmas), so over seeds the survey's share of an error is a fixed offset, not a spread. Returns per
+    method the noise-free prediction of the mission with (a) the control sigmas at 0.1 mm (the prediction
+    without the survey's share, the variant of the factor analysis) and the estimate from (b) the
+    noise-free mission whose control points carry the surveyed coordinates instead of the true ones:
+    its error against the truth is that draw's offset (linear, the same in every seed)."""
+    from mmsba.io.calibration import CameraCalibration
+    from mmsba.io.control_points import ControlPoints, read_control_points, write_control_points
+    from mmsba.plan import predict as plan_predict
+    from mmsba.plan.mission import MissionSpec
+    from mmsba.sim.field import shipped_field_folder
+
+    spec = MissionSpec() if rounds is None else MissionSpec().with_rounds(rounds)
+    known = plan_predict.predict(None, spec, work / "known", control_known=True)
+    surveyed = read_control_points(shipped_field_folder() / "control_points.csv")
+    at = {p: i for i, p in enumerate(surveyed.ids)}
+    original = plan_predict.simulate_mission
+
+    def with_survey(field_folder, spec, out, control_known=False):
+        sim = original(field_folder, spec, out, control_known=control_known)
+        cp = sim.project.control_points
+        write_control_points(out / "project" / "control_points.csv", ControlPoints(
+            list(cp.ids), surveyed.xyz[[at[i] for i in cp.ids]], cp.sigma, list(cp.role)))
+        return sim
+
+    plan_predict.simulate_mission = with_survey
+    try:
+        drawn = plan_predict.predict(None, spec, work / "drawn")
+    finally:
+        plan_predict.simulate_mission = original
+    out = {}
+    for m in FILES:
+        out[f"known:{m}"] = known.methods[m]
+        out[f"offset:{m}"] = SystemCalibration(
+            {c: CameraCalibration(k.body_from_cam) for c, k in drawn.methods[m].cameras.items()}, "control draw")
+    out["truth"] = SystemCalibration({c: CameraCalibration(t) for c, t in drawn.truth.items()}, "truth")
+    return out
+
+
+def pos_record(sim_dir: Path, chains: dict) -> dict:
+    """One seed's navigation errors at the exposures (sim_dir/truth/pos_errors.csv: the filter's smoothed
+    trajectory minus the truth) and their sigmas from each error chain of ``chains`` (name → (chain,
+    Trajectory); "project": the seed's own trajectory_cov.npz, the filter's stated): heading (rad) at
+    the exposures, its mean over them (what a boresight averages), its deviation from that mean, and
+    the mean U error (m, what a lever arm's z averages)."""
+    from mmsba.georef.poses import chain_parameter_covariance
+    from mmsba.io.trajectory import read_trajectory
+    from mmsba.io.trajectory_cov import read_trajectory_cov
+    from mmsba.sim.field import ORIGIN
+    from mmsba.trajectory import Trajectory
+
+    pe = np.genfromtxt(sim_dir / "truth" / "pos_errors.csv", delimiter=",", names=True)
+    te = np.genfromtxt(sim_dir / "truth" / "exposure_times.csv", delimiter=",", names=True)["time"]
+    h, u = np.radians(np.interp(te, pe["time"], pe["dheading_deg"])), np.interp(te, pe["time"], pe["dU"])
+    own = {"project": (read_trajectory_cov(sim_dir / "project" / "trajectory_cov.npz"),
+                       Trajectory(read_trajectory(sim_dir / "project" / "trajectory.csv"), ORIGIN))}
+    w = np.full(len(te), 1.0 / len(te))
+    out = {"heading_mean": float(h.mean()), "heading_rms": float(np.sqrt(np.mean(h**2))),
+           "heading_dev": float(np.std(h)), "U_mean": float(u.mean()), "stated": {}}
+    for name, (chain, traj) in (own | chains).items():
+        p = traj.interpolate(te)
+        C = chain_parameter_covariance(chain, traj, te, p.position, p.rpy)
+        Ch, Cu = C[5::6, 5::6], C[2::6, 2::6]
+        out["stated"][name] = {"heading_mean": float(np.sqrt(w @ Ch @ w)),
+                               "heading_rms": float(np.sqrt(np.mean(np.diag(Ch)))),
+                               "heading_dev": float(np.sqrt(max(np.trace(Ch) / len(te) - w @ Ch @ w, 0.0))),
+                               "U_mean": float(np.sqrt(w @ Cu @ w))}
+    return out
+
+
+def _pos_chains(folder: Path, rounds: int | None, _cache: dict = {}) -> dict:  # noqa: B006
+    """The error chains of the plan's POS models (the noise-free run of the default mission, per model)."""
+    from dataclasses import replace
+
+    from mmsba.io.trajectory import read_trajectory
+    from mmsba.io.trajectory_cov import read_trajectory_cov
+    from mmsba.plan.mission import POS_MODELS, MissionSpec
+    from mmsba.plan.predict import simulate_mission
+    from mmsba.sim.field import ORIGIN
+    from mmsba.trajectory import Trajectory
+
+    if folder not in _cache:
+        spec = MissionSpec() if rounds is None else MissionSpec().with_rounds(rounds)
+        _cache[folder] = {}
+        for m in POS_MODELS:
+            d = folder / m
+            if not (d / "project" / "trajectory_cov.npz").is_file():
+                simulate_mission(None, replace(spec, pos_model=m), d)
+            _cache[folder][f"plan {m}"] = (read_trajectory_cov(d / "project" / "trajectory_cov.npz"),
+                                           Trajectory(read_trajectory(d / "project" / "trajectory.csv"), ORIGIN))
+    return _cache[folder]
+
+
+def pos_table(records: list[dict]) -> dict:
+    """Pooled over seeds: RMS actual / stated sigma per quantity and chain, with the 99 % interval."""
+    n = len(records)
+    res = {"seeds": n}
+    print(f"\nnavigation errors at the exposures, {n} seeds: RMS actual / sigma [99 % chi-square interval]")
+    print("| quantity | actual RMS | " + " | ".join(f"{k}: sigma, ratio" for k in records[0]["stated"]) + " |")
+    print("|---" * (2 + len(records[0]["stated"])) + "|")
+    for q, unit, f in (("heading_mean", "deg", np.degrees(1.0)), ("heading_rms", "deg", np.degrees(1.0)),
+                       ("heading_dev", "deg", np.degrees(1.0)), ("U_mean", "mm", 1e3)):
+        act = float(np.sqrt(np.mean([r[q] ** 2 for r in records])))
+        cells, res[q] = [], {"actual_rms": act}
+        for k in records[0]["stated"]:
+            sig = float(np.sqrt(np.mean([r["stated"][k][q] ** 2 for r in records])))
+            lo, hi = ratio_interval(act / sig, n)
+            res[q][k] = {"sigma": sig, "ratio": act / sig, "interval_99": [lo, hi]}
+            cells.append(f"{sig * f:.4f} {unit}, {act / sig:.2f} [{lo:.2f}, {hi:.2f}]")
+        print(f"| {q} | {act * f:.4f} {unit} | " + " | ".join(cells) + " |")
+    return res
+
+
 def prepare_rounds(work: Path, seed: int, run: str, rounds: int) -> None:
     """As calibration_nees.prepare, for the default mission with ``rounds`` rounds (no CLI option for it)."""
     from mmsba.ba.job import field_ba_job
@@ -158,6 +277,12 @@ def main() -> None:
                     "covariances): seeds already in it are not run again, new ones are appended (resumable); "
                     "--drop then removes each seed's folder once its line is written")
     ap.add_argument("--drop", action="store_true", help="with --results: delete WORK/sN after its line is written")
+    ap.add_argument("--control-draw", action="store_true", help="also compare with the control survey's fixed "
+                    "share taken out: errors minus the offset of the field's one survey draw against the prediction "
+                    "without the survey's share (two more noise-free predictions, cached in WORK/control_draw)")
+    ap.add_argument("--pos", action="store_true", help="also the navigation errors at the exposures of the seeds "
+                    "still on disk (WORK/sN/sim) against the filter's stated chain and the plan's POS models' chains "
+                    "(noise-free runs of the default mission, cached in WORK/pos_chains)")
     ap.add_argument("--figure", type=Path, default=None, help="also draw RMS error / predicted sigma per camera "
                     "(PNG, e.g. docs/plan_nees.png)")
     args = ap.parse_args()
@@ -216,6 +341,26 @@ def main() -> None:
     for m in FILES:
         res[m] = evaluate(read_calibration(plan / f"calibration_predicted_{m}.json"), runs[m])
         print_table(m, res[m])
+    if args.control_draw:
+        cd = args.work / "control_draw"
+        cache = cd / "control_draw.json"
+        if not cache.is_file():
+            got = control_draw(cd, args.rounds)
+            cache.write_text(json.dumps({
+                "offset": {m: errors(got[f"offset:{m}"], got["truth"], list(got["truth"].cameras)).tolist()
+                           for m in FILES},
+                "known": {m: [list(got["truth"].cameras), cam_axis_covariance(got[f"known:{m}"])[1].tolist()]
+                          for m in FILES}}))
+        cached = json.loads(cache.read_text())
+        for m in FILES:
+            cams, K = cached["known"][m]
+            res[f"{m} (control draw out)"] = evaluate((cams, np.array(K)), runs[m], np.array(cached["offset"][m]))
+            print_table(f"{m}, the control survey's fixed offset taken out, against the prediction without the "
+                        "survey's share", res[f"{m} (control draw out)"])
+    if args.pos:
+        res["pos"] = pos_table([pos_record(args.work / f"s{s}" / "sim", _pos_chains(args.work / "pos_chains",
+                                                                                       args.rounds))
+                                for s in seeds if (args.work / f"s{s}" / "sim" / "truth" / "pos_errors.csv").is_file()])
     (args.work / "plan_nees.json").write_text(json.dumps(res, indent=1))
     if args.figure is not None:
         figure(res, args.figure, " ".join(["PYTHONPATH=$PWD python benchmarks/plan_nees.py", *sys.argv[1:]]))
@@ -237,34 +382,36 @@ def print_table(method: str, r: dict) -> None:
 
 
 def figure(res: dict, path: Path, command: str) -> None:
-    """Per method and camera: RMS actual error / RMS predicted sigma of lever arm and boresight, with the
-    band ±30 % and the 99 % interval of sqrt(NEES)."""
+    """Per method and camera, each component's RMS actual error / predicted sigma with its 99 %
+    chi-square interval (lever x, y, z blue; rotation about camera x, y, z orange), the band 1/1.3 … 1.3."""
     import matplotlib
 
     matplotlib.use("Agg", force=True)
     import matplotlib.pyplot as plt
 
-    fig, axes = plt.subplots(1, len(res), figsize=(5.2 * len(res), 3.8), sharey=True)
-    for ax, (m, r) in zip(np.atleast_1d(axes), res.items(), strict=True):
+    res = {k: v for k, v in res.items() if "per_camera" in v}
+    fig, axes = plt.subplots(len(res), 1, figsize=(10, 2.6 * len(res)), sharex=True, squeeze=False)
+    for ax, (m, r) in zip(axes[:, 0], res.items(), strict=True):
         cams = list(r["per_camera"])
-        x = np.arange(len(cams))
-        for k, (g, col) in enumerate((("lever", "tab:blue"), ("boresight", "tab:orange"))):
-            ax.bar(x + (k - 0.5) * 0.38, [r["per_camera"][c][g]["rms_error_over_predicted"] for c in cams], 0.36,
-                   color=col, label=f"{g}: RMS error / predicted σ")
-            ax.plot(x + (k - 0.5) * 0.38, [np.sqrt(r["per_camera"][c][g]["nees"]) for c in cams], "kD", ms=4,
-                    label="√(pooled NEES), 3 dof × seeds" if k == 0 else None)
-        lo, hi = np.sqrt(r["interval_99_per_camera"])
-        ax.axhspan(lo, hi, color="green", alpha=0.12, label="99 % interval of √NEES")
-        for y in (0.7, 1.3):
-            ax.axhline(y, color="k", ls=":", lw=1)
+        for i, c in enumerate(cams):
+            for g, col, off in (("lever", "tab:blue", 0), ("boresight", "tab:orange", 3)):
+                for k, x in enumerate(r["per_camera"][c][g]["components"]):
+                    pos = 7 * i + off + k
+                    lo, hi = x["interval_99"]
+                    ax.errorbar(pos, x["ratio"], yerr=[[x["ratio"] - lo], [hi - x["ratio"]]], fmt="o", ms=3,
+                                color=col, lw=1)
+        ax.axhspan(1 / 1.3, 1.3, color="green", alpha=0.12)
         ax.axhline(1.0, color="k", lw=0.8)
-        ax.set_xticks(x, cams)
-        ax.set_title(f"{m}, {r['seeds']} seeds (nav POS)")
+        ax.set_yscale("log")
+        ax.set_ylim(0.3, 4)
+        ax.set_yticks([0.5, 0.77, 1, 1.3, 2, 3], ["0.5", "0.77", "1", "1.3", "2", "3"])
+        ax.set_title(f"{m}, {r['seeds']} seeds (nav POS): RMS error / predicted σ, 99 % interval", fontsize=9)
         ax.grid(alpha=0.3, axis="y")
-    np.atleast_1d(axes)[0].set_ylabel("actual / predicted (dotted: ±30 %)")
-    np.atleast_1d(axes)[0].legend(fontsize=7, loc="lower left")
-    fig.text(0.01, -0.02, command, fontsize=7)
-    fig.savefig(path, dpi=110, bbox_inches="tight")
+    axes[-1, 0].set_xticks([7 * i + 2.5 for i in range(len(cams))],
+                           [f"{c}\nlever xyz | rot xyz" for c in cams], fontsize=8)
+    fig.text(0.01, -0.01, command, fontsize=7)
+    fig.tight_layout()
+    fig.savefig(path, dpi=100, bbox_inches="tight")
     plt.close(fig)
 
 
