@@ -17,7 +17,19 @@ planner's error model.
 Printed and written to WORK/plan_nees.json, per method: per camera the pooled NEES of the lever arm and
 of the boresight (3 dof × seeds, 99 % chi-square interval), the ratio RMS actual error / RMS predicted
 sigma per camera and group, the ratio predicted / stated sigma (the pipeline's own sigma per seed), and
-the joint NEES over all cameras with the cross covariances (18 dof × seeds).
+the joint NEES over all cameras with the cross covariances (18 dof × seeds); per camera and component
+the ratio RMS error / predicted sigma with its 99 % chi-square interval (a Markdown table).
+
+``--results R.jsonl``: one line per seed (errors and the pipeline's stated covariance); seeds already in
+it are not run again (an interrupted run resumes), ``--drop`` deletes each seed's folder once written.
+``--control-draw``: every seed of the shipped field uses the same surveyed control coordinates, so the
+survey's share of an error is a fixed offset over seeds; the errors minus that offset (from a noise-free
+run with the surveyed coordinates) against the prediction without the survey's share.
+``--pos``: the navigation filter's heading and U errors at the exposures of the seeds on disk against
+the seed's own stated chain and the chains of the plan's POS models (mmsba.plan.mission.POS_MODELS).
+
+    PYTHONPATH=$PWD python benchmarks/plan_nees.py --work /tmp/pn --seeds 0-23 --results /tmp/pn/results.jsonl \
+        --plan PLAN [--control-draw] [--pos] [--figure docs/plan_nees.png]
 """
 
 from __future__ import annotations
@@ -134,7 +146,7 @@ def evaluate(pred: SystemCalibration | tuple[list[str], np.ndarray], records: li
     return out
 
 
-def control_draw(work: Path, rounds: int | None) -> dict[str, SystemCalibration]:
+def control_draw(work: Path, rounds: int | None, pos_model: str = "filter") -> dict[str, SystemCalibration]:
     """The field's one control survey, taken apart from the seeds: every seed of the shipped field uses the
     same surveyed coordinates (calibration_fields/courtyard/control_points.csv, one draw of its 2 cm
     sigmas), so over seeds the survey's share of an error is a fixed offset, not a spread. Returns per
@@ -142,13 +154,15 @@ def control_draw(work: Path, rounds: int | None) -> dict[str, SystemCalibration]
     without the survey's share, the variant of the factor analysis) and the estimate from (b) the
     noise-free mission whose control points carry the surveyed coordinates instead of the true ones:
     its error against the truth is that draw's offset (linear, the same in every seed)."""
+    from dataclasses import replace
+
     from mmsba.io.calibration import CameraCalibration
     from mmsba.io.control_points import ControlPoints, read_control_points, write_control_points
     from mmsba.plan import predict as plan_predict
     from mmsba.plan.mission import MissionSpec
     from mmsba.sim.field import shipped_field_folder
 
-    spec = MissionSpec() if rounds is None else MissionSpec().with_rounds(rounds)
+    spec = replace(MissionSpec() if rounds is None else MissionSpec().with_rounds(rounds), pos_model=pos_model)
     known = plan_predict.predict(None, spec, work / "known", control_known=True)
     surveyed = read_control_points(shipped_field_folder() / "control_points.csv")
     at = {p: i for i, p in enumerate(surveyed.ids)}
@@ -279,7 +293,8 @@ def main() -> None:
     ap.add_argument("--drop", action="store_true", help="with --results: delete WORK/sN after its line is written")
     ap.add_argument("--control-draw", action="store_true", help="also compare with the control survey's fixed "
                     "share taken out: errors minus the offset of the field's one survey draw against the prediction "
-                    "without the survey's share (two more noise-free predictions, cached in WORK/control_draw)")
+                    "without the survey's share "
+                    "(two more noise-free predictions with the plan's POS model, cached in WORK/control_draw_MODEL)")
     ap.add_argument("--pos", action="store_true", help="also the navigation errors at the exposures of the seeds "
                     "still on disk (WORK/sN/sim) against the filter's stated chain and the plan's POS models' chains "
                     "(noise-free runs of the default mission, cached in WORK/pos_chains)")
@@ -342,10 +357,11 @@ def main() -> None:
         res[m] = evaluate(read_calibration(plan / f"calibration_predicted_{m}.json"), runs[m])
         print_table(m, res[m])
     if args.control_draw:
-        cd = args.work / "control_draw"
+        model = json.loads((plan / "plan.json").read_text())["mission"].get("pos_model", "filter")
+        cd = args.work / f"control_draw_{model}"  # the plan's POS model
         cache = cd / "control_draw.json"
         if not cache.is_file():
-            got = control_draw(cd, args.rounds)
+            got = control_draw(cd, args.rounds, model)
             cache.write_text(json.dumps({
                 "offset": {m: errors(got[f"offset:{m}"], got["truth"], list(got["truth"].cameras)).tolist()
                            for m in FILES},
@@ -404,6 +420,7 @@ def figure(res: dict, path: Path, command: str) -> None:
         ax.axhline(1.0, color="k", lw=0.8)
         ax.set_yscale("log")
         ax.set_ylim(0.3, 4)
+        ax.yaxis.set_minor_formatter(matplotlib.ticker.NullFormatter())
         ax.set_yticks([0.5, 0.77, 1, 1.3, 2, 3], ["0.5", "0.77", "1", "1.3", "2", "3"])
         ax.set_title(f"{m}, {r['seeds']} seeds (nav POS): RMS error / predicted σ, 99 % interval", fontsize=9)
         ax.grid(alpha=0.3, axis="y")
