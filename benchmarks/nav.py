@@ -1,5 +1,6 @@
 """Benchmark: one hour of simulated 200 Hz IMU (navigation grade, 1 Hz GNSS, a 10-minute outage),
-forward filter plus RTS smoother. Prints wall time and peak memory (targets: 60 s, 2 GB, 2 cores).
+forward filter plus RTS smoother. Prints wall and CPU time (user + system of this process: the figure
+that holds on a loaded machine) and peak memory (targets, issue #12: 12 s, 1 GB on 2 cores).
 
     PYTHONPATH=. python benchmarks/nav.py [--minutes 60] [--rate 200]
 """
@@ -40,16 +41,16 @@ def main(argv=None) -> int:
     t_sim = time.perf_counter() - t
     rss_sim = peak_rss_mb()
     cfg = NavConfig(lever_arm_antenna_m=LEVER, nhc_sigma_mps=(0.01, 0.03))
-    t = time.perf_counter()
+    t, c = time.perf_counter(), time.process_time()
     res = run_navigation(imu, gnss, cfg, static_windows=m.stops, detect_stops=False)
-    t_nav = time.perf_counter() - t
+    t_nav, c_nav = time.perf_counter() - t, time.process_time() - c
     e = errors_against_truth(res.smoothed, m.traj, m.frame)
     minutes = (m.traj.t_end - m.traj.t_start) / 60
     print(f"mission {minutes:.1f} min, {len(imu)} IMU samples at {a.rate:.0f} Hz, "
           f"{res.stats.n_epochs} epochs, {res.stats.n_gnss} GNSS updates")
     print(f"simulation: {t_sim:.1f} s (peak RSS {rss_sim:.0f} MB)")
-    print(f"forward filter + RTS smoother: {t_nav:.1f} s wall (target <= 60 s), "
-          f"peak RSS of the process {peak_rss_mb():.0f} MB (target <= 2048 MB)")
+    print(f"forward filter + RTS smoother: {t_nav:.1f} s wall, {c_nav:.1f} s CPU (target <= 12 s), "
+          f"peak RSS of the process {peak_rss_mb():.0f} MB (target <= 1024 MB)")
     print(f"smoothed position error max {np.abs(e.pos).max(0).round(3)} m (E, N, U)")
     return 0
 

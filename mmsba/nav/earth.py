@@ -69,13 +69,17 @@ def gravity_ecef_array(r_ecef) -> np.ndarray:
     return np.stack([gx, gy, gz], axis=-1)
 
 
+_I3 = np.eye(3)
+_I3.flags.writeable = False
+
+
 def gravity_gradient_ecef(r_ecef) -> np.ndarray:
     """d(gravity)/d(position) (3, 3), 1/s², in ECEF: point-mass gravitation gradient plus the centrifugal
     term. Used only in the error-state dynamics, where this approximation is standard."""
     r = np.asarray(r_ecef, dtype=float)
     rn = np.linalg.norm(r)
     u = r / rn
-    G = -GM_WGS84 / rn**3 * (np.eye(3) - 3.0 * np.outer(u, u))
+    G = -GM_WGS84 / rn**3 * (_I3 - 3.0 * (u[:, None] * u[None, :]))  # = np.outer(u, u), once per epoch
     G[0, 0] += OMEGA_IE**2
     G[1, 1] += OMEGA_IE**2
     return G

@@ -42,6 +42,23 @@ from mmsba.stats import chi2_quantile
 IP, IV, IA, IBG, IBA, ISG, ISA = (slice(0, 3), slice(3, 6), slice(6, 9), slice(9, 12), slice(12, 15),
                                   slice(15, 18), slice(18, 21))
 _OMEGA = skew(OMEGA_IE_ECEF)
+_I3 = np.eye(3)
+_I3.flags.writeable = False
+
+try:  # the LAPACK gufuncs np.linalg.solve calls, without its per-call checks (same results, ~10 µs less)
+    from numpy.linalg import _umath_linalg as _ul
+
+    def _solve(a, b):
+        """np.linalg.solve(a, b) for float64 (n, n) a and (n,) or (n, k) b, minus the argument checks and the
+        singular-matrix LinAlgError (a singular S or P⁻ gives NaN and a RuntimeWarning instead)."""
+        return (_ul.solve1 if b.ndim == 1 else _ul.solve)(a, b, signature="dd->d")
+except ImportError:  # pragma: no cover - numpy without the private module
+    _solve = np.linalg.solve
+
+
+def _skew3(v) -> np.ndarray:
+    """skew() of one 3-vector (the same values, without the batch machinery)."""
+    return np.array([[0.0, -v[2], v[1]], [v[2], 0.0, -v[0]], [-v[1], v[0], 0.0]])
 
 
 class EpochStore:
@@ -248,19 +265,21 @@ class ForwardFilter:
         if n == 21:
             qc[15:21] = 1e-16  # nearly constant scale factors (keeps P⁻ invertible)
         self.qc = qc
+        self._Qc_diag = np.diag(qc)
+        self._I_n = np.eye(n)
 
     # --- measurement update ---------------------------------------------------------------------
     def _update(self, y, H, R, dx_total, G=None) -> float:
         P = self.P
         PHt = P @ H.T
         S = H @ PHt + R
-        Sinv_y = np.linalg.solve(S, y)
+        Sinv_y = _solve(S, y)
         nis = float(y @ Sinv_y)
-        K = np.linalg.solve(S, PHt.T).T
+        K = _solve(S, PHt.T).T
         if self.tracker is not None:
             self.tracker.update(K, H, G, S, y)
         dx = K @ y
-        IKH = np.eye(self.n) - K @ H
+        IKH = self._I_n - K @ H
         self.P = IKH @ P @ IKH.T + K @ R @ K.T
         self._correct(dx)
         dx_total += dx
@@ -331,7 +350,7 @@ class ForwardFilter:
             C_mid = C_prev if k1 - k0 < 2 else 0.5 * (C_prev + s.C)
             f_e = sums[0:3] / T
             F[IV, IP] = gravity_gradient_ecef(s.r)
-            F[IV, IA] = -skew(f_e)
+            F[IV, IA] = -_skew3(f_e)
             F[IV, IBA] = -C_mid
             F[IA, IBG] = -C_mid
             if n == 21:
@@ -341,16 +360,16 @@ class ForwardFilter:
             Phi = I_n + FT + 0.5 * FT @ FT
             if self.vib is None:
                 Qd = Phi * self.qc[None, :] @ Phi.T
-                Qd = 0.5 * (Qd + np.diag(self.qc)) * T
+                Qd = 0.5 * (Qd + self._Qc_diag) * T
             else:  # vibration: extra white noise per body axis, rotated into ECEF
-                Qc = np.diag(self.qc)
+                Qc = self._Qc_diag.copy()
                 Qc[IA, IA] += (C_mid * self.vib[e, 0:3][None, :]) @ C_mid.T
                 Qc[IV, IV] += (C_mid * self.vib[e, 3:6][None, :]) @ C_mid.T
                 Qd = 0.5 * (Phi @ Qc @ Phi.T + Qc) * T
             P_prev = self.P
             Pm = Phi @ P_prev @ Phi.T + Qd
             Pm = 0.5 * (Pm + Pm.T)
-            store.A[e - 1] = np.linalg.solve(Pm, Phi @ P_prev).T
+            store.A[e - 1] = _solve(Pm, Phi @ P_prev).T
             if self.tracker is not None:
                 self.tracker.propagate(Phi, e)
             store.Pm[e] = Pm
@@ -363,12 +382,12 @@ class ForwardFilter:
                 Cl = s.C @ self.lever
                 y = s.r + s.v * tau + Cl - self.gnss.r_ecef[g_ptr]
                 H = self._H(3)
-                H[:, IP] = np.eye(3)
-                H[:, IA] = -skew(Cl)
-                R = self.gnss.cov_ecef[g_ptr] * cfg.gnss_sigma_scale**2 + np.eye(3) * cfg.gnss_sigma_min_m**2
+                H[:, IP] = _I3
+                H[:, IA] = -_skew3(Cl)
+                R = self.gnss.cov_ecef[g_ptr] * cfg.gnss_sigma_scale**2 + _I3 * cfg.gnss_sigma_min_m**2
                 if cfg.gnss_gate_chi2 > 0:
                     S = H @ self.P @ H.T + R
-                    if float(y @ np.linalg.solve(S, y)) > cfg.gnss_gate_chi2:
+                    if float(y @ _solve(S, y)) > cfg.gnss_gate_chi2:
                         self.stats.n_gnss_rejected += 1
                         self.stats.gnss_rejected_times.append(float(self.gnss.t[g_ptr]))
                         g_ptr += 1
@@ -414,29 +433,29 @@ class ForwardFilter:
                 if self.static[e] and float(np.linalg.norm(s.v)) < cfg.static_max_speed_mps \
                         and (self.user_static[e] or not self._accelerating(f_e, s.r)):
                     H = self._H(3)
-                    H[:, IV] = np.eye(3)
-                    self._update(s.v.copy(), H, np.eye(3) * cfg.zupt_sigma_mps**2, dx_total)
+                    H[:, IV] = _I3
+                    self._update(s.v.copy(), H, _I3 * cfg.zupt_sigma_mps**2, dx_total)
                     # ZARU: body rate relative to the earth is zero
                     w_b = sums[6:9] / T
                     y = w_b - s.C.T @ OMEGA_IE_ECEF
                     H = self._H(3)
                     H[:, IA] = -s.C.T @ _OMEGA
-                    H[:, IBG] = -np.eye(3)
+                    H[:, IBG] = -_I3
                     if n == 21:
                         H[:, ISG] = -np.diag(w_b)
                     sig2 = self.grade.arw**2 / T + np.radians(cfg.zaru_sigma_min_dps) ** 2
-                    self._update(y, H, np.eye(3) * sig2, dx_total)
+                    self._update(y, H, _I3 * sig2, dx_total)
                     self.stats.n_zupt += 1
                     self.stats.zupt_times.append(t_e)
                 elif cfg.nhc:
                     vb = s.C.T @ s.v
                     H = self._H(2)
                     H[:, IV] = s.C.T[1:3]
-                    H[:, IA] = (s.C.T @ skew(s.v))[1:3]
+                    H[:, IA] = (s.C.T @ _skew3(s.v))[1:3]
                     Rn = np.diag(sig_nhc**2)
                     if cfg.nhc_gate_chi2 > 0:
                         S = H @ self.P @ H.T + Rn
-                        if float(vb[1:3] @ np.linalg.solve(S, vb[1:3])) > cfg.nhc_gate_chi2:
+                        if float(vb[1:3] @ _solve(S, vb[1:3])) > cfg.nhc_gate_chi2:
                             self.stats.n_nhc_rejected += 1
                             continue_nhc = False
                         else:
