@@ -87,3 +87,20 @@ def test_real_drive_outage_against_held_back_rtk():
     (row,), _ = held_back_errors(res.forward, res.smoothed, pos.fixes.select(pos.fixes.q == 1),
                                  cfg.lever_arm_antenna_m, win)
     assert row.smo_h_max < 1.0 and row.smo_h_rms < 0.5 * row.fwd_h_rms
+
+
+def test_static_alignment_warns_when_gyrocompassing_is_meaningless():
+    """A MEMS gyro (100 deg/h bias, 7x the earth rate's horizontal part) cannot gyrocompass: the heading
+    sigma (~400 deg) is beyond the EKF's small-angle model (a simulated MEMS cart converged 48 deg off),
+    so static alignment warns; a navigation-grade one (sigma ~0.01 deg) does not."""
+    import warnings
+
+    m = nav_mission(outage_minutes=1.0, open_seconds=60.0)
+    imu0 = simulate_ideal_imu(m.traj, m.frame, 100.0, t_end=m.traj.t_start + 12.0)
+    gnss, _ = simulate_gnss(m.traj, m.frame, LEVER, t_end=m.traj.t_start + 12.0, seed=1)
+    kw = dict(lever_arm_antenna_m=LEVER, align_static_s=10.0)
+    with pytest.warns(UserWarning, match="gyrocompassing"):
+        run_navigation(imu0, gnss, NavConfig(imu_grade="mems", **kw), smooth=False)
+    with warnings.catch_warnings():
+        warnings.simplefilter("error")
+        run_navigation(imu0, gnss, NavConfig(imu_grade="navigation", **kw), smooth=False)

@@ -46,6 +46,11 @@ def chain_epoch_indices(t: np.ndarray, regular: np.ndarray, rate_hz: float | Non
     return np.unique(np.concatenate(sel)).astype(int)
 
 
+#: above this static-alignment heading sigma (deg) gyrocompassing is meaningless for the EKF: warned
+#: (a MEMS gyro's 100 deg/h bias gives ~400 deg; one seed of the simulated MEMS cart converged 48 deg off)
+GYROCOMPASS_MAX_SIGMA_DEG = 10.0
+
+
 def run_navigation(imu: ImuData, gnss: GnssFixes, cfg: NavConfig,
                    pose_updates: list[PoseUpdate] | None = None, static_windows=(),
                    detect_stops: bool = True, smooth: bool = True, store_ram_limit_bytes: float = 1.0e9,
@@ -73,6 +78,12 @@ def run_navigation(imu: ImuData, gnss: GnssFixes, cfg: NavConfig,
     r_ant = g.r_ecef[first]
     lat, lon, h = pymap3d.ecef2geodetic(*r_ant)
     al = static_alignment(imu, t_al, np.radians(lat), h, cfg.grade, gyrocompass=cfg.alignment == "static")
+    if cfg.alignment == "static" and al.sigma_rpy[2] > np.radians(GYROCOMPASS_MAX_SIGMA_DEG):
+        import warnings
+
+        warnings.warn(f"static alignment: gyrocompassing with this gyro ({cfg.imu_grade}) gives a heading sigma of "
+                      f"{np.degrees(al.sigma_rpy[2]):.0f} deg, beyond the filter's small-angle error model; use "
+                      "alignment = \"motion\" (heading from the GNSS track)", stacklevel=2)
     if cfg.alignment == "motion":
         enu = np.stack(pymap3d.ecef2enu(g.r_ecef[:, 0], g.r_ecef[:, 1], g.r_ecef[:, 2], lat, lon, h), -1)
         heading, _ = heading_from_track(g.t, enu, imu, imu.t[0], al.rpy, cfg.align_motion_speed_mps)
