@@ -2,10 +2,19 @@
 errors against the truth through the outage (table + plot), normalised errors / NEES, and the
 simulator's POS error model (mmsba.sim.pos_error) against what this filter delivers.
 
-    PYTHONPATH=. python benchmarks/nav_sim_outage.py [--grade navigation] [--seeds 3] [--out DIR]
+    PYTHONPATH=. python benchmarks/nav_sim_outage.py [--grade navigation] [--seeds 20] [--out DIR]
 
 Two aiding set-ups are run on the same data: "cart" (ZUPT/ZARU at the stops + NHC, the default) and
 "ins-only" (no ZUPT/NHC: the free inertial coast of the paper's Fig. 1).
+
+Filter set-up for the simulated cart (docs/nav.md, "Simulated outage: honest sigmas"): ZUPT sigma
+``--zupt-sigma`` 1 mm/s (the cart at rest does not move; the library default 5 mm/s is for a vehicle
+idling with its engine running); alignment ``static`` (gyrocompassing) for the navigation and tactical
+grades, ``motion`` (heading from the GNSS track) for MEMS, whose 100 deg/h gyro bias is 7x the earth
+rate's horizontal component here (a gyrocompass heading sigma of ~400 deg). Pooled NEES/3 = the mean
+over seeds of each seed's mean position NEES/3 over the outage; [chi2 90 %] = the interval an honest
+filter's pooled value falls in if each seed gave one independent 3-dof sample (its errors are
+correlated through the outage, so this is the widest fair interval); [boot 90 %] = bootstrap over seeds.
 """
 
 from __future__ import annotations
@@ -38,10 +47,27 @@ def pos_model_peaks():
         return np.array([5.0, 5.0, 1.5]), np.array([0.02, 0.02, 0.1])
 
 
+def pooled_interval(per_seed) -> str:
+    """Pooled NEES/3 over seeds with the chi-square 90 % interval of an honest filter (one 3-dof sample
+    per seed) and a bootstrap 90 % interval over the seeds."""
+    from mmsba.stats import chi2_quantile
+
+    x = np.asarray(per_seed, float)
+    dof = 3 * len(x)
+    lo, hi = chi2_quantile(0.05, dof) / dof, chi2_quantile(0.95, dof) / dof
+    bs = np.random.default_rng(0).choice(x, (2000, len(x))).mean(1)
+    return (f"{x.mean():.2f} [chi2 90 % {lo:.2f}, {hi:.2f}] [boot 90 % {np.quantile(bs, 0.05):.2f}, "
+            f"{np.quantile(bs, 0.95):.2f}]")
+
+
 def main(argv=None) -> int:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--grade", default="navigation", choices=sorted(IMU_GRADES))
-    ap.add_argument("--seeds", type=int, default=3)
+    ap.add_argument("--seeds", type=int, default=20)
+    ap.add_argument("--zupt-sigma", type=float, default=0.001, help="ZUPT sigma (m/s)")
+    ap.add_argument("--alignment", choices=("static", "motion"), default=None,
+                    help="default: motion for mems, static otherwise")
+    ap.add_argument("--setups", nargs="+", default=["cart", "ins-only"], choices=("cart", "ins-only"))
     ap.add_argument("--nhc", type=float, nargs=2, default=(0.01, 0.03), help="NHC sigmas y, z (m/s)")
     ap.add_argument("--nhc-gate", type=float, default=9.21, help="NHC chi-square gate (0: none)")
     ap.add_argument("--out", type=Path, default=Path("bench_out"))
@@ -49,9 +75,13 @@ def main(argv=None) -> int:
     m = nav_mission(outage_minutes=10.0, open_seconds=120.0)
     t0, t1 = m.outages[0]
     imu0 = simulate_ideal_imu(m.traj, m.frame, 200.0)
+    align = a.alignment or ("motion" if a.grade == "mems" else "static")
     base = NavConfig(imu_grade=a.grade, lever_arm_antenna_m=LEVER, nhc_sigma_mps=tuple(a.nhc),
-                     nhc_gate_chi2=a.nhc_gate)
+                     nhc_gate_chi2=a.nhc_gate, zupt_sigma_mps=a.zupt_sigma, alignment=align,
+                     align_motion_speed_mps=1.0)
     setups = {"cart": (base, m.stops), "ins-only": (dataclasses.replace(base, nhc=False), [])}
+    setups = {k: v for k, v in setups.items() if k in a.setups}
+    print(f"{a.grade}: alignment {align}, ZUPT sigma {a.zupt_sigma} m/s, NHC {a.nhc} m/s, {a.seeds} seeds")
     marks = np.arange(0, 11) * 60.0
     results, curves = {}, {}
     for name, (cfg, stops) in setups.items():
@@ -98,6 +128,9 @@ def main(argv=None) -> int:
                   f"RMS {np.sqrt(np.mean(A**2, 0)).round(4)} deg")
             print(f"          RMS normalised error pos E,N,U {zp.round(2)} att r,p,h {za.round(2)}; "
                   f"NEES/3 pos {np.mean(acc[p + '_nees_p']):.2f} att {np.mean(acc[p + '_nees_a']):.2f}")
+            mz2 = np.mean([np.mean(z**2, 0) for z in acc[p + "_zp"]], 0)
+            print(f"          pooled NEES/3 pos {pooled_interval(acc[p + '_nees_p'])}; att "
+                  f"{pooled_interval(acc[p + '_nees_a'])}; mean (error/sigma)^2 E, N, U {mz2.round(2)}")
         sp = np.vstack(acc["s_sig_p"]).max(0)
         sa = np.degrees(np.vstack(acc["s_sig_a"]).max(0))
         pk_p, pk_a = pos_model_peaks()
