@@ -5,6 +5,8 @@ for the first seed the forward errors and sigmas per minute; and the truth's NHC
 lateral and vertical velocity: RMS, as 10-s means, integrated).
 
     PYTHONPATH=. python benchmarks/nav_sim_nhc.py [--grade navigation] [--nhc 0.003 0.003] [--seeds 2]
+
+``--seeds 0``: only the truth's violation (also by |yaw rate|: lateral on the straights vs in turns).
 """
 
 from __future__ import annotations
@@ -40,6 +42,14 @@ def main(argv=None) -> int:
     print(f"truth NHC violation (body y, z) in the outage: RMS {np.sqrt((vb[mov, 1:] ** 2).mean(0)) * 1e3} mm/s; "
           f"10-s means RMS {[float(np.sqrt((x[mov] ** 2).mean()) * 1e3) for x in lo]} mm/s; integrated RMS "
           f"{np.sqrt((disp ** 2).mean(0)) * 1e3} mm")
+    wz = np.abs(m.traj.angular_rate_body(t)[:, 2])
+    for lo, hi in ((0.0, 0.01), (0.01, 0.05), (0.05, 0.2), (0.2, 0.5), (0.5, np.inf)):
+        sel = mov & (wz >= lo) & (wz < hi)
+        print(f"  moving, |yaw rate| {lo}-{hi} rad/s ({sel.sum()} epochs): body y RMS "
+              f"{np.sqrt((vb[sel, 1] ** 2).mean()) * 1e3:.2f} mm/s (mean {vb[sel, 1].mean() * 1e3:.2f}), "
+              f"body z RMS {np.sqrt((vb[sel, 2] ** 2).mean()) * 1e3:.2f} mm/s")
+    if a.seeds == 0:
+        return 0
     imu0 = simulate_ideal_imu(m.traj, m.frame, 200.0)
     cfg = NavConfig(imu_grade=a.grade, lever_arm_antenna_m=LEVER, nhc_sigma_mps=tuple(a.nhc))
     acc = {"f": [], "s": [], "fz": [], "sz": []}
