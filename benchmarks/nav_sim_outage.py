@@ -68,7 +68,8 @@ def main(argv=None) -> int:
     ap.add_argument("--alignment", choices=("static", "motion"), default=None,
                     help="default: motion for mems, static otherwise")
     ap.add_argument("--setups", nargs="+", default=["cart", "ins-only"], choices=("cart", "ins-only"))
-    ap.add_argument("--nhc", type=float, nargs=2, default=(0.01, 0.03), help="NHC sigmas y, z (m/s)")
+    ap.add_argument("--nhc", type=float, nargs=2, default=NavConfig.nhc_sigma_mps,
+                    help="NHC sigmas y, z (m/s); default the library's (0.02, 0.03)")
     ap.add_argument("--nhc-gate", type=float, default=9.21, help="NHC chi-square gate (0: none)")
     ap.add_argument("--out", type=Path, default=Path("bench_out"))
     a = ap.parse_args(argv)
