@@ -275,6 +275,8 @@ class ForwardFilter:
         S = H @ PHt + R
         Sinv_y = _solve(S, y)
         nis = float(y @ Sinv_y)
+        if not np.isfinite(nis):  # _solve gives NaN, not LinAlgError, for a singular S
+            raise np.linalg.LinAlgError(f"measurement update: innovation covariance not invertible (NIS {nis})")
         K = _solve(S, PHt.T).T
         if self.tracker is not None:
             self.tracker.update(K, H, G, S, y)
