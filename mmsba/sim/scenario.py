@@ -40,6 +40,7 @@ from mmsba.sim.missions import Mission, calibration_mission, kinematic_calibrati
 from mmsba.sim.pos_error import PosErrorModel, pos_trajectory, sample_truth
 from mmsba.sim.raw_sensors import RAW_FILES, RawSensorOptions, simulate_raw_sensors
 from mmsba.sim.rig import RigTruth, ladybug_rig
+from mmsba.sim.ties import measure_ties, tie_options
 
 SCENARIOS = ("calibration", "survey")
 POS_SOURCES = ("nav", "error-model")
@@ -83,6 +84,10 @@ class SimOptions:
     #: planning (mmsba plan): every measurement is the truth (image points, surveyed coordinates, POS values,
     #: exposure times) while every stated sigma stays, so an adjustment's covariance is its prediction
     noise_free: bool = False
+    #: survey: natural tie points (façade and ground features, :mod:`mmsba.sim.ties`): None/False off (the
+    #: default: the project has control and check points only), True the defaults, or a dict of TieOptions
+    #: fields; drawn from their own random stream, so every other draw is the same with and without them
+    tie_points: dict | bool | None = None
 
 
 @dataclass
@@ -101,6 +106,8 @@ class Simulation:
     #: raw navigation files (name -> bytes) and the navigation summary, when pos_source = "nav"
     raw_files: dict = field(default_factory=dict)
     nav_summary: dict = field(default_factory=dict)
+    #: true coordinates of the tie points (role "tie"), when SimOptions.tie_points asked for them
+    tie_points: ControlPoints | None = None
 
 
 def run_simulation(opts: SimOptions) -> Simulation:
@@ -155,6 +162,21 @@ def run_simulation(opts: SimOptions) -> Simulation:
     meas = measure(scene, [rig.cameras[c] for c in image_cams], [p.inverse() for p in poses], mopts, rng)
     obs = Observations([image_ids[i] for i in meas.image], [scene.ids[j] for j in meas.point], meas.xy,
                        np.full(len(meas.image), np.nan))
+    blunders, tie_truth = meas.blunder, None
+    tie_opts = tie_options(opts.tie_points)
+    if tie_opts is not None:
+        if opts.scenario != "survey":
+            raise ValueError("tie_points: natural tie points are an option of the survey scenario")
+        if opts.noise_free:
+            tie_opts = replace(tie_opts, noise_px=0.0, wrong_match_fraction=0.0)
+        n_cams = len(cam_ids)
+        ties = measure_ties(scene.walls, [rig.cameras[c] for c in image_cams], [p.inverse() for p in poses],
+                            np.arange(len(image_ids)) // n_cams, tie_opts, opts.seed)
+        obs = Observations(obs.image_ids + [image_ids[i] for i in ties.image],
+                           obs.point_ids + [ties.ids[j] for j in ties.tie], np.vstack([obs.xy, ties.xy]),
+                           np.concatenate([obs.sigma_px, np.full(len(ties.image), max(tie_opts.noise_px, 1e-3))]))
+        blunders = np.vstack([blunders, ties.blunder])
+        tie_truth = ControlPoints(ties.ids, ties.xyz, np.full(ties.xyz.shape, 1e-6), ["tie"] * len(ties.ids))
     raw, nav_summary, traj_cov = {}, {}, None
     if opts.pos_source == "nav":
         pos, traj_cov, raw, nav_summary = _navigated_pos(mission, opts, recorded)
@@ -180,8 +202,8 @@ def run_simulation(opts: SimOptions) -> Simulation:
                       observations=obs, trajectory=pos, observation_sigma_px=opts.noise_px,
                       trajectory_cov=traj_cov, exposure_time_sigma_s=opts.trigger_jitter_s)
     truth_points = ControlPoints(list(scene.ids), scene.xyz.copy(), np.full(scene.xyz.shape, 1e-6), list(scene.role))
-    return Simulation(opts, mission, rig, project, truth_points, poses, meas.blunder, pos_err, true_traj,
-                      raw, nav_summary)
+    return Simulation(opts, mission, rig, project, truth_points, poses, blunders, pos_err, true_traj,
+                      raw, nav_summary, tie_truth)
 
 
 def _navigated_pos(mission: Mission, opts: SimOptions, exposure_times: np.ndarray):
@@ -227,6 +249,10 @@ def write_simulation(sim: Simulation, out: str | Path) -> tuple[Path, Path]:
     write_cameras(truth / "cameras.json", sim.rig.cameras)
     write_eop(truth / "eop.csv", EOPTable.from_poses(sim.project.images.ids, sim.true_world_from_cam))
     write_control_points(truth / "control_points.csv", sim.truth_points)
+    if sim.tie_points is not None:
+        tp = sim.tie_points
+        write_csv(truth / "tie_points.csv", {"point_id": tp.ids, "E": tp.xyz[:, 0], "N": tp.xyz[:, 1],
+                                             "U": tp.xyz[:, 2], "role": tp.role})
     write_trajectory(truth / "trajectory.csv", sim.true_trajectory)
     write_calibration(truth / "calibration.json", SystemCalibration(
         {c: CameraCalibration(p) for c, p in sim.rig.body_from_cam.items()}, "truth"))
@@ -250,7 +276,8 @@ def write_simulation(sim: Simulation, out: str | Path) -> tuple[Path, Path]:
         "navigation": sim.nav_summary,
         "stops": [list(s) for s in m.stops],
         "counts": {"images": len(sim.project.images), "observations": len(obs),
-                   "points": len(sim.truth_points), "blunders": int(len(bl))},
+                   "points": len(sim.truth_points), "blunders": int(len(bl))}
+        | ({} if sim.tie_points is None else {"tie_points": len(sim.tie_points)}),
     })
     return proj, truth
 
