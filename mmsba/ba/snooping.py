@@ -61,6 +61,21 @@ def critical_value(alpha: float) -> float:
     return float(norm.ppf(1.0 - alpha / 2.0))
 
 
+def select_blunders(wmax: np.ndarray, point_of: np.ndarray, image_of: np.ndarray, k: float) -> list[int]:
+    """Measurements to remove in one round: |w| (per measurement, the larger of its coordinates) above ``k``
+    and the largest flagged statistic of both its object point and its image (a blunder leaks into the other
+    rays of its point and the other measurements of its image). Indices in increasing order."""
+    best_p: dict = {}
+    best_i: dict = {}
+    for j in np.flatnonzero(wmax > k):
+        p, i = point_of[j].item(), image_of[j].item()
+        if p not in best_p or wmax[j] > wmax[best_p[p]]:
+            best_p[p] = j
+        if i not in best_i or wmax[j] > wmax[best_i[i]]:
+            best_i[i] = j
+    return sorted(int(j) for j in set(best_p.values()) & set(best_i.values()))
+
+
 def data_snooping(
     data: FieldData,
     cam_from_world: dict[int, Rigid3],
@@ -96,21 +111,10 @@ def data_snooping(
                 f"snooping round {rnd}: sigma0 {res.sigma0:.3f}, max |w| {np.abs(res.w).max() if res.w.size else 0:.2f}"
             )
         wmax = np.abs(res.w).max(axis=1) if len(res.w) else np.zeros(0)
-        cand = np.flatnonzero(wmax > k)
         new_flags = 0
-        # Only the largest statistic of its object point and of its image (a blunder leaks into both).
         pid_of = cur.observations.point_id[res.obs_index]
         iid_of = cur.observations.image_id[res.obs_index]
-        best_p: dict[int, int] = {}
-        best_i: dict[int, int] = {}
-        for j in cand:
-            p, i = int(pid_of[j]), int(iid_of[j])
-            if p not in best_p or wmax[j] > wmax[best_p[p]]:
-                best_p[p] = j
-            if i not in best_i or wmax[j] > wmax[best_i[i]]:
-                best_i[i] = j
-        chosen = set(best_p.values()) & set(best_i.values())
-        best = {int(pid_of[j]): j for j in chosen}
+        best = {int(pid_of[j]): j for j in select_blunders(wmax, pid_of, iid_of, k)}
         for p, j in best.items():
             oi = int(res.obs_index[j])
             mask[oi] = False
