@@ -1,0 +1,47 @@
+"""`mmsba block-ba`: full-block bundle adjustment with the navigation solution as a prior (parsing only; the
+work is :func:`mmsba.block.run.run_block_ba`)."""
+
+from __future__ import annotations
+
+from pathlib import Path
+
+import typer
+
+from cli.common import console, fail_cleanly
+
+
+def register(app: typer.Typer) -> None:
+    @app.command("block-ba")
+    def block_ba(
+        project: Path = typer.Argument(..., help="project folder (trajectory.csv + trajectory_cov.npz, images, "
+                                                 "observations with tie points, control_points.csv)"),
+        calibration: Path = typer.Option(..., help="calibration.json: lever arms and boresights (held)"),
+        cameras: Path = typer.Option(..., help="cameras.json: intrinsics (held)"),
+        out: Path = typer.Option(..., help="output run folder"),
+        knot_spacing: float = typer.Option(20.0, help="seconds between the trajectory prior's knots (cost only: "
+                                                      "the prior is the error chain's exact distribution)"),
+        alpha: float = typer.Option(0.001, help="false-alarm rate of the w-test (data snooping)"),
+        robust_scale: float = typer.Option(3.0, help="Cauchy scale (sigmas) of the robust start; 0: none"),
+        min_parallax: float = typer.Option(2.0, help="leave out tie/check points whose rays meet at less (deg)"),
+    ) -> None:
+        """Adjust the whole block: the body pose of every exposure and every tie, control and check point,
+        with the image measurements, the control points' survey and the trajectory's error chain as a
+        prior (sparse, exact); tie-point blunders found by a robust start and data snooping; check points
+        compared with their surveyed coordinates (Table 3).
+
+        Example: mmsba block-ba sim/project --calibration calibration.json --cameras cameras.json --out block
+        """
+        from mmsba.block.adjust import BlockOptions
+        from mmsba.block.run import run_block_ba
+
+        with fail_cleanly():
+            opts = BlockOptions(knot_spacing_s=knot_spacing, robust_scale=robust_scale, alpha=alpha,
+                                min_parallax_deg=min_parallax)
+            with console.status("adjusting the block") as status:
+                res, summary = run_block_ba(project, calibration, cameras, out, opts,
+                                            progress=lambda m: status.update(f"adjusting the block: {m}"))
+            t = summary["table3"]
+            rms = t["rows"]["RMS"]["3D"] if t["number"] else None
+            console.print(f"block BA → {out}: sigma0 {res.sigma0:.3f}, {res.counts['measurements_flagged']} "
+                          f"measurements flagged, check points {t['number']}, 3D RMS "
+                          f"{'—' if rms is None else f'{rms:.3f} m'}, mean NEES/3 {summary['nees']['mean_nees']}")

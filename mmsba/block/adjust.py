@@ -1,0 +1,420 @@
+"""Full-block bundle adjustment with the navigation solution as a prior (issue 14), on the adjustment core.
+
+Unknowns: the body (IMU) pose of every rig exposure (``rig_from_world`` of a pycolmap frame whose rig's
+reference sensor is the IMU), every tie, control and check point, and the full navigation error state on
+the knots of :mod:`mmsba.block.prior`. Held: lever arms and boresights (calibration.json, ``sensor_from_rig``)
+and the intrinsics (cameras.json). Observations: every image measurement (pycolmap's C++
+``RigReprojErrorCost``, whitened by its sigma), the control points' surveyed coordinates with their sigmas
+(``NormalPrior``), and the trajectory through the smoother's error chain (exact, sparse: knot factors).
+Check points enter as free points: their surveyed coordinates never do, and the adjusted coordinates
+with their covariances are compared with them afterwards (Table 3 layout).
+
+Blunders: a robust start (Cauchy loss on the tie and check measurements, scale ``robust_scale`` sigmas),
+then the least-squares solution and Baarda data snooping with the field BA's rule
+(:func:`mmsba.ba.snooping.select_blunders`: per round the largest w of both its point and its image),
+w from the core's redundancy numbers (:func:`mmsba.adjust.stats.block_stats`, points eliminated).
+
+Covariances are at the a-priori variance factor (every input states its sigma); σ0 is reported beside.
+"""
+
+from __future__ import annotations
+
+import time
+from dataclasses import dataclass, field
+
+import numpy as np
+import pyceres
+import pycolmap
+
+from mmsba.adjust import residuals
+from mmsba.adjust.blocks import hold_camera_params, image_with_spare_keypoint, pose_problem
+from mmsba.adjust.solve import WARM_TRUST_REGION_RADIUS, SolveOptions, solve
+from mmsba.adjust.stats import block_stats, w_tests
+from mmsba.adjust.stats import sigma0 as sigma0_of
+from mmsba.ba.snooping import critical_value, select_blunders
+from mmsba.block.prior import ChainFactorCost, KnotChain, knot_chain
+from mmsba.geometry.rigid import Rigid3
+from mmsba.geometry.rotations import ENU_FROM_NED, exp_so3, log_so3
+from mmsba.georef.poses import _parameter_transform, _time_jacobian
+from mmsba.io.calibration import SystemCalibration
+from mmsba.io.cameras import CameraModel
+from mmsba.io.project import Project
+from mmsba.trajectory import Trajectory
+
+
+@dataclass
+class BlockOptions:
+    #: seconds between knots of the chain prior (cost only: the prior is exact for any spacing)
+    knot_spacing_s: float = 20.0
+    #: Cauchy loss scale (in sigmas) of the robust start on tie and check measurements; 0: no robust start
+    robust_scale: float = 3.0
+    #: false-alarm rate of the w-test (two-sided)
+    alpha: float = 0.001
+    max_rounds: int = 30
+    max_iterations: int = 100
+    #: points with fewer rays than this are left out (counted)
+    min_rays: int = 2
+    #: tie and check points whose rays (from the navigation poses) meet at less than this angle are left out
+    #: (counted): rays from one place (the cart standing) do not determine a depth
+    min_parallax_deg: float = 2.0
+
+
+@dataclass
+class BlockResult:
+    """Adjusted body poses (exposure times, world_from_body), their 6×6 covariances over the tangent
+    [δp, ε] of :func:`body_pose_covariances`, points, check points, flagged measurements, counts."""
+
+    times: np.ndarray
+    world_from_body: list[Rigid3]
+    point_ids: list[str]
+    point_xyz: np.ndarray
+    point_cov: np.ndarray
+    point_role: list[str]
+    sigma0: float
+    redundancy: int
+    rounds: int
+    flagged: list[dict] = field(default_factory=list)
+    counts: dict = field(default_factory=dict)
+    seconds: dict = field(default_factory=dict)
+    knot_times: np.ndarray | None = None
+    #: state of the problem after the last round, for the trajectory correction (mmsba.block.correction)
+    state: dict = field(default_factory=dict)
+
+
+def start_poses(project: Project, calibration: SystemCalibration, cameras: dict[str, CameraModel],
+                times: np.ndarray, nav_pose) -> tuple[list[Rigid3], int]:
+    """Start values of the exposures' body poses: the navigation poses corrected by the offsets (position,
+    and attitude as a rotation vector) of the exposures that ``mmsba resect`` resects on control points,
+    interpolated linearly in time between them (held beyond the first and last). In a long GNSS outage the
+    navigation poses are metres off, and control points seen from there do not reproject into the images at
+    all. Returns the poses and the number of resected exposures."""
+    from mmsba.resection.run import ResectOptions, resect_project
+
+    res = resect_project(project, calibration, cameras, ResectOptions())
+    K = len(times)
+    start = [nav_pose.rigid(k) for k in range(K)]
+    if not res.poses:
+        return start, 0
+    rt = np.array([pe.time for pe in res.poses])
+    order = np.argsort(rt)
+    rt = rt[order]
+    nav_at = project_trajectory_poses(project, rt)
+    dp = np.array([res.poses[j].world_from_body.t for j in order]) - nav_at.position
+    da = np.array([log_so3(res.poses[j].world_from_body.R @ nav_at.world_from_body[i].T)
+                   for i, j in enumerate(order)])
+    t = times + calibration.time_offset_s
+    dpi = np.column_stack([np.interp(t, rt, dp[:, c]) for c in range(3)])
+    dai = np.column_stack([np.interp(t, rt, da[:, c]) for c in range(3)])
+    out = [Rigid3(exp_so3(dai[k]) @ nav_pose.world_from_body[k], nav_pose.position[k] + dpi[k]) for k in range(K)]
+    return out, len(rt)
+
+
+def project_trajectory_poses(project: Project, times: np.ndarray):
+    """The project trajectory's poses at ``times``."""
+    return Trajectory(project.trajectory, project.field.frame).interpolate(times)
+
+
+def _parallax_deg(dirs: np.ndarray) -> float:
+    """Largest angle between two of the unit directions (deg)."""
+    c = np.clip(dirs @ dirs.T, -1.0, 1.0)
+    return float(np.degrees(np.arccos(c.min())))
+
+
+def _triangulate(centres: np.ndarray, dirs: np.ndarray) -> np.ndarray:
+    """Least-squares point nearest to rays (centres, unit directions)."""
+    A = np.zeros((3, 3))
+    b = np.zeros(3)
+    for c, d in zip(centres, dirs, strict=True):
+        P = np.eye(3) - np.outer(d, d)
+        A += P
+        b += P @ c
+    return np.linalg.solve(A, b)
+
+
+def block_adjust(project: Project, calibration: SystemCalibration, cameras: dict[str, CameraModel],
+                 opts: BlockOptions | None = None, progress=None) -> BlockResult:
+    """Adjust the whole block of ``project`` (trajectory + error chain, images, measurements, control)."""
+    opts = opts or BlockOptions()
+    say = progress or (lambda msg: None)
+    tic = time.perf_counter()
+    secs: dict[str, float] = {}
+    if project.trajectory is None or project.trajectory_cov is None:
+        raise ValueError("block BA: the project needs a trajectory with its error chain (trajectory_cov.npz)")
+    chain = project.trajectory_cov
+    if chain.shared is not None:
+        raise ValueError("block BA: the trajectory's error chain carries shared errors (a trajectory with "
+                         "control-point feedback): adjust the trajectory without feedback")
+    traj = Trajectory(project.trajectory, project.field.frame)
+    frame = traj.frame
+    missing = sorted({c for c in project.images.camera_ids if c not in calibration.cameras})
+    if missing:
+        raise ValueError(f"block BA: calibration.json has no lever arm/boresight for camera(s) {', '.join(missing)}")
+    no_intr = sorted({c for c in project.images.camera_ids if c not in cameras})
+    if no_intr:
+        raise ValueError(f"block BA: cameras.json has no intrinsics for camera(s) {', '.join(no_intr)}")
+    d = calibration.time_offset_s
+    images = project.images
+    times = np.unique(images.time)
+    exp_of_time = {t: k for k, t in enumerate(times)}
+    first_img = {}
+    for img, t in zip(images.ids, images.time, strict=True):
+        first_img.setdefault(t, img)
+    pose = traj.interpolate(times + d, [first_img[t] for t in times])
+    geo = frame.geodetic_from_enu(pose.position)
+    world_from_ned = frame.world_from_local_enu(geo[:, 0], geo[:, 1]) @ ENU_FROM_NED
+    nav = [(pose.position[k], pose.rpy[k], world_from_ned[k]) for k in range(len(times))]
+    # M_k: trajectory parameters (E, N, U, roll, pitch, heading) → chain pose error [dr, psi] (ECEF)
+    T = _parameter_transform(traj, pose.position, pose.rpy)
+    Rew = frame.ecef_from_world
+    M = np.zeros((len(times), 6, 6))
+    Tinv = np.linalg.inv(T)
+    M[:, :3] = Rew @ Tinv[:, :3]
+    M[:, 3:] = Rew @ Tinv[:, 3:]
+    jit = None
+    if project.exposure_time_sigma_s > 0:
+        rates = _time_jacobian(traj, times + d)  # d(E, N, U, r, p, h)/dt
+        v = np.einsum("kij,kj->ki", M, rates)  # chain-coordinate rate
+        jit = project.exposure_time_sigma_s ** 2 * np.einsum("ki,kj->kij", v, v)
+    kc: KnotChain = knot_chain(chain, times + d, opts.knot_spacing_s, jit)
+    secs["prior"] = time.perf_counter() - tic
+    say(f"chain prior: {len(kc.knot_epochs)} knots, {len(kc.factors)} factors over {len(times)} exposures")
+
+    # --- reconstruction: one rig (IMU reference), a frame per exposure
+    rec = pycolmap.Reconstruction()
+    cam_ids = sorted({c for c in images.camera_ids})
+    cnum = {c: k for k, c in enumerate(cam_ids, 1)}
+    for c, k in cnum.items():
+        rec.add_camera(cameras[c].to_pycolmap(k))
+    rig = pycolmap.Rig(rig_id=1)
+    rig.add_ref_sensor(pycolmap.sensor_t(pycolmap.SensorType.IMU, 1))
+    body_from_cam = {c: calibration.cameras[c].body_from_cam for c in cam_ids}
+    for c, k in cnum.items():
+        rig.add_sensor(pycolmap.sensor_t(pycolmap.SensorType.CAMERA, k), body_from_cam[c].inverse().to_pycolmap())
+    rec.add_rig(rig)
+    t_start = time.perf_counter()
+    start, n_resected = start_poses(project, calibration, cameras, times, pose)
+    secs["start_poses"] = time.perf_counter() - t_start
+    frames = {k + 1: pycolmap.Frame(frame_id=k + 1, rig_id=1,
+                                    rig_from_world=start[k].inverse().to_pycolmap()) for k in range(len(times))}
+    obs = project.observations
+    sig = np.where(np.isfinite(obs.sigma_px), obs.sigma_px, project.observation_sigma_px)
+    cp = project.control_points
+    role_of = {p: r for p, r in zip(cp.ids, cp.role, strict=True)}
+    cp_index = {p: i for i, p in enumerate(cp.ids)}
+    img_index = {im: i for i, im in enumerate(images.ids)}
+    # rays per point from the navigation poses (start values)
+    by_point: dict[str, list[int]] = {}
+    for i, p in enumerate(obs.point_ids):
+        by_point.setdefault(p, []).append(i)
+    counts = {"exposures": len(times), "images": len(images), "measurements": len(obs),
+              "exposures_resected_for_start": n_resected}
+    n_img = {p: len({obs.image_ids[i] for i in rows}) for p, rows in by_point.items()}
+    keep_pt = {p for p, c in n_img.items() if c >= opts.min_rays or role_of.get(p) == "control"}
+    counts["points_left_out_few_rays"] = len(by_point) - len(keep_pt)
+    rows_used = np.array([obs.point_ids[i] in keep_pt for i in range(len(obs))])
+    by_img: dict[str, list[int]] = {}
+    for i in np.flatnonzero(rows_used):
+        by_img.setdefault(obs.image_ids[i], []).append(int(i))
+    img_list = []
+    kp_of_row = {}
+    for n, (img, cid, t) in enumerate(zip(images.ids, images.camera_ids, images.time, strict=True), 1):
+        rows = by_img.get(img, [])
+        im = image_with_spare_keypoint(img, obs.xy[rows] if rows else np.zeros((0, 2)), cnum[cid], n)
+        im.frame_id = exp_of_time[t] + 1
+        frames[im.frame_id].add_data_id(im.data_id)
+        img_list.append(im)
+        for kk, i in enumerate(rows):
+            kp_of_row[i] = (n, kk)
+    for f in frames.values():
+        rec.add_frame(f)
+    for im in img_list:
+        rec.add_image(im)
+    pp = pose_problem(rec, [im.image_id for im in img_list], refine_rig_from_world=True, refine_sensor_from_rig=False)
+    problem = pp.problem
+    world_from_cam = {}
+    for n, (cid, t) in enumerate(zip(images.camera_ids, images.time, strict=True), 1):
+        world_from_cam[n] = start[exp_of_time[t]] * body_from_cam[cid]
+    point_block, point_ids, point_role = {}, [], []
+    counts["points_left_out_parallax"] = 0
+    for p in sorted(keep_pt):
+        rows = by_point[p]
+        if role_of.get(p) == "control":
+            X0 = cp.xyz[cp_index[p]]
+        else:
+            cs, ds = [], []
+            for i in rows:
+                n = img_index[obs.image_ids[i]] + 1
+                ray = cameras[images.camera_ids[n - 1]].unproject(obs.xy[i:i + 1])[0]
+                W = world_from_cam[n]
+                dvec = W.R @ ray
+                cs.append(W.t)
+                ds.append(dvec / np.linalg.norm(dvec))
+            ds = np.array(ds)
+            X0 = _triangulate(np.array(cs), ds) if _parallax_deg(ds) >= opts.min_parallax_deg else None
+            if X0 is None or np.any(np.einsum("ij,ij->i", X0 - np.array(cs), ds) <= 0):
+                counts["points_left_out_parallax"] += 1
+                for i in rows:
+                    rows_used[i] = False
+                continue
+        track = pycolmap.Track([pycolmap.TrackElement(*kp_of_row[i]) for i in rows])
+        point_block[p] = rec.add_point3D(X0, track)
+        point_ids.append(p)
+        point_role.append(role_of.get(p, "tie"))
+    counts["tie_points"] = sum(r == "tie" for r in point_role)
+    counts["control_points"] = sum(r == "control" for r in point_role)
+    counts["check_points"] = sum(r == "check" for r in point_role)
+    live_rig = rec.rig(1)
+    sensor_block = {c: live_rig.non_ref_sensors[pycolmap.sensor_t(pycolmap.SensorType.CAMERA, k)].params
+                    for c, k in cnum.items()}
+    pose_blocks = [rec.frame(f).rig_from_world.params for f in range(1, len(times) + 1)]
+    knot_blocks = [np.zeros(kc.n) for _ in kc.knot_epochs]
+    # --- residuals
+    meas_rows = np.flatnonzero(rows_used)
+    meas_block: dict[int, object] = {}
+    robust_rows = set()
+
+    def add_meas(i: int, robust: bool):
+        n, kk = kp_of_row[i]
+        image = rec.image(n)
+        cam = rec.camera(image.camera_id)
+        cid = cam_ids[image.camera_id - 1]
+        cost = pycolmap.cost_functions.RigReprojErrorCost(cam.model, np.eye(2) * sig[i] ** 2, obs.xy[i])
+        loss = pyceres.CauchyLoss(opts.robust_scale) if robust else None
+        meas_block[i] = problem.add_residual_block(
+            cost, loss, [rec.point3D(point_block[obs.point_ids[i]]).xyz, sensor_block[cid],
+                         rec.frame(image.frame_id).rig_from_world.params, cam.params])
+
+    for i in meas_rows:
+        robust = opts.robust_scale > 0 and role_of.get(obs.point_ids[i]) != "control"
+        add_meas(int(i), robust)
+        if robust:
+            robust_rows.add(int(i))
+    for blk in sensor_block.values():  # lever arms and boresights held (calibration.json)
+        if problem.has_parameter_block(blk):
+            problem.set_parameter_block_constant(blk)
+    for k in cnum.values():  # intrinsics held (cameras.json)
+        if problem.has_parameter_block(rec.camera(k).params):
+            hold_camera_params(problem, rec.camera(k).params, [])
+    control_block = {}
+    for p in point_ids:
+        if role_of.get(p) == "control":
+            j = cp_index[p]
+            control_block[p] = residuals.point_prior(problem, cp.xyz[j], cp.sigma[j], rec.point3D(point_block[p]).xyz)
+    prior_blocks = []
+    for f in kc.factors:
+        blocks, navs, Ms = [], [], []
+        for kind, idx in f.pieces:
+            if kind == "pose":
+                blocks.append(pose_blocks[idx])
+                navs.append(nav[idx])
+                Ms.append(M[idx])
+            else:
+                blocks.append(knot_blocks[idx])
+        prior_blocks.append(problem.add_residual_block(ChainFactorCost(f, navs, np.array(Ms), kc.n), None, blocks))
+    secs["build"] = time.perf_counter() - tic - secs["prior"] - secs["start_poses"]
+    so = SolveOptions(max_iterations=opts.max_iterations, num_threads=1)
+    t0 = time.perf_counter()
+    # knot states consistent with the start poses: the prior alone, poses and points held (a linear problem)
+    held = [b for b in pose_blocks] + [rec.point3D(point_block[p]).xyz for p in point_ids]
+    for b in held:
+        problem.set_parameter_block_constant(b)
+    solve(pp, SolveOptions(max_iterations=10, num_threads=1, initial_trust_region_radius=WARM_TRUST_REGION_RADIUS))
+    for b in held:
+        problem.set_parameter_block_variable(b)
+    summary = solve(pp, so)
+    say(f"robust start: cost {summary.initial_cost:.4g} → {summary.final_cost:.4g} "
+        f"({summary.num_successful_steps + summary.num_unsuccessful_steps} iterations)")
+    if robust_rows:
+        for i in sorted(robust_rows):
+            problem.remove_residual_block(meas_block[i])
+            add_meas(i, False)
+        summary = solve(pp, so)
+    secs["solve"] = time.perf_counter() - t0
+    k_crit = critical_value(opts.alpha)
+    active = {int(i) for i in meas_rows}
+    flagged: list[dict] = []
+    point_rays = {p: {obs.image_ids[i] for i in by_point[p] if int(i) in active} for p in point_ids}
+    stat_time = 0.0
+    rnd = 0
+    cam_from_body = {c: b.inverse() for c, b in body_from_cam.items()}
+
+    def drop_ray(i: int, why: str, rnd: int, w: float):
+        problem.remove_residual_block(meas_block[i])
+        active.discard(i)
+        p = obs.point_ids[i]
+        point_rays[p].discard(obs.image_ids[i])
+        flagged.append({"round": rnd, "image_id": obs.image_ids[i], "point_id": p, "role": role_of.get(p, "tie"),
+                        "w": w, "reason": why, "row": int(i)})
+        if len(point_rays[p]) < opts.min_rays and role_of.get(p) != "control":
+            for i2 in [i2 for i2 in by_point[p] if int(i2) in active]:
+                problem.remove_residual_block(meas_block[int(i2)])
+                active.discard(int(i2))
+            problem.remove_parameter_block(rec.point3D(point_block[p]).xyz)
+
+    def behind(rnd: int) -> int:
+        """Rays whose point the solution put behind the camera (pycolmap's cost is flat there): dropped."""
+        bad = []
+        for i in sorted(active):
+            n, _ = kp_of_row[i]
+            k = rec.image(n).frame_id - 1
+            b = pose_blocks[k]
+            cfw = cam_from_body[images.camera_ids[n - 1]] * Rigid3.from_quat_xyzw(b[:4], b[4:])
+            if cfw.apply(rec.point3D(point_block[obs.point_ids[i]]).xyz[None])[0, 2] <= 0.05:
+                bad.append(i)
+        for i in bad:
+            if i in active:
+                drop_ray(i, "behind the camera", rnd, float("nan"))
+        return len(bad)
+
+    def statistics(mrows: list[int]):
+        """Whitened residuals (measurement rows first), σ0, redundancy and the core's statistics."""
+        live = [p for p in point_ids if problem.has_parameter_block(rec.point3D(point_block[p]).xyz)]
+        blocks_s = ([("point", point_block[p], rec.point3D(point_block[p]).xyz) for p in live]
+                    + [("pose", k, b) for k, b in enumerate(pose_blocks)]
+                    + [("knot", j, b) for j, b in enumerate(knot_blocks)])
+        res_blocks = [meas_block[i] for i in mrows] + list(control_block.values()) + prior_blocks
+        n_unknowns = sum(problem.parameter_block_tangent_size(b) for _, _, b in blocks_s)
+        e = np.asarray(problem.evaluate_residuals(res_blocks), dtype=float)
+        s0, dof = sigma0_of(e, n_unknowns)
+        return e, s0, dof, block_stats(problem, blocks_s, res_blocks, "points", what="block adjustment")
+
+    for rnd in range(1, opts.max_rounds + 1):
+        t1 = time.perf_counter()
+        if behind(rnd):
+            solve(pp, SolveOptions(max_iterations=opts.max_iterations, num_threads=1))
+        mrows = sorted(active)
+        e, s0, dof, stats = statistics(mrows)
+        stat_time += time.perf_counter() - t1
+        nm = 2 * len(mrows)
+        w, r = w_tests(e[:nm], stats.h[:nm])
+        w = w.reshape(-1, 2)
+        wmax = np.abs(w).max(axis=1)
+        say(f"round {rnd}: sigma0 {s0:.3f}, max |w| {wmax.max() if len(wmax) else 0:.2f}")
+        cand = np.flatnonzero(wmax > k_crit)
+        if cand.size == 0:
+            break
+        pid = np.array([obs.point_ids[i] for i in mrows])
+        iid = np.array([obs.image_ids[i] for i in mrows])
+        chosen = select_blunders(wmax, pid, iid, k_crit)
+        for j in chosen:
+            drop_ray(mrows[j], "w-test", rnd, float(wmax[j]))
+        t2 = time.perf_counter()
+        solve(pp, SolveOptions(max_iterations=opts.max_iterations, num_threads=1,
+                               initial_trust_region_radius=WARM_TRUST_REGION_RADIUS))
+        secs["solve"] += time.perf_counter() - t2
+    else:  # rounds exhausted: the statistics of the last solution
+        _, s0, dof, stats = statistics(sorted(active))
+    secs["statistics"] = stat_time
+    live_pts = [p for p in point_ids if problem.has_parameter_block(rec.point3D(point_block[p]).xyz)]
+    xyz = np.array([rec.point3D(point_block[p]).xyz for p in live_pts])
+    pcov = np.array([stats.cov("point", point_block[p]) for p in live_pts])
+    wfb = [Rigid3.from_quat_xyzw(b[:4], b[4:]).inverse() for b in pose_blocks]
+    counts["measurements_used"] = len(active)
+    counts["measurements_flagged"] = len(flagged)
+    counts["knots"] = len(kc.knot_epochs)
+    secs["total"] = time.perf_counter() - tic
+    state = {"stats": stats, "pose_blocks": pose_blocks, "knot_blocks": knot_blocks, "chain": kc, "nav": nav,
+             "M": M, "times": times + d, "trajectory": traj,
+             "chain_cov": chain, "jitter": jit}
+    return BlockResult(times, wfb, live_pts, xyz, pcov, [role_of.get(p, "tie") for p in live_pts], s0, dof, rnd,
+                       flagged, counts, secs, kc.knot_times, state)
