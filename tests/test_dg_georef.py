@@ -300,7 +300,7 @@ def test_first_order_propagation_matches_monte_carlo(sims):
     pred = base.cov - base.cov_image
 
     allimg = np.arange(len(poses))
-    tc, cc, S = pose_parameter_covariance(poses, allimg, True, True, 30.0, 60.0)
+    tc, cc, _, S = pose_parameter_covariance(poses, allimg, True, True, 30.0, 60.0)
     L = np.linalg.cholesky(S + 1e-18 * np.eye(len(S)))
     sample = traj.interpolate(poses.exposure_time)
     ex_of_col = {c: k for k, c in zip(poses.exposure, tc, strict=True)}

@@ -161,3 +161,87 @@ def test_boresight_command_auto_on_static_stations(static, tmp_path):
     assert any("not observable" in m for m in notes)
     with pytest.raises(ValueError, match="one-step method only"):
         run_boresight(project, tmp_path / "out2", eop_path=project / "eop.csv", time_offset="auto")
+
+
+def _offset_calibration(sim, value_s: float, sigma_s: float):
+    from mmsba.io.calibration import CameraCalibration, SystemCalibration
+
+    cams = {c: CameraCalibration(b) for c, b in sim.rig.body_from_cam.items()}  # no lever/boresight covariance
+    return SystemCalibration(cams, "one-step", {"time_offset": {"value_s": value_s, "sigma_s": sigma_s,
+                                                                "estimated": True}})
+
+
+def test_dg_propagates_the_time_offset_sigma_shared_by_all_exposures(kinematic):
+    """DG: the time offset's sigma σ_d is one error of every exposure. With only it propagated (no
+    trajectory sigmas, no lever-arm/boresight covariance), a point's propagated covariance is σ_d² b bᵀ,
+    b = dX/dd by the forward model: every pose rebuilt at stamped time + d ± h and the same (noise-free)
+    measurements intersected again. Per-exposure terms taken as independent between exposures, or the term
+    dropped, give another covariance."""
+    from mmsba.georef.camera_proj import Projector
+    from mmsba.georef.intersect import IntersectOptions, intersect_points
+    from mmsba.georef.poses import image_poses
+
+    sim, sd = kinematic, 5e-4
+    p = sim.project
+    traj = Trajectory(p.trajectory, ORIGIN)
+    poses = image_poses(p.images, traj, _offset_calibration(sim, DELAY_S, sd))
+    assert poses.time_offset_sigma_s == sd
+    obs = p.observations
+    idx = poses.index()
+    im = np.array([idx[i] for i in obs.image_ids])
+    moving = np.linalg.norm(poses.time_jac[:, :3], axis=1) > 0.5  # exposures at > 0.5 m/s
+    pid = np.asarray(obs.point_ids)
+    ex = poses.exposure[im]
+    n_ex = {q: len(set(ex[(pid == q) & moving[ex]])) for q in sorted(set(obs.point_ids))}
+    pick = [q for q, n in sorted(n_ex.items(), key=lambda x: -x[1])[:8]]
+    assert n_ex[pick[-1]] >= 3
+    sel = np.flatnonzero(np.isin(pid, pick))
+    ids, pts = [obs.image_ids[k] for k in sel], [obs.point_ids[k] for k in sel]
+    truth = dict(zip(sim.truth_points.ids, sim.truth_points.xyz, strict=True))
+    proj = Projector(p.cameras)
+    cams = np.asarray(poses.camera_ids, dtype=object)[im[sel]]
+    Xc = np.einsum("nji,nj->ni", poses.R[im[sel]], np.array([truth[q] for q in pts]) - poses.center[im[sel]])
+    xy = proj.project(cams, Xc)  # exact at the poses of stamped time + d
+    sig = np.full(len(xy), 0.5)
+    opt = IntersectOptions(propagate_trajectory=False)
+    res = intersect_points(poses, proj, ids, pts, xy, sig, opt)
+    pred = res.cov - res.cov_image
+    h = sd
+    Xp = intersect_points(image_poses(p.images, traj, _offset_calibration(sim, DELAY_S + h, sd)), proj, ids, pts, xy,
+                          sig, opt).xyz
+    Xm = intersect_points(image_poses(p.images, traj, _offset_calibration(sim, DELAY_S - h, sd)), proj, ids, pts, xy,
+                          sig, opt).xyz
+    b = (Xp - Xm) / (2 * h)  # m/s, (points, 3)
+    expected = sd**2 * b[:, :, None] * b[:, None, :]
+    assert np.linalg.norm(b, axis=1).min() * sd > 2e-4  # ≥ 0.2 mm per point: the test sees the term
+    for k in range(len(pick)):
+        np.testing.assert_allclose(pred[k], expected[k], atol=0.03 * np.trace(expected[k]), err_msg=pick[k])
+
+
+def test_resection_predicted_pose_carries_the_time_offset_sigma(kinematic):
+    """The resection's predicted pose (trajectory at stamped time + d) gains σ_d² ṗ ṗᵀ: against the
+    central difference of the interpolated pose (position, world-side rotation vector) at t ± 1 ms."""
+    from mmsba.geometry.rotations import log_so3
+    from mmsba.resection.run import ResectOptions, _Resector
+
+    sim, sd = kinematic, 5e-4
+    p = sim.project
+    traj = Trajectory(p.trajectory, ORIGIN)
+    t = np.unique(p.images.time)
+    groups = [(f"e{k}", float(t[k]) + DELAY_S, [k]) for k in range(0, len(t), 7)]
+    with_sd, without = (_Resector(p, _offset_calibration(sim, DELAY_S, s), p.cameras, ResectOptions()) for s in (sd, 0))
+    with_sd.predict(groups)
+    without.predict(groups)
+    tt = np.array([g[1] for g in groups])
+    h = 1e-3
+    a, b = traj.interpolate(tt - h), traj.interpolate(tt + h)
+    rate = np.hstack([(b.position - a.position) / (2 * h),
+                      log_so3(traj.world_from_body_at(b.position, b.rpy)
+                              @ np.swapaxes(traj.world_from_body_at(a.position, a.rpy), 1, 2)) / (2 * h)])
+    assert np.abs(rate).max() > 0.5  # moving and turning exposures among them
+    for k, (eid, _, _) in enumerate(groups):
+        extra = with_sd.predicted[eid][1] - without.predicted[eid][1]
+        expected = sd**2 * np.outer(rate[k], rate[k])
+        # 2 % of the term, or a rate difference of 1 mm/s, 1 mrad/s (the ±50 ms central difference near a turn's
+        # start against the ±1 ms one here; 0.5 µm, 0.5 µrad at σ_d = 0.5 ms)
+        np.testing.assert_allclose(extra, expected, atol=0.02 * np.trace(expected) + sd**2 * 1e-3**2, err_msg=eid)

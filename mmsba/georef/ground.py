@@ -15,7 +15,7 @@ import numpy as np
 
 from mmsba.geometry.rotations import skew
 from mmsba.georef.camera_proj import Projector
-from mmsba.georef.intersect import pose_parameter_covariance
+from mmsba.georef.intersect import pose_design
 from mmsba.georef.poses import ImagePoses
 
 
@@ -89,13 +89,8 @@ def intersect_ground(poses: ImagePoses, projector: Projector, image_id: str, xy,
     Pm = np.eye(3) - np.outer(dw, n) / denom
     J_pose = np.hstack([-lam * Pm @ skew(dw), Pm])  # d X / d [dtheta, dC]
     Jp = J_pose @ poses.G[i]
-    tc, cc, S = pose_parameter_covariance(poses, np.array([i]), propagate_trajectory, propagate_calibration,
-                                          tau_pos_s, tau_att_s)
-    A = np.zeros((3, len(S)))
-    if tc[0] >= 0:
-        A[:, tc[0]:tc[0] + 6] += Jp[:, :6]
-    if cc[0] >= 0:
-        A[:, cc[0]:cc[0] + 6] += Jp[:, 6:]
+    A, S = pose_design(poses, np.array([i]), Jp[None], propagate_trajectory, propagate_calibration, tau_pos_s,
+                       tau_att_s)
     j_off = dw / denom
     cov = cov_img + A @ S @ A.T + plane.sigma_offset**2 * np.outer(j_off, j_off)
     s = float(lam * (R.T @ dw)[2])

@@ -224,19 +224,23 @@ def _intersect_points(poses: ImagePoses, projector: Projector, image_ids: list[s
 
 
 def pose_parameter_covariance(poses: ImagePoses, images: np.ndarray, use_traj: bool, use_cal: bool,
-                              tau_pos_s: float, tau_att_s: float) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+                              tau_pos_s: float, tau_att_s: float) -> tuple[np.ndarray, np.ndarray, int, np.ndarray]:
     """Column map and covariance of the pose error parameters of a set of images.
 
     Returns ``traj_col`` (n, ) first column of each image's trajectory block (or -1), ``cal_col`` (n,)
-    of its calibration block (or -1), and the joint covariance ``Sigma_p`` (m, rad; exposures
-    correlated through the smoother's error chain when the trajectory has one, else by
-    :func:`mmsba.georef.poses.trajectory_covariance`; trigger jitter added; cameras correlated where the
-    calibration gives cross-covariances, else independent).
+    of its calibration block (or -1), ``off_col`` the column of the calibration's camera–IMU time offset
+    (one error of every exposure, variance σ_d²; -1 without a stated sigma or without ``use_cal``), and the
+    joint covariance ``Sigma_p`` (m, rad, s; exposures correlated through the smoother's error chain when
+    the trajectory has one, else by :func:`mmsba.georef.poses.trajectory_covariance`; trigger jitter
+    added; cameras correlated where the calibration gives cross-covariances, else independent; the time
+    offset independent of the lever arms and boresights, whose cross-covariance calibration.json does not
+    keep). The offset enters the images through :func:`pose_design` (``ṗ`` of each image's exposure).
     """
     blocks: list[np.ndarray] = []
     ncol = 0
     traj_col = np.full(len(images), -1)
     cal_col = np.full(len(images), -1)
+    off_col = -1
     if use_traj and poses.traj_sigma is not None:
         ex, inv = np.unique(poses.exposure[images], return_inverse=True)
         traj_col = 6 * inv
@@ -251,6 +255,10 @@ def pose_parameter_covariance(poses: ImagePoses, images: np.ndarray, use_traj: b
             cal_start[c] = ncol
             blocks.append(np.asarray(poses.cal_cov[c], float))
             ncol += 6
+        if poses.time_offset_sigma_s > 0 and poses.time_jac is not None:
+            off_col = ncol
+            blocks.append(np.array([[poses.time_offset_sigma_s**2]]))
+            ncol += 1
     S = np.zeros((ncol, ncol))
     k = 0
     for b in blocks:
@@ -271,27 +279,38 @@ def pose_parameter_covariance(poses: ImagePoses, images: np.ndarray, use_traj: b
                 X = W @ poses.shared_cov[:, q:q + 6]
                 S[:6 * len(ex), i:i + 6] = X
                 S[i:i + 6, :6 * len(ex)] = X.T
-    return traj_col, cal_col, S
+    return traj_col, cal_col, off_col, S
+
+
+def pose_design(poses: ImagePoses, images: np.ndarray, Jp: np.ndarray, use_traj: bool, use_cal: bool,
+                tau_pos_s: float, tau_att_s: float) -> tuple[np.ndarray, np.ndarray]:
+    """``A`` (n r, m), the derivatives of r quantities per image (``Jp`` (n, r, 12): with respect to the
+    image's 12 pose error parameters, :mod:`mmsba.georef.poses`) with respect to the m parameters of
+    :func:`pose_parameter_covariance`, and their covariance ``Sigma_p`` (m, m). The time offset's column
+    is ``Jp[:, :, :6] ṗ`` of every image's exposure: one error moving all exposures along their rates."""
+    n, r = Jp.shape[:2]
+    tc, cc, oc, S = pose_parameter_covariance(poses, images, use_traj, use_cal, tau_pos_s, tau_att_s)
+    A = np.zeros((n * r, len(S)))
+    for i in range(n):
+        if tc[i] >= 0:
+            A[r * i:r * i + r, tc[i]:tc[i] + 6] += Jp[i, :, :6]
+        if cc[i] >= 0:
+            A[r * i:r * i + r, cc[i]:cc[i] + 6] += Jp[i, :, 6:]
+        if oc >= 0:
+            A[r * i:r * i + r, oc] += Jp[i, :, :6] @ poses.time_jac[poses.exposure[images[i]]]
+    return A, S
 
 
 def _pose_part(poses: ImagePoses, images: np.ndarray, Xc: np.ndarray, D: np.ndarray, R: np.ndarray,
                X: np.ndarray, C: np.ndarray, opt: IntersectOptions):
     """A (2n, m) = d(projection)/d(pose error parameters) and Sigma_p, for the reported covariance
     (the switches) and for the test (everything available)."""
-    n = len(images)
     # d pixel / d [dtheta, dC] (2 x 6) per ray, then through G (6 x 12)
     Jpose = np.concatenate([D @ np.swapaxes(R, -1, -2) @ skew(X - C), -D @ np.swapaxes(R, -1, -2)], axis=2)
     Jp = Jpose @ poses.G[images]  # (n, 2, 12)
 
     def build(use_traj: bool, use_cal: bool):
-        tc, cc, S = pose_parameter_covariance(poses, images, use_traj, use_cal, opt.tau_pos_s, opt.tau_att_s)
-        A = np.zeros((2 * n, len(S)))
-        for i in range(n):
-            if tc[i] >= 0:
-                A[2 * i:2 * i + 2, tc[i]:tc[i] + 6] += Jp[i, :, :6]
-            if cc[i] >= 0:
-                A[2 * i:2 * i + 2, cc[i]:cc[i] + 6] += Jp[i, :, 6:]
-        return A, S
+        return pose_design(poses, images, Jp, use_traj, use_cal, opt.tau_pos_s, opt.tau_att_s)
 
     A, S = build(opt.propagate_trajectory, opt.propagate_calibration)
     if opt.propagate_trajectory and opt.propagate_calibration:

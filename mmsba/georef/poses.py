@@ -23,6 +23,11 @@ parameters above by ``ε = J_p δp + J_r δrpy`` (``J`` = :func:`_attitude_jacob
 ``δrpy = J_r⁻¹ (ε − J_p δp)``. Without a chain, :func:`trajectory_covariance` assumes first-order
 Gauss–Markov correlation with ``tau_pos`` / ``tau_att`` (a fallback). A camera trigger jitter
 σ_t adds ``σ_t² ṗ ṗᵀ`` per exposure (ṗ the parameters' rate of change), independent between exposures.
+The calibration's camera–IMU time offset d (calibration.json ``time_offset``) moves every exposure to
+stamped time + d; its error e_d (sigma σ_d) is one error of all exposures: the trajectory parameters of
+exposure k err by ``ṗ_k e_d``, so ``Cov(traj_k, traj_l)`` gains ``σ_d² ṗ_k ṗ_lᵀ`` for every pair. It is
+carried as one more shared calibration parameter (:attr:`ImagePoses.time_offset_sigma_s`,
+:func:`mmsba.georef.intersect.pose_parameter_covariance`).
 """
 
 from __future__ import annotations
@@ -73,6 +78,9 @@ class ImagePoses:
     time_jac: np.ndarray | None = None
     #: 1-sigma of the exposure times (trigger jitter), s
     time_sigma_s: float = 0.0
+    #: 1-sigma of the calibration's camera–IMU time offset (s): one error shared by every exposure, through
+    #: ``time_jac`` (a calibration error: propagated with the calibration)
+    time_offset_sigma_s: float = 0.0
     #: errors shared with the calibration (control-point feedback, :mod:`mmsba.nav.shared_errors`): the
     #: trajectory parameters' sensitivity (K, 6, q) to θ, Cov θ (q, q), and camera → first column of its
     #: 6 calibration errors in θ (Cov(traj_k, cal_c) = shared_rows[k] Cov θ[:, cols])
@@ -200,7 +208,8 @@ def image_poses(images: Images, trajectory: Trajectory, calibration: SystemCalib
     """Pose and 12-parameter Jacobian of every image at its exposure time; with the smoother's
     error ``chain`` the exposures' joint trajectory covariance (their sigmas then come from it);
     ``time_sigma_s`` the exposure-time jitter. The calibration's time offset d (0 without one) is applied:
-    every pose is the trajectory at (images.csv time + d); ``exposure_time`` holds those times.
+    every pose is the trajectory at (images.csv time + d); ``exposure_time`` holds those times; its sigma
+    (``time_offset.sigma_s``) is kept as :attr:`ImagePoses.time_offset_sigma_s`.
 
     Raises ValueError when an image's camera has no calibration, TrajectoryError (naming the image)
     when the trajectory cannot give its pose.
@@ -246,10 +255,11 @@ def image_poses(images: Images, trajectory: Trajectory, calibration: SystemCalib
         traj_cov = chain_parameter_covariance(chain, trajectory, etime, sample.position, sample.rpy)
         sigma = np.sqrt(np.diag(traj_cov)).reshape(-1, 6)
         shared = chain_shared_rows(chain, trajectory, calibration, etime, sample.position, sample.rpy)
-    time_jac = _time_jacobian(trajectory, etime) if time_sigma_s > 0 else None
+    offset_sigma = calibration.time_offset_sigma_s or 0.0
+    time_jac = _time_jacobian(trajectory, etime) if time_sigma_s > 0 or offset_sigma > 0 else None
     return ImagePoses(list(images.ids), list(images.camera_ids), R, C, exposure, etime, sigma, G,
                       {c: cal.covariance for c, cal in calibration.cameras.items()}, sample.position,
-                      dict(calibration.cross), traj_cov, time_jac, float(time_sigma_s),
+                      dict(calibration.cross), traj_cov, time_jac, float(time_sigma_s), float(offset_sigma),
                       *(shared if shared is not None else (None, None, {})))
 
 

@@ -37,7 +37,7 @@ import numpy as np
 from mmsba.ba.resection import p3p_solutions, ransac_cam_from_world, spread_ratio
 from mmsba.geometry.rigid import Rigid3
 from mmsba.georef.camera_proj import Projector
-from mmsba.georef.poses import SAME_EXPOSURE_S, _attitude_jacobian
+from mmsba.georef.poses import SAME_EXPOSURE_S, _attitude_jacobian, _time_jacobian
 from mmsba.io.calibration import SystemCalibration, read_calibration
 from mmsba.io.cameras import CameraModel, read_cameras
 from mmsba.io.project import Project, load_project, with_trajectory
@@ -155,13 +155,16 @@ def _cal_covariance(cal: SystemCalibration, cams: list[str]) -> np.ndarray | Non
     return C
 
 
-def predicted_pose(traj: Trajectory, time: float, name: str) -> tuple[Rigid3, np.ndarray | None]:
+def predicted_pose(traj: Trajectory, time: float, name: str, time_offset_sigma_s: float = 0.0
+                   ) -> tuple[Rigid3, np.ndarray | None]:
     """Trajectory pose at ``time`` and its covariance over [dp, eps] (mapping frame) from the sigmas
-    (components taken as uncorrelated), or None when the trajectory has no sigmas."""
-    return predicted_poses(traj, np.array([time]), [name])[0]
+    (components taken as uncorrelated), or None when the trajectory has no sigmas; with the calibration's
+    camera–IMU time-offset sigma σ_d the covariance gains σ_d² ṗ ṗᵀ (ṗ the pose's rate at ``time``)."""
+    return predicted_poses(traj, np.array([time]), [name], time_offset_sigma_s)[0]
 
 
-def predicted_poses(traj: Trajectory, times: np.ndarray, names: list[str]) -> list[tuple[Rigid3, np.ndarray | None]]:
+def predicted_poses(traj: Trajectory, times: np.ndarray, names: list[str], time_offset_sigma_s: float = 0.0
+                    ) -> list[tuple[Rigid3, np.ndarray | None]]:
     """:func:`predicted_pose` at every time of ``times`` at once (``names``: the image ids errors name)."""
     s = traj.interpolate(times, names)
     if s.sigma is None:
@@ -169,7 +172,11 @@ def predicted_poses(traj: Trajectory, times: np.ndarray, names: list[str]) -> li
     J = np.zeros((len(times), 6, 6))
     J[:, :3, :3] = np.eye(3)
     J[:, 3:] = _attitude_jacobian(traj, s.position, s.rpy)  # eps / (E, N, U, roll, pitch, heading)
-    cov = J @ (s.sigma[:, :, None] ** 2 * np.eye(6)) @ np.swapaxes(J, 1, 2)
+    var = s.sigma[:, :, None] ** 2 * np.eye(6)
+    if time_offset_sigma_s > 0:  # the exposure's time is stamped time + d, d known to σ_d: pose ± ṗ σ_d
+        rate = _time_jacobian(traj, np.asarray(times, float))
+        var = var + time_offset_sigma_s**2 * rate[:, :, None] * rate[:, None, :]
+    cov = J @ var @ np.swapaxes(J, 1, 2)
     return [(s.rigid(i), cov[i]) for i in range(len(times))]
 
 
@@ -196,7 +203,8 @@ class _Resector:
         """The predicted poses of ``groups`` (exposure id, time, images) at once, for :meth:`exposure`."""
         if groups:
             names = [self.p.images.ids[imgs[0]] for _, _, imgs in groups]
-            preds = predicted_poses(self.traj, np.array([t for _, t, _ in groups]), names)
+            preds = predicted_poses(self.traj, np.array([t for _, t, _ in groups]), names,
+                                    self.cal.time_offset_sigma_s or 0.0)
             self.predicted.update({eid: pr for (eid, _, _), pr in zip(groups, preds, strict=True)})
 
     def data(self, images: list[int]) -> tuple[ExposureData, list[str], list[str]]:
@@ -272,7 +280,8 @@ class _Resector:
         d, im_of, pt_of = self.data(images)
         names = sorted(set(im_of))
         rej: list[Rejection] = []
-        pred, pred_cov = self.predicted[eid] if eid in self.predicted else predicted_pose(self.traj, time, names[0])
+        pred, pred_cov = (self.predicted[eid] if eid in self.predicted else
+                          predicted_pose(self.traj, time, names[0], self.cal.time_offset_sigma_s or 0.0))
         if (ratio := spread_ratio(d.X)) < opt.min_spread_ratio:
             return None, [Rejection(eid, time, "exposure", f"control points nearly collinear (spread ratio "
                                     f"{ratio:.3f})", names)]
