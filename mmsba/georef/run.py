@@ -177,6 +177,8 @@ def georeference(project: Project, calibration_path: str | Path | SystemCalibrat
             "exposure_time_sigma_s": project.exposure_time_sigma_s},
         "error_model": {"trajectory_sigmas": poses.traj_sigma is not None,
                         "calibration_covariances": sorted(c for c, v in poses.cal_cov.items() if v is not None),
+                        # calibration.json's camera–IMU time offset: its sigma, one error of all exposures
+                        "time_offset_sigma_s": poses.time_offset_sigma_s or None,
                         "image_sigma_px_median": float(np.median(project.sigma_px())) if len(obs) else None},
         "table3": t3, "table3_including_flagged": t3_all,
         "nees": nees_summary(checks.subset(ok)),
