@@ -7,15 +7,22 @@ Prints the recovered offset with its sigma and, per camera, the lever-arm errors
 against the forward speed × delay the lever x absorbs when the offset is ignored; then the static stations
 with the offset asked for ("auto": reported unobservable).
 
-    PYTHONPATH=$PWD python benchmarks/time_offset.py --seeds 0-3 [--delay-ms 3] [--static]
+    PYTHONPATH=$PWD python benchmarks/time_offset.py --seeds 0-19 [--delay-ms 3] [--static] \
+        [--results time_offset.jsonl] [--only-done] [--offset-only]
+
+With ``--results`` every seed's figures are appended to a JSON-lines file as it finishes, and seeds
+already there (same delay) are not run again: an interrupted pool goes on where it stopped.
 """
 
 from __future__ import annotations
 
 import argparse
+import json
 import time
+from pathlib import Path
 
 import numpy as np
+from scipy import stats
 
 from mmsba.calibration.one_step import OneStepOptions, one_step
 from mmsba.geometry.rigid import Rigid3
@@ -55,65 +62,152 @@ def lever_errors(sim, r) -> np.ndarray:
     return e, s
 
 
-def forward_speed(sim) -> float:
-    """Mean body-x velocity (m/s) over the exposures: the along-track shift a delay makes per second."""
+def moving(sim) -> tuple[np.ndarray, np.ndarray]:
+    """Mask of the exposures taken while the cart moves (body-x speed > 0.05 m/s) and every exposure's
+    body-x (forward) speed, m/s: the along-track shift a delay makes per second."""
     tr = sim.mission.trajectory
     t = sim.mission.exposure_times
     v_body = np.einsum("kji,kj->ki", tr.world_from_body(t), tr.velocity(t))
-    return float(v_body[:, 0].mean())
+    return v_body[:, 0] > 0.05, v_body[:, 0]
+
+
+def run_seed(seed: int, delay: float, offset_only: bool = False) -> dict:
+    """The five one-step runs of one seed (``offset_only``: only the delayed mission with the offset
+    estimated); lever errors (cameras, 3) in m, body FRD."""
+    t0 = time.perf_counter()
+    simd = run_simulation(SimOptions("calibration", seed=seed, exact_cameras=True, mission="kinematic",
+                                     trigger_delay_s=delay))
+    re = calibrate(simd, "estimate")
+    runs = [("estimated", simd, re)]
+    if not offset_only:
+        sim0 = run_simulation(SimOptions("calibration", seed=seed, exact_cameras=True, mission="kinematic"))
+        runs += [("no_delay", sim0, calibrate(sim0, "off")), ("not_estimated", simd, calibrate(simd, "off")),
+                 ("fixed_no_delay", sim0, calibrate(sim0, "off", True)),
+                 ("fixed_delay", simd, calibrate(simd, "off", True))]
+    mv, vx = moving(simd)
+    return {"seed": seed, "delay_s": delay, "exposures": len(simd.mission.exposure_times),
+            "offset_s": re.time_offset_s, "offset_sigma_s": re.time_offset_sigma_s,
+            "z": (re.time_offset_s - delay) / re.time_offset_sigma_s, "sigma0": re.sigma0,
+            "speed_all_mps": float(vx.mean()), "speed_moving_mps": float(vx[mv].mean()),
+            "moving": int(mv.sum()), "lever_error_m": {k: lever_errors(sm, r)[0].tolist() for k, sm, r in runs},
+            "offset_only": offset_only, "time_s": time.perf_counter() - t0}
+
+
+FULL = ("no_delay", "estimated", "not_estimated", "fixed_no_delay", "fixed_delay")
+
+
+def is_full(r: dict) -> bool:
+    return all(k in r["lever_error_m"] for k in FULL)
+
+
+def row(r: dict) -> str:
+    e = {k: np.asarray(v) for k, v in r["lever_error_m"].items()}
+    if not is_full(r):
+        e |= {k: np.full_like(e["estimated"], np.nan) for k in FULL if k not in e}
+
+    def yz(a):
+        return np.sqrt(np.mean(a[:, 1:] ** 2)) * 1e3
+
+    return (f"| {r['seed']} | {r['exposures']} | {r['offset_s'] * 1e3:.3f} ± {r['offset_sigma_s'] * 1e3:.3f} | "
+            f"{r['z']:+.2f} | {r['speed_moving_mps']:.3f} | {r['speed_moving_mps'] * r['delay_s'] * 1e3:.2f} | "
+            + " | ".join(f"{e[k][:, 0].mean() * 1e3:+.2f}" for k in ("no_delay", "estimated", "not_estimated"))
+            + f" | {yz(e['no_delay']):.2f} / {yz(e['estimated']):.2f} / {yz(e['not_estimated']):.2f} | "
+            f"{e['fixed_no_delay'][:, 0].mean() * 1e3:+.2f} / {e['fixed_delay'][:, 0].mean() * 1e3:+.2f} | "
+            f"{r['time_s']:.0f} |")
+
+
+HEADER = ("| seed | exposures | offset (ms) ± sigma | z | mean forward speed of the moving exposures (m/s) | "
+          "speed × delay (mm) | lever x error, no delay (mm) | delay, estimated (mm) | delay, not estimated (mm) | "
+          "lever y, z RMS error no delay / estimated / not (mm) | true trajectory held fixed: lever x error, "
+          "no delay / delay (mm) | s |\n|---|---|---|---|---|---|---|---|---|---|---|---|")
+
+
+def summary(results: list[dict]) -> str:
+    n = len(results)
+    z = np.array([r["z"] for r in results])
+    sig = np.array([r["offset_sigma_s"] for r in results])
+    off = np.array([r["offset_s"] for r in results])
+    delay = results[0]["delay_s"]
+    lo, hi = stats.chi2.ppf([0.025, 0.975], n)
+    ss = float(np.sum(z**2))
+    inside = int(np.sum(np.abs(z) < 3))
+    blo = stats.beta.ppf(0.025, inside, n - inside + 1) if inside > 0 else 0.0
+    bhi = stats.beta.ppf(0.975, inside + 1, n - inside) if inside < n else 1.0
+    full = [r for r in results if is_full(r)]
+    e = {k: np.concatenate([np.asarray(r["lever_error_m"][k]) for r in full]) for k in FULL} if full else {}
+
+    def rms(k):
+        return ", ".join(f"{v:.2f}" for v in np.sqrt((e[k] ** 2).mean(0)) * 1e3)
+
+    shift = np.array([np.mean(np.asarray(r["lever_error_m"]["not_estimated"])[:, 0]
+                              - np.asarray(r["lever_error_m"]["no_delay"])[:, 0]) for r in full])
+    fixed = np.array([np.mean(np.asarray(r["lever_error_m"]["fixed_delay"])[:, 0]
+                              - np.asarray(r["lever_error_m"]["fixed_no_delay"])[:, 0]) for r in full])
+    vd = np.array([r["speed_moving_mps"] for r in full]) * delay
+    out = [
+        f"\noffset over {n} seeds: mean {off.mean() * 1e3:.3f} ms (true {delay * 1e3:g}; standard error "
+        f"{off.std(ddof=1) / np.sqrt(n) * 1e3:.3f} ms), sigma {sig.min() * 1e3:.3f}–{sig.max() * 1e3:.3f} ms "
+        f"(mean {sig.mean() * 1e3:.3f}); z mean {z.mean():+.2f} (±{1 / np.sqrt(n):.2f} if the sigma is honest), "
+        f"RMS z {np.sqrt(ss / n):.2f} (95 % chi-square interval of the true RMS z "
+        f"{np.sqrt(ss / hi):.2f}–{np.sqrt(ss / lo):.2f}); |z| < 3 in {inside} of {n} "
+        f"(95 % binomial {blo:.2f}–{bhi:.2f}); sigma <= 0.5 ms in {int(np.sum(sig <= 5e-4))} of {n}",
+    ]
+    if not full:
+        return "\n".join(out + ["lever arms: no seed with all five runs (--offset-only)"])
+    out += [
+        f"lever arms over the {len(full)} seeds with all five runs ({', '.join(str(r['seed']) for r in full)}):",
+        "lever x, y, z RMS error over seeds × cameras (mm): "
+        f"no delay {rms('no_delay')}; delay estimated {rms('estimated')}; not estimated {rms('not_estimated')}",
+        f"not estimated, filter-made trajectory as prior: lever x shift (not estimated − no delay) "
+        f"{shift.mean() * 1e3:+.2f} mm mean over seeds (seed range {shift.min() * 1e3:+.2f} to "
+        f"{shift.max() * 1e3:+.2f})",
+        f"not estimated, true trajectory held fixed: lever x shift (delay − no delay) {fixed.mean() * 1e3:+.2f} mm "
+        f"(seed range {fixed.min() * 1e3:+.2f} to {fixed.max() * 1e3:+.2f}); mean speed of the moving exposures × "
+        f"delay {vd.mean() * 1e3:.2f} mm",
+        f"time per seed {np.mean([r['time_s'] for r in results]):.0f} s",
+    ]
+    return "\n".join(out)
 
 
 def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
-    ap.add_argument("--seeds", default="0-3")
+    ap.add_argument("--seeds", default="0-19")
     ap.add_argument("--delay-ms", type=float, default=3.0)
     ap.add_argument("--static", action="store_true", help="also the static stations (offset asked for: auto)")
+    ap.add_argument("--results", type=Path, default=None,
+                    help="JSON lines file: per-seed results appended as they finish; seeds already in it are not rerun")
+    ap.add_argument("--only-done", action="store_true", help="summarize the seeds already in --results, run none")
+    ap.add_argument("--offset-only", action="store_true",
+                    help="per seed only the delayed mission with the offset estimated (no lever-arm comparison); "
+                         "a later run without it completes those seeds")
     a = ap.parse_args()
     delay = a.delay_ms * 1e-3
-    rows, z = [], []
-    print("| seed | exposures | offset (ms) ± sigma | z | mean forward speed (m/s) | speed × delay (mm) | "
-          "lever x error, no delay (mm) | delay, estimated (mm) | delay, not estimated (mm) | "
-          "lever y, z RMS error no delay / estimated / not (mm) | true trajectory held fixed: lever x error, "
-          "no delay / delay (mm) | s |")
-    print("|---|---|---|---|---|---|---|---|---|---|---|---|")
+    done = {}
+    if a.results and a.results.is_file():
+        for n, line in enumerate(a.results.read_text().splitlines(), 1):
+            if line.strip():
+                try:
+                    r = json.loads(line)
+                except json.JSONDecodeError as err:
+                    raise SystemExit(f"{a.results}:{n}: not a JSON line ({err})") from None
+                if abs(r["delay_s"] - delay) < 1e-12 and (r["seed"] not in done or is_full(r)):
+                    done[r["seed"]] = r  # a seed's full record supersedes its offset-only one
+    print(HEADER)
+    results = []
     for seed in seeds_of(a.seeds):
-        t0 = time.perf_counter()
-        base = SimOptions("calibration", seed=seed, exact_cameras=True, mission="kinematic")
-        sim0 = run_simulation(base)
-        simd = run_simulation(SimOptions("calibration", seed=seed, exact_cameras=True, mission="kinematic",
-                                         trigger_delay_s=delay))
-        r0, re, rn = calibrate(sim0, "off"), calibrate(simd, "estimate"), calibrate(simd, "off")
-        f0, fd = calibrate(sim0, "off", True), calibrate(simd, "off", True)
-        (e0, _), (ee, _), (en, _), (g0, _), (gd, _) = (
-            lever_errors(s, r) for s, r in ((sim0, r0), (simd, re), (simd, rn), (sim0, f0), (simd, fd)))
-        v = forward_speed(simd)
-        zz = (re.time_offset_s - delay) / re.time_offset_sigma_s
-        z.append(zz)
-        rows.append((e0, ee, en, v, g0, gd))
-
-        def yz(e):
-            return np.sqrt(np.mean(e[:, 1:] ** 2)) * 1e3
-
-        print(f"| {seed} | {len(simd.mission.exposure_times)} | {re.time_offset_s * 1e3:.3f} ± "
-              f"{re.time_offset_sigma_s * 1e3:.3f} | {zz:+.2f} | {v:.3f} | {v * delay * 1e3:.2f} | "
-              f"{e0[:, 0].mean() * 1e3:+.2f} | {ee[:, 0].mean() * 1e3:+.2f} | {en[:, 0].mean() * 1e3:+.2f} | "
-              f"{yz(e0):.2f} / {yz(ee):.2f} / {yz(en):.2f} | "
-              f"{g0[:, 0].mean() * 1e3:+.2f} / {gd[:, 0].mean() * 1e3:+.2f} | "
-              f"{time.perf_counter() - t0:.0f} |", flush=True)
-    z = np.asarray(z)
-    e0 = np.concatenate([r[0] for r in rows])
-    ee = np.concatenate([r[1] for r in rows])
-    en = np.concatenate([r[2] for r in rows])
-    print(f"\noffset: mean z {z.mean():+.2f}, RMS z {np.sqrt(np.mean(z**2)):.2f} over {len(z)} seeds; "
-          f"|z| < 3 in {int(np.sum(np.abs(z) < 3))} of {len(z)}")
-    print("lever x, y, z RMS error over seeds × cameras (mm): "
-          f"no delay {np.sqrt((e0**2).mean(0)) * 1e3}, estimated {np.sqrt((ee**2).mean(0)) * 1e3}, "
-          f"not estimated {np.sqrt((en**2).mean(0)) * 1e3}")
-    print("lever x shift not estimated − no delay (mm, mean over cameras and seeds): "
-          f"{(en[:, 0] - e0[:, 0]).mean() * 1e3:+.2f}; predicted speed × delay "
-          f"{np.mean([r[3] for r in rows]) * delay * 1e3:+.2f}")
-    g = np.mean([(r[5][:, 0] - r[4][:, 0]).mean() for r in rows])
-    print(f"true trajectory held fixed: lever x shift delay − no delay {g * 1e3:+.2f} mm")
+        if seed in done and (is_full(done[seed]) or a.offset_only or a.only_done):
+            r = done[seed]
+        elif a.only_done:
+            continue
+        else:
+            r = run_seed(seed, delay, a.offset_only)
+            if a.results:
+                with open(a.results, "a") as f:
+                    f.write(json.dumps(r) + "\n")
+        results.append(r)
+        print(row(r), flush=True)
+    if results:
+        print(summary(results))
     if a.static:
         sim = run_simulation(SimOptions("calibration", seed=0, exact_cameras=True, trigger_delay_s=delay))
         r = calibrate(sim, "auto")
