@@ -28,6 +28,7 @@ from mmsba.calibration.one_step import OneStepOptions, one_step
 from mmsba.geometry.rigid import Rigid3
 from mmsba.geometry.rotations import exp_so3
 from mmsba.sim.field import ORIGIN
+from mmsba.sim.missions import kinematic_calibration_mission
 from mmsba.sim.scenario import SimOptions, run_simulation
 from mmsba.trajectory import Trajectory
 
@@ -71,6 +72,18 @@ def moving(sim) -> tuple[np.ndarray, np.ndarray]:
     return v_body[:, 0] > 0.05, v_body[:, 0]
 
 
+def jitter_mean(seed: int, jitter_s: float = SimOptions.trigger_jitter_s) -> float:
+    """Mean trigger jitter (s; recorded − true exposure time, the delay aside) of the seed's exposures that
+    move or turn (> 0.05 m/s or > 1°/s), the ones that carry the offset: the draw of
+    mmsba.sim.scenario.run_simulation (``default_rng(seed + 53)``), checked against the simulation in
+    :func:`run_seed`. A positive mean pulls the estimate below the delay by up to as much."""
+    m = kinematic_calibration_mission(seed=seed)
+    t, tr = m.exposure_times, m.trajectory
+    v = np.einsum("kji,kj->ki", tr.world_from_body(t), tr.velocity(t))
+    used = (np.linalg.norm(v, axis=1) > 0.05) | (np.linalg.norm(tr.angular_rate_body(t), axis=1) > np.radians(1))
+    return float(np.random.default_rng(seed + 53).normal(0.0, jitter_s, len(t))[used].mean())
+
+
 def run_seed(seed: int, delay: float, offset_only: bool = False) -> dict:
     """The five one-step runs of one seed (``offset_only``: only the delayed mission with the offset
     estimated); lever errors (cameras, 3) in m, body FRD."""
@@ -78,6 +91,14 @@ def run_seed(seed: int, delay: float, offset_only: bool = False) -> dict:
     simd = run_simulation(SimOptions("calibration", seed=seed, exact_cameras=True, mission="kinematic",
                                      trigger_delay_s=delay))
     re = calibrate(simd, "estimate")
+    m = simd.mission
+    jm = jitter_mean(seed)
+    t_rec = np.unique(simd.project.images.time)
+    v = np.einsum("kji,kj->ki", m.trajectory.world_from_body(m.exposure_times), m.trajectory.velocity(m.exposure_times))
+    used = ((np.linalg.norm(v, axis=1) > 0.05)
+            | (np.linalg.norm(m.trajectory.angular_rate_body(m.exposure_times), axis=1) > np.radians(1)))
+    # 1 µs: GPS seconds near 1.4e9 resolve 0.24 µs
+    assert abs((t_rec - m.exposure_times + delay)[used].mean() - jm) < 1e-6, "jitter_mean: not the simulator's draw"
     runs = [("estimated", simd, re)]
     if not offset_only:
         sim0 = run_simulation(SimOptions("calibration", seed=seed, exact_cameras=True, mission="kinematic"))
@@ -89,7 +110,8 @@ def run_seed(seed: int, delay: float, offset_only: bool = False) -> dict:
             "offset_s": re.time_offset_s, "offset_sigma_s": re.time_offset_sigma_s,
             "z": (re.time_offset_s - delay) / re.time_offset_sigma_s, "sigma0": re.sigma0,
             "speed_all_mps": float(vx.mean()), "speed_moving_mps": float(vx[mv].mean()),
-            "moving": int(mv.sum()), "lever_error_m": {k: lever_errors(sm, r)[0].tolist() for k, sm, r in runs},
+            "moving": int(mv.sum()), "jitter_mean_s": jm,
+            "lever_error_m": {k: lever_errors(sm, r)[0].tolist() for k, sm, r in runs},
             "offset_only": offset_only, "time_s": time.perf_counter() - t0}
 
 
@@ -152,6 +174,18 @@ def summary(results: list[dict]) -> str:
         f"{np.sqrt(ss / hi):.2f}–{np.sqrt(ss / lo):.2f}); |z| < 3 in {inside} of {n} "
         f"(95 % binomial {blo:.2f}–{bhi:.2f}); sigma <= 0.5 ms in {int(np.sum(sig <= 5e-4))} of {n}",
     ]
+    # the trigger jitter the seeds drew: the estimate's error against the mean jitter of the exposures that carry
+    # the offset (jitter_mean); the intercept is what is left when the seeds' jitter averages to zero
+    jm = np.array([r.get("jitter_mean_s", jitter_mean(r["seed"])) for r in results])
+    dev = off - delay
+    slope, icept = np.polyfit(jm, dev, 1)
+    res = dev - (slope * jm + icept)
+    se = (np.sqrt(np.sum(res**2) / (n - 2) * (1 / n + jm.mean() ** 2 / np.sum((jm - jm.mean()) ** 2))) if n > 2
+          else np.nan)
+    out += [f"trigger jitter drawn by the seeds, mean over the moving or turning exposures: {jm.mean() * 1e3:+.3f} ms "
+            f"(±{jm.std(ddof=1) / np.sqrt(n) * 1e3:.3f}); estimate − delay = {slope:+.2f} × mean jitter "
+            f"{icept * 1e3:+.3f} ms (± {se * 1e3:.3f} ms: the estimator's own bias at zero mean jitter), "
+            f"correlation {np.corrcoef(jm, dev)[0, 1]:.2f}"]
     if not full:
         return "\n".join(out + ["lever arms: no seed with all five runs (--offset-only)"])
     out += [
