@@ -84,13 +84,14 @@ def jitter_mean(seed: int, jitter_s: float = SimOptions.trigger_jitter_s) -> flo
     return float(np.random.default_rng(seed + 53).normal(0.0, jitter_s, len(t))[used].mean())
 
 
-def run_seed(seed: int, delay: float, offset_only: bool = False) -> dict:
+def run_seed(seed: int, delay: float, offset_only: bool = False, have: dict | None = None) -> dict:
     """The five one-step runs of one seed (``offset_only``: only the delayed mission with the offset
-    estimated); lever errors (cameras, 3) in m, body FRD."""
+    estimated; ``have``: the seed's offset-only record, whose estimate is kept); lever errors (cameras, 3)
+    in m, body FRD."""
     t0 = time.perf_counter()
     simd = run_simulation(SimOptions("calibration", seed=seed, exact_cameras=True, mission="kinematic",
                                      trigger_delay_s=delay))
-    re = calibrate(simd, "estimate")
+    re = calibrate(simd, "estimate") if have is None else None
     m = simd.mission
     jm = jitter_mean(seed)
     t_rec = np.unique(simd.project.images.time)
@@ -99,20 +100,23 @@ def run_seed(seed: int, delay: float, offset_only: bool = False) -> dict:
             | (np.linalg.norm(m.trajectory.angular_rate_body(m.exposure_times), axis=1) > np.radians(1)))
     # 1 µs: GPS seconds near 1.4e9 resolve 0.24 µs
     assert abs((t_rec - m.exposure_times + delay)[used].mean() - jm) < 1e-6, "jitter_mean: not the simulator's draw"
-    runs = [("estimated", simd, re)]
+    runs = [("estimated", simd, re)] if re is not None else []
     if not offset_only:
         sim0 = run_simulation(SimOptions("calibration", seed=seed, exact_cameras=True, mission="kinematic"))
         runs += [("no_delay", sim0, calibrate(sim0, "off")), ("not_estimated", simd, calibrate(simd, "off")),
                  ("fixed_no_delay", sim0, calibrate(sim0, "off", True)),
                  ("fixed_delay", simd, calibrate(simd, "off", True))]
     mv, vx = moving(simd)
-    return {"seed": seed, "delay_s": delay, "exposures": len(simd.mission.exposure_times),
-            "offset_s": re.time_offset_s, "offset_sigma_s": re.time_offset_sigma_s,
-            "z": (re.time_offset_s - delay) / re.time_offset_sigma_s, "sigma0": re.sigma0,
+    est = ({"offset_s": re.time_offset_s, "offset_sigma_s": re.time_offset_sigma_s,
+            "z": (re.time_offset_s - delay) / re.time_offset_sigma_s, "sigma0": re.sigma0} if re is not None else
+           {k: have[k] for k in ("offset_s", "offset_sigma_s", "z", "sigma0")})
+    errs = {k: lever_errors(sm, r)[0].tolist() for k, sm, r in runs}
+    if re is None:
+        errs["estimated"] = have["lever_error_m"]["estimated"]
+    return {"seed": seed, "delay_s": delay, "exposures": len(simd.mission.exposure_times), **est,
             "speed_all_mps": float(vx.mean()), "speed_moving_mps": float(vx[mv].mean()),
-            "moving": int(mv.sum()), "jitter_mean_s": jm,
-            "lever_error_m": {k: lever_errors(sm, r)[0].tolist() for k, sm, r in runs},
-            "offset_only": offset_only, "time_s": time.perf_counter() - t0}
+            "moving": int(mv.sum()), "jitter_mean_s": jm, "lever_error_m": errs,
+            "offset_only": offset_only, "time_s": time.perf_counter() - t0 + (have or {}).get("time_s", 0.0)}
 
 
 FULL = ("no_delay", "estimated", "not_estimated", "fixed_no_delay", "fixed_delay")
@@ -234,7 +238,7 @@ def main() -> None:
         elif a.only_done:
             continue
         else:
-            r = run_seed(seed, delay, a.offset_only)
+            r = run_seed(seed, delay, a.offset_only, done.get(seed))
             if a.results:
                 with open(a.results, "a") as f:
                     f.write(json.dumps(r) + "\n")
