@@ -9,6 +9,7 @@ with the offset asked for ("auto": reported unobservable).
 
     PYTHONPATH=$PWD python benchmarks/time_offset.py --seeds 0-19 [--delay-ms 3] [--static] \
         [--results time_offset.jsonl] [--only-done] [--offset-only]
+    PYTHONPATH=$PWD python benchmarks/time_offset.py --checks 0     # noise-free; POS values the truth
 
 With ``--results`` every seed's figures are appended to a JSON-lines file as it finishes, and seeds
 already there (same delay) are not run again: an interrupted pool goes on where it stopped.
@@ -135,17 +136,19 @@ def row(r: dict) -> str:
         return np.sqrt(np.mean(a[:, 1:] ** 2)) * 1e3
 
     return (f"| {r['seed']} | {r['exposures']} | {r['offset_s'] * 1e3:.3f} ± {r['offset_sigma_s'] * 1e3:.3f} | "
-            f"{r['z']:+.2f} | {r['speed_moving_mps']:.3f} | {r['speed_moving_mps'] * r['delay_s'] * 1e3:.2f} | "
+            f"{r['z']:+.2f} | {r.get('jitter_mean_s', jitter_mean(r['seed'])) * 1e3:+.3f} | "
+            f"{r['speed_moving_mps']:.3f} | {r['speed_moving_mps'] * r['delay_s'] * 1e3:.2f} | "
             + " | ".join(f"{e[k][:, 0].mean() * 1e3:+.2f}" for k in ("no_delay", "estimated", "not_estimated"))
             + f" | {yz(e['no_delay']):.2f} / {yz(e['estimated']):.2f} / {yz(e['not_estimated']):.2f} | "
             f"{e['fixed_no_delay'][:, 0].mean() * 1e3:+.2f} / {e['fixed_delay'][:, 0].mean() * 1e3:+.2f} | "
             f"{r['time_s']:.0f} |")
 
 
-HEADER = ("| seed | exposures | offset (ms) ± sigma | z | mean forward speed of the moving exposures (m/s) | "
+HEADER = ("| seed | exposures | offset (ms) ± sigma | z | mean jitter of the moving or turning exposures (ms) | "
+          "mean forward speed of the moving exposures (m/s) | "
           "speed × delay (mm) | lever x error, no delay (mm) | delay, estimated (mm) | delay, not estimated (mm) | "
           "lever y, z RMS error no delay / estimated / not (mm) | true trajectory held fixed: lever x error, "
-          "no delay / delay (mm) | s |\n|---|---|---|---|---|---|---|---|---|---|---|---|")
+          "no delay / delay (mm) | s |\n|---|---|---|---|---|---|---|---|---|---|---|---|---|")
 
 
 def summary(results: list[dict]) -> str:
@@ -207,6 +210,34 @@ def summary(results: list[dict]) -> str:
     return "\n".join(out)
 
 
+def checks(seed: int, delay: float) -> None:
+    """Where an offset error could come from, on one seed: (1) noise-free (image points, surveyed coordinates,
+    POS values and exposure times the truth, every stated sigma kept): what is left is the model's own error
+    (first order nav(t) + ṗ δ, the ±20 ms central-difference rate on curves and turns, how the simulator
+    applies the delay against how the estimator reads it); (2) the POS values replaced by the truth (its
+    sigmas and error chain kept), image noise and trigger jitter as drawn: the navigation's errors (the
+    smoother's lag among them) taken out."""
+    from dataclasses import replace
+
+    sim = run_simulation(SimOptions("calibration", seed=seed, exact_cameras=True, mission="kinematic",
+                                    trigger_delay_s=delay, noise_free=True))
+    r = calibrate(sim, "estimate")
+    print(f"seed {seed} noise-free: offset {r.time_offset_s * 1e3:.4f} ms (delay {delay * 1e3:g} ms)", flush=True)
+    sim = run_simulation(SimOptions("calibration", seed=seed, exact_cameras=True, mission="kinematic",
+                                    trigger_delay_s=delay))
+    p, tr = sim.project, sim.true_trajectory
+    pos = replace(p.trajectory, lat_deg=tr.lat_deg.copy(), lon_deg=tr.lon_deg.copy(), h=tr.h.copy(), rpy=tr.rpy.copy())
+    tc = p.trajectory_cov
+    tt = np.clip(tc.t, pos.time[0], pos.time[-1])
+    sim.project = replace(p, trajectory=pos,
+                          trajectory_cov=replace(tc, r_ecef=ORIGIN.ecef_from_enu(Trajectory(pos, ORIGIN)._pos(tt))))
+    r = calibrate(sim, "estimate")
+    print(f"seed {seed} POS values the truth: offset {r.time_offset_s * 1e3:.3f} ± "
+          f"{r.time_offset_sigma_s * 1e3:.3f} ms "
+          f"(z {(r.time_offset_s - delay) / r.time_offset_sigma_s:+.2f}); mean jitter of the moving or turning "
+          f"exposures {jitter_mean(seed) * 1e3:+.3f} ms", flush=True)
+
+
 def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
     ap.add_argument("--seeds", default="0-19")
@@ -218,8 +249,13 @@ def main() -> None:
     ap.add_argument("--offset-only", action="store_true",
                     help="per seed only the delayed mission with the offset estimated (no lever-arm comparison); "
                          "a later run without it completes those seeds")
+    ap.add_argument("--checks", type=int, default=None, metavar="SEED",
+                    help="only the checks of where an offset error comes from, on SEED (noise-free; POS the truth)")
     a = ap.parse_args()
     delay = a.delay_ms * 1e-3
+    if a.checks is not None:
+        checks(a.checks, delay)
+        return
     done = {}
     if a.results and a.results.is_file():
         for n, line in enumerate(a.results.read_text().splitlines(), 1):
