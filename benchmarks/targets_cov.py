@@ -1,6 +1,7 @@
 """Benchmark: is the marker measurement's stated covariance honest? Pooled over independent renders.
 
-Run: PYTHONPATH=. python benchmarks/targets_cov.py [--seeds 20] [--cameras 6] [--cache DIR]
+Run: PYTHONPATH=. python benchmarks/targets_cov.py [--seeds 20] [--cameras 6] [--cache DIR] [--true-cameras]
+     [--camera-term]
 
 Seed s (0 .. seeds-1) renders `--cameras` images of one exposure of the default calibration mission
 (the exposure drawn from s; full 2448 x 2048 images, true cameras and poses, the mild default
@@ -59,10 +60,12 @@ def renders(sim, seeds: int, n_cameras: int, cache: Path | None):
             yield s, i, img, rows
 
 
-def collect(sim, seeds: int, n_cameras: int, cache: Path | None, true_cameras: bool = False) -> np.ndarray:
+def collect(sim, seeds: int, n_cameras: int, cache: Path | None, true_cameras: bool = False,
+            camera_term: bool = False) -> np.ndarray:
     """Rows (seed, min side px, fully visible, found, ex, ey, cxx, cxy, cyy, measured size px, edge
     scatter px) per drawn marker."""
     from mmsba.sim.render import default_targets, scene_of
+    from mmsba.sim.rig import nominal_camera_cov
     from mmsba.targets.markers import measure_markers
 
     spec = default_targets(scene_of(sim))
@@ -70,7 +73,7 @@ def collect(sim, seeds: int, n_cameras: int, cache: Path | None, true_cameras: b
     for s, i, img, rows in renders(sim, seeds, n_cameras, cache):
         cid = sim.project.images.camera_ids[i]
         cams = sim.rig.cameras if true_cameras else sim.project.cameras
-        meas, _ = measure_markers(img, cams[cid], spec)
+        meas, _ = measure_markers(img, cams[cid], spec, camera_cov=nominal_camera_cov() if camera_term else None)
         for r in rows:
             m = meas.get(r["point_id"])
             if m is None:
@@ -111,18 +114,22 @@ def main() -> None:
     ap.add_argument("--cache", type=Path, default=None)
     ap.add_argument("--true-cameras", action="store_true",
                     help="measure with the true cameras (default: the project's nominal ones, as `mmsba measure`)")
+    ap.add_argument("--camera-term", action="store_true",
+                    help="add the camera term: the nominal cameras' factory sigmas (mmsba.sim.rig.nominal_camera_cov) "
+                    "through the measured point's camera Jacobian")
     ap.add_argument("--save", type=Path, default=None, help="write the per-marker rows (npy)")
     args = ap.parse_args()
     from mmsba.sim.scenario import SimOptions, run_simulation
 
     t0 = time.perf_counter()
     sim = run_simulation(SimOptions(seed=0))
-    rec = collect(sim, args.seeds, args.cameras, args.cache, args.true_cameras)
+    rec = collect(sim, args.seeds, args.cameras, args.cache, args.true_cameras, args.camera_term)
     if args.save:
         np.save(args.save, rec)
     print(f"calibration mission, {args.seeds} seeds x {args.cameras} images (one exposure per seed), mild default "
           f"(blur 0.6 px, noise 2 DN), fully visible markers, measured with the "
-          f"{'true' if args.true_cameras else 'nominal'} cameras; {time.perf_counter() - t0:.0f} s\n")
+          f"{'true' if args.true_cameras else 'nominal'} cameras"
+          f"{' with the camera term (factory sigmas)' if args.camera_term else ''}; {time.perf_counter() - t0:.0f} s\n")
     print("| size px | markers | found | NEES/2 | chi2 95 % if honest | seed bootstrap 95 % | x, y | "
           "95 % ellipse coverage | binomial 95 % | RMS px | median sigma px |")
     print("|" + "---|" * 11)

@@ -22,6 +22,9 @@ def register(app: typer.Typer) -> None:
         trajectory: Path = typer.Option(None, help="trajectory.csv to copy into the project (optional)"),
         sigma_px: float = typer.Option(1.0, help="sigma (px) of measurements without a fit sigma (board corners)"),
         jobs: int = typer.Option(1, help="worker processes over images"),
+        camera_precision: Path = typer.Option(None, help="the cameras' parameter covariance (camera_precision.json "
+                                              "of `mmsba field-ba`, or factory sigmas in that format): its "
+                                              "effect is added to each point's covariance (docs/targets.md)"),
     ) -> None:
         """Detect, identify and measure the field's targets (ArUco/AprilTag marker centres or corners,
         chessboard or ChArUco corners) in every image; writes a project folder (images.csv,
@@ -40,10 +43,12 @@ def register(app: typer.Typer) -> None:
                 task = bar.add_task("measuring images", total=None)
                 summary = measure_folder(image_dir, field, cameras, out, images_csv=images,
                                          control_points=control_points, trajectory=trajectory, sigma_px=sigma_px,
-                                         jobs=jobs, progress=lambda k, n: bar.update(task, completed=k, total=n))
+                                         jobs=jobs, progress=lambda k, n: bar.update(task, completed=k, total=n),
+                                         camera_precision=camera_precision)
             record_run(out, "measure", {"image_dir": str(image_dir), "field": str(field), "cameras": str(cameras),
                                         "images": str(images), "control_points": str(control_points),
-                                        "trajectory": str(trajectory), "sigma_px": sigma_px, "jobs": jobs})
+                                        "trajectory": str(trajectory), "sigma_px": sigma_px, "jobs": jobs,
+                                        "camera_precision": str(camera_precision)})
             i = summary["images"]
             console.print(f"{i['measured']}/{i['files']} images, {summary['observations']} measurements of "
                           f"{summary['points_measured']} points → {out} (report: measure_report.md)")

@@ -70,7 +70,7 @@ def ladybug_rig(seed: int = 0, rig_center=(0.32, 0.02, -0.95), radius: float = 0
         if boresight_rotvec is not None and cid in boresight_rotvec:
             pose = Rigid3(exp_so3(boresight_rotvec[cid]) @ pose.R, pose.t)
         bfc[cid] = pose
-        f = FOCAL_PX * (1 + rng.normal(0, 0.002))
+        f = FOCAL_PX * (1 + rng.normal(0, 0.002))  # these sigmas: nominal_camera_cov() below
         params = np.array([f, f * (1 + rng.normal(0, 2e-5)),
                            WIDTH / 2 + rng.normal(0, 8), HEIGHT / 2 + rng.normal(0, 8),
                            -0.12 + rng.normal(0, 0.005), 0.03 + rng.normal(0, 0.002),
@@ -80,3 +80,15 @@ def ladybug_rig(seed: int = 0, rig_center=(0.32, 0.02, -0.95), radius: float = 0
         nom = np.array([FOCAL_PX, FOCAL_PX, WIDTH / 2, HEIGHT / 2, -0.12, 0.03, 0.0, 0.0, -0.004, 0, 0, 0])
         nominal[cid] = CameraModel(cid, "FULL_OPENCV", WIDTH, HEIGHT, nom)
     return RigTruth(bfc, cams, nominal)
+
+
+def nominal_camera_cov() -> tuple[np.ndarray, np.ndarray]:
+    """(parameter indices, covariance) of the true intrinsics about the nominal ones, as drawn above:
+    fx = F (1 + 0.002 n), fy = fx (1 + 2e-5 n'), c 8 px, k1 0.005, k2 0.002, p1 p2 2e-4, k3 5e-4;
+    k4-k6 are 0 in both. The factory sigmas a user would state for these cameras."""
+    sf = 0.002 * FOCAL_PX
+    cov = np.zeros((9, 9))
+    cov[:2, :2] = sf**2
+    cov[1, 1] += (2e-5 * FOCAL_PX) ** 2
+    cov[2:, 2:] = np.diag(np.array([8.0, 8.0, 0.005, 0.002, 2e-4, 2e-4, 5e-4]) ** 2)
+    return np.arange(9), cov

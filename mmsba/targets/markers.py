@@ -86,6 +86,7 @@ class IdealPixels:
     """Distorted pixels ↔ ideal (undistorted pinhole) pixels of one camera."""
 
     def __init__(self, camera: CameraModel):
+        self.model = camera
         self.cam = camera.to_pycolmap()
         p = np.asarray(camera.params, float)
         self.f = p[:2] if camera.model not in ("SIMPLE_PINHOLE", "SIMPLE_RADIAL", "RADIAL") else p[[0, 0]]
@@ -186,8 +187,9 @@ def _side_points(image: np.ndarray, ideal: IdealPixels, corners_img: np.ndarray,
     return out, ok
 
 
-def _fit_sides(side_pts: list[np.ndarray]):
-    """Robust line per side: drop points off by > 3.5 robust sigmas, once. None when a side fails."""
+def _fit_sides(side_pts: list[np.ndarray], kept: list[np.ndarray] | None = None):
+    """Robust line per side: drop points off by > 3.5 robust sigmas, once. None when a side fails.
+    ``kept`` (a list) receives the points each line was fitted to."""
     lines = []
     for p in side_pts:
         p = p[np.all(np.isfinite(p), axis=1)]
@@ -199,13 +201,48 @@ def _fit_sides(side_pts: list[np.ndarray]):
         if keep.sum() < MIN_POINTS_PER_SIDE or 1 - keep.mean() > MAX_OUTLIER_FRACTION:
             return None, "edge not straight (occluded?)"
         lines.append(_line_fit(p[keep]))
+        if kept is not None:
+            kept.append(p[keep])
     return lines, ""
 
 
+def _point_from_lines(lines, point: str) -> np.ndarray:
+    cc = _corners_from_lines(lines)
+    return _diagonal_centre(cc) if point == "centre" else cc[int(point[-1])]
+
+
+def camera_jacobian(ideal: IdealPixels, image_pts: list[np.ndarray], idx: np.ndarray, point: str) -> np.ndarray:
+    """Jacobian (2, len(idx)) px per parameter unit of the measured point with respect to the camera
+    parameters ``idx``, the edge points held fixed in the image (``image_pts``: per side, the image
+    pixels the lines were fitted to): each parameter is moved, the points undistorted with the moved
+    camera, the lines refitted, the diagonals intersected and the centre distorted back with the moved
+    camera. This is the error the camera model's error leaves in the measured point beyond the
+    projection through the same camera: the image was made by the true camera, so measured(true) =
+    project(true) and measured(wrong) - project(true) = J (wrong - true). A locally affine error
+    cancels in it (a pinhole's f and c do not enter at all); what is left is the distortion error's
+    curvature across the marker (docs/targets.md)."""
+    cam = ideal.model
+    p0 = np.asarray(cam.params, float)
+    J = np.empty((2, len(idx)))
+    for j, k in enumerate(idx):
+        h = 1e-3 * max(abs(p0[k]), 1.0) if k < 4 else 1e-4  # focal/principal point px; distortion unitless
+        q = []
+        for sgn in (1, -1):
+            p = p0.copy()
+            p[k] += sgn * h
+            moved = IdealPixels(CameraModel(cam.camera_id, cam.model, cam.width, cam.height, p))
+            lines = [_line_fit(moved.to_ideal(x)) for x in image_pts]
+            q.append(moved.to_image(_point_from_lines(lines, point))[0])
+        J[:, j] = (q[0] - q[1]) / (2 * h)
+    return J
+
+
 def measure_marker(image: np.ndarray, ideal: IdealPixels, corners_cv: np.ndarray, n_cells: int, point: str,
-                   ) -> tuple[MarkerMeasurement | None, str]:
+                   camera_cov: tuple[np.ndarray, np.ndarray] | None = None) -> tuple[MarkerMeasurement | None, str]:
     """Measure one detected marker (``corners_cv``: OpenCV's 4 corners, OpenCV pixel convention);
-    returns the measurement (``marker_id`` left -1) or None with the reason."""
+    returns the measurement (``marker_id`` left -1) or None with the reason. ``camera_cov`` = (parameter
+    indices, their covariance) of the camera model: its error is then added to the point's covariance
+    (``camera_jacobian``); without it the covariance is conditional on the camera model."""
     corners = np.asarray(corners_cv, float).reshape(4, 2) + 0.5
     size = float(np.mean(np.linalg.norm(corners - np.roll(corners, -1, axis=0), axis=1)))
     cell = size / n_cells
@@ -213,7 +250,8 @@ def measure_marker(image: np.ndarray, ideal: IdealPixels, corners_cv: np.ndarray
     corners_ideal = None
     for _ in range(2):
         side_pts = [_side_points(image, ideal, corners, corners_ideal, k, hw)[0] for k in range(4)]
-        lines, why = _fit_sides(side_pts)
+        kept: list[np.ndarray] = []
+        lines, why = _fit_sides(side_pts, kept)
         if lines is None:
             return None, why
         corners_ideal = _corners_from_lines(lines)
@@ -253,6 +291,9 @@ def measure_marker(image: np.ndarray, ideal: IdealPixels, corners_cv: np.ndarray
         h[i] = 1e-3
         D[:, i] = (ideal.to_image(q0 + h)[0] - ideal.to_image(q0 - h)[0]) / 2e-3
     cov = D @ cov_ideal @ D.T + method_sigma_px(size) ** 2 * np.eye(2)
+    if camera_cov is not None and len(camera_cov[0]):
+        Jc = camera_jacobian(ideal, [ideal.to_image(x) for x in kept], np.asarray(camera_cov[0]), point)
+        cov = cov + Jc @ camera_cov[1] @ Jc.T
     img_corners = ideal.to_image(corners_ideal)
     if np.max(np.linalg.norm(img_corners - corners, axis=1)) > max(3.0, 0.75 * cell):  # OpenCV drifts with blur
         return None, "corners moved too far from the detection"
@@ -260,9 +301,10 @@ def measure_marker(image: np.ndarray, ideal: IdealPixels, corners_cv: np.ndarray
 
 
 def measure_markers(gray: np.ndarray, camera: CameraModel, spec: TargetSpec, detector=None,
-                    ideal: IdealPixels | None = None) -> tuple[dict[str, MarkerMeasurement], MarkerCounts]:
+                    ideal: IdealPixels | None = None, camera_cov: tuple[np.ndarray, np.ndarray] | None = None,
+                    ) -> tuple[dict[str, MarkerMeasurement], MarkerCounts]:
     """Detect, identify and measure the field's markers in one 8-bit grey image; returns measurements
-    by surveyed point id and the counts of everything left out."""
+    by surveyed point id and the counts of everything left out. ``camera_cov``: see ``measure_marker``."""
     import cv2
 
     h, w = gray.shape
@@ -294,7 +336,7 @@ def measure_markers(gray: np.ndarray, camera: CameraModel, spec: TargetSpec, det
         if c.min() < margin or c[:, 0].max() > w - margin or c[:, 1].max() > h - margin:
             counts.border_cut += 1
             continue
-        m, why = measure_marker(image, ideal, c, n_cells, spec.point)
+        m, why = measure_marker(image, ideal, c, n_cells, spec.point, camera_cov)
         if m is None:
             counts.fail(why)
             continue

@@ -47,8 +47,60 @@ def camera_of(image_id: str, cameras: dict[str, CameraModel]) -> str | None:
     return next(iter(cameras)) if len(cameras) == 1 else None
 
 
-def measure_image(path: Path, camera: CameraModel, spec: TargetSpec) -> ImageResult:
-    """Detect and measure the field's targets in one image file."""
+def read_camera_precision(path: str | Path,
+                          cameras: dict[str, CameraModel]) -> dict[str, tuple[np.ndarray, np.ndarray]]:
+    """The camera parameters' covariance per camera from a camera_precision.json (what ``mmsba field-ba``
+    writes; for factory cameras written by hand): ``{camera_id: {"parameters": {name: {"sigma": s, ...}},
+    "correlation_order": [names], "correlation": [[...]]}}``, names of ``CameraModel.param_names``, sigmas
+    in the parameters' units (px, unitless). Without "correlation" the parameters are independent.
+    Returns {camera_id: (parameter indices, covariance)}; cameras not in the file have none."""
+    from mmsba.io.errors import json_key_line, parse_json, read_text
+
+    path = Path(path)
+    text = read_text(path)
+    data = parse_json(text, path)
+    if not isinstance(data, dict):
+        raise InputError(path, "expected an object of camera_id: {parameters, correlation_order, correlation}", 1)
+    out = {}
+    for cid, d in data.items():
+        line = json_key_line(text, cid)
+        if cid not in cameras:
+            raise InputError(path, f"camera '{cid}' is not in cameras.json", line, cid)
+        if not isinstance(d, dict) or not isinstance(d.get("parameters"), dict):
+            raise InputError(path, f"camera '{cid}' has no 'parameters' object", line, "parameters")
+        names = cameras[cid].param_names
+        order = d.get("correlation_order", list(d["parameters"]))
+        if not isinstance(order, list) or set(order) != set(d["parameters"]):
+            raise InputError(path, f"camera '{cid}': correlation_order must list the parameters", line,
+                             "correlation_order")
+        sig = []
+        for name in order:
+            if name not in names:
+                raise InputError(path, f"camera '{cid}': '{name}' is not a parameter of {cameras[cid].model} "
+                                 f"({', '.join(names)})", line, name)
+            v = d["parameters"][name]
+            s = v.get("sigma") if isinstance(v, dict) else None
+            if not isinstance(s, (int, float)) or isinstance(s, bool) or not np.isfinite(s) or s < 0:
+                raise InputError(path, f"camera '{cid}': parameter '{name}' needs a finite sigma >= 0", line, name)
+            sig.append(float(s))
+        sig = np.array(sig)
+        R = np.eye(len(order))
+        if d.get("correlation") not in (None, []):
+            R = np.asarray(d["correlation"], float)
+            if R.shape != (len(order), len(order)) or not np.allclose(R, R.T, atol=1e-9):
+                raise InputError(path, f"camera '{cid}': correlation must be a symmetric "
+                                 f"{len(order)} x {len(order)} matrix", line, "correlation")
+            if np.linalg.eigvalsh(R).min() < -1e-6:
+                raise InputError(path, f"camera '{cid}': correlation is not positive semi-definite", line,
+                                 "correlation")
+        out[cid] = (np.array([names.index(n) for n in order]), R * np.outer(sig, sig))
+    return out
+
+
+def measure_image(path: Path, camera: CameraModel, spec: TargetSpec,
+                  camera_cov: tuple[np.ndarray, np.ndarray] | None = None) -> ImageResult:
+    """Detect and measure the field's targets in one image file (``camera_cov``: the camera parameters'
+    covariance, ``read_camera_precision``; added to the points' covariances)."""
     import cv2
 
     res = ImageResult(path.stem)
@@ -62,7 +114,7 @@ def measure_image(path: Path, camera: CameraModel, spec: TargetSpec) -> ImageRes
     if spec.type == "aruco":
         from mmsba.targets.markers import measure_markers
 
-        meas, counts = measure_markers(gray, camera, spec)
+        meas, counts = measure_markers(gray, camera, spec, camera_cov=camera_cov)
         res.point_ids = list(meas)
         res.xy = np.array([m.xy for m in meas.values()]).reshape(-1, 2)
         res.cov = np.array([m.cov for m in meas.values()]).reshape(-1, 2, 2)
@@ -107,9 +159,11 @@ def _control_points(spec: TargetSpec, field_path: Path, control_points: Path | N
 def measure_folder(image_dir: str | Path, field_path: str | Path, cameras_path: str | Path, out: str | Path,
                    images_csv: str | Path | None = None, control_points: str | Path | None = None,
                    trajectory: str | Path | None = None, sigma_px: float = 1.0, jobs: int = 1,
-                   progress=None) -> dict:
+                   progress=None, camera_precision: str | Path | None = None) -> dict:
     """Measure every image of ``image_dir`` and write the project folder ``out``; returns the summary
-    (also written as measure_report.json and .md). ``progress(done, total)`` after each image."""
+    (also written as measure_report.json and .md). ``progress(done, total)`` after each image.
+    ``camera_precision``: the cameras' parameter covariance (``read_camera_precision``); without it the
+    stated covariances hold for the camera model as given (its error is in none of them)."""
     from mmsba.io.images import Images, Observations, read_images
     from mmsba.io.project import Project, save_project
     from mmsba.io.trajectory import read_trajectory
@@ -118,6 +172,7 @@ def measure_folder(image_dir: str | Path, field_path: str | Path, cameras_path: 
     spec = read_targets(field_path)
     fld = read_field(field_path)
     cameras = read_cameras(cameras_path)
+    cam_cov = read_camera_precision(camera_precision, cameras) if camera_precision else {}
     cp = _control_points(spec, field_path, Path(control_points) if control_points else None)
     paths = list_images(image_dir)
     listed = read_images(images_csv) if images_csv else None
@@ -139,7 +194,7 @@ def measure_folder(image_dir: str | Path, field_path: str | Path, cameras_path: 
             if cid is None:
                 skipped["no camera"].append(iid)
                 continue
-        work.append((p, cameras[cid], spec))
+        work.append((p, cameras[cid], spec, cam_cov.get(cid)))
         cams.append(cid)
         times.append(t)
     results: list[ImageResult] = []
@@ -172,6 +227,12 @@ def measure_folder(image_dir: str | Path, field_path: str | Path, cameras_path: 
     save_project(out, project)
     _write_observations_with_covariance(out / "observations.csv", obs, cov)
     summary = _summary(spec, paths, results, skipped, failed, obs, images_csv is not None)
+    used = sorted(set(cams))
+    summary["camera_model_error"] = (
+        {"from": str(camera_precision), "cameras": [c for c in used if c in cam_cov],
+         "cameras_without": [c for c in used if c not in cam_cov]} if camera_precision else
+        "not in the covariances: no camera precision given (--camera-precision); the stated covariances "
+        "assume the camera model is exact")
     from mmsba.io.atomic import write_json, write_text
 
     write_json(out / "measure_report.json", summary)
@@ -232,6 +293,13 @@ def report_markdown(s: dict) -> str:
              f"(per image min {s['per_image']['min']}, median {s['per_image']['median']:g}, "
              f"max {s['per_image']['max']})",
              f"- exposure times: {s['times']}"]
+    cme = s.get("camera_model_error")
+    if isinstance(cme, dict):
+        lines.append(f"- camera model error: in the covariances, from {cme['from']} "
+                     f"({len(cme['cameras'])} cameras"
+                     + (f"; none for {', '.join(cme['cameras_without'])}" if cme["cameras_without"] else "") + ")")
+    elif cme:
+        lines.append(f"- camera model error: {cme}")
     if isinstance(s["sigma_px"], dict):
         sp = s["sigma_px"]
         lines.append(f"- measured sigma: median {sp['median']:.3f} px, 90 % below {sp['p90']:.3f} px")
