@@ -1,7 +1,7 @@
 """Benchmark: is the marker measurement's stated covariance honest? Pooled over independent renders.
 
 Run: PYTHONPATH=. python benchmarks/targets_cov.py [--seeds 20] [--cameras 6] [--cache DIR] [--true-cameras]
-     [--camera-term]
+     [--camera-term] [--cameras-json FIELD_BA/cameras.json --camera-precision FIELD_BA/camera_precision.json]
 
 Seed s (0 .. seeds-1) renders `--cameras` images of one exposure of the default calibration mission
 (the exposure drawn from s; full 2448 x 2048 images, true cameras and poses, the mild default
@@ -61,7 +61,8 @@ def renders(sim, seeds: int, n_cameras: int, cache: Path | None):
 
 
 def collect(sim, seeds: int, n_cameras: int, cache: Path | None, true_cameras: bool = False,
-            camera_term: bool = False) -> np.ndarray:
+            camera_term: bool = False, cameras_json: Path | None = None,
+            camera_precision: Path | None = None) -> np.ndarray:
     """Rows (seed, min side px, fully visible, found, ex, ey, cxx, cxy, cyy, measured size px, edge
     scatter px) per drawn marker."""
     from mmsba.sim.render import default_targets, scene_of
@@ -69,11 +70,20 @@ def collect(sim, seeds: int, n_cameras: int, cache: Path | None, true_cameras: b
     from mmsba.targets.markers import measure_markers
 
     spec = default_targets(scene_of(sim))
+    cams = sim.rig.cameras if true_cameras else sim.project.cameras
+    if cameras_json is not None:
+        from mmsba.io.cameras import read_cameras
+
+        cams = read_cameras(cameras_json)
+    cam_cov = {c: nominal_camera_cov() for c in cams} if camera_term else {}
+    if camera_precision is not None:
+        from mmsba.targets.measure import read_camera_precision
+
+        cam_cov = read_camera_precision(camera_precision, cams)
     rec = []
     for s, i, img, rows in renders(sim, seeds, n_cameras, cache):
         cid = sim.project.images.camera_ids[i]
-        cams = sim.rig.cameras if true_cameras else sim.project.cameras
-        meas, _ = measure_markers(img, cams[cid], spec, camera_cov=nominal_camera_cov() if camera_term else None)
+        meas, _ = measure_markers(img, cams[cid], spec, camera_cov=cam_cov.get(cid))
         for r in rows:
             m = meas.get(r["point_id"])
             if m is None:
@@ -117,19 +127,26 @@ def main() -> None:
     ap.add_argument("--camera-term", action="store_true",
                     help="add the camera term: the nominal cameras' factory sigmas (mmsba.sim.rig.nominal_camera_cov) "
                     "through the measured point's camera Jacobian")
+    ap.add_argument("--cameras-json", type=Path, default=None,
+                    help="measure with these cameras (e.g. a field adjustment's cameras.json: the second pass)")
+    ap.add_argument("--camera-precision", type=Path, default=None,
+                    help="the camera term from this camera_precision.json (e.g. the field adjustment's)")
     ap.add_argument("--save", type=Path, default=None, help="write the per-marker rows (npy)")
     args = ap.parse_args()
     from mmsba.sim.scenario import SimOptions, run_simulation
 
     t0 = time.perf_counter()
     sim = run_simulation(SimOptions(seed=0))
-    rec = collect(sim, args.seeds, args.cameras, args.cache, args.true_cameras, args.camera_term)
+    rec = collect(sim, args.seeds, args.cameras, args.cache, args.true_cameras, args.camera_term, args.cameras_json,
+                  args.camera_precision)
     if args.save:
         np.save(args.save, rec)
     print(f"calibration mission, {args.seeds} seeds x {args.cameras} images (one exposure per seed), mild default "
           f"(blur 0.6 px, noise 2 DN), fully visible markers, measured with the "
-          f"{'true' if args.true_cameras else 'nominal'} cameras"
-          f"{' with the camera term (factory sigmas)' if args.camera_term else ''}; {time.perf_counter() - t0:.0f} s\n")
+          f"{args.cameras_json or ('true' if args.true_cameras else 'nominal')} cameras"
+          f"{' with the camera term (factory sigmas)' if args.camera_term else ''}"
+          f"{f' with the camera term from {args.camera_precision}' if args.camera_precision else ''}; "
+          f"{time.perf_counter() - t0:.0f} s\n")
     print("| size px | markers | found | NEES/2 | chi2 95 % if honest | seed bootstrap 95 % | x, y | "
           "95 % ellipse coverage | binomial 95 % | RMS px | median sigma px |")
     print("|" + "---|" * 11)

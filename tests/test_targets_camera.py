@@ -117,3 +117,37 @@ def test_read_camera_precision(tmp_path):
     f.write_text(json.dumps({"camZ": prec["camA"]}))
     with pytest.raises(InputError, match="camZ"):
         read_camera_precision(f, cams)
+
+
+def test_measure_folder_states_the_camera_term(tmp_path):
+    """`measure` with and without --camera-precision: the report says which, and the covariance of a
+    large marker near the corner grows by the camera term."""
+    import cv2
+
+    from mmsba.geometry.frames import MappingFrame
+    from mmsba.io.cameras import write_cameras
+    from mmsba.io.control_points import ControlPoints, Field, write_control_points, write_field
+    from mmsba.io.project import load_project
+    from mmsba.targets.measure import measure_folder
+
+    img, _, spec = _corner_marker()
+    (tmp_path / "images").mkdir()
+    cv2.imwrite(str(tmp_path / "images" / "ex1_camA.png"), img)
+    write_field(tmp_path / "field.toml", Field("w", MappingFrame(23.0, 120.0, 10.0), None, "", spec.to_toml()))
+    write_control_points(tmp_path / "control_points.csv",
+                         ControlPoints(["T0"], np.zeros((1, 3)), np.full((1, 3), 0.01), ["control"]))
+    write_cameras(tmp_path / "cameras.json", {"camA": _cam(PARAMS)})
+    names = _cam(PARAMS).param_names[:9]
+    (tmp_path / "prec.json").write_text(json.dumps(
+        {"camA": {"parameters": {n: {"sigma": float(s)} for n, s in zip(names, SIG, strict=True)}}}))
+    args = (tmp_path / "images", tmp_path / "field.toml", tmp_path / "cameras.json")
+    s0 = measure_folder(*args, tmp_path / "p0")
+    s1 = measure_folder(*args, tmp_path / "p1", camera_precision=tmp_path / "prec.json")
+    assert s0["camera_model_error"].startswith("not in the covariances")
+    assert s1["camera_model_error"]["cameras"] == ["camA"]
+    assert "camera model error: not in the covariances" in (tmp_path / "p0" / "measure_report.md").read_text()
+    assert "camera model error: in the covariances" in (tmp_path / "p1" / "measure_report.md").read_text()
+    o0, o1 = (load_project(tmp_path / p).observations for p in ("p0", "p1"))
+    assert o0.point_ids == o1.point_ids == ["T0"]
+    np.testing.assert_allclose(o1.xy, o0.xy)  # the term changes the covariance only
+    assert o1.sigma_px[0] > 1.5 * o0.sigma_px[0]
