@@ -33,6 +33,7 @@ from mmsba.geometry.rotations import ENU_FROM_NED, exp_so3, log_so3, skew
 from mmsba.nav.alignment import Alignment
 from mmsba.nav.config import NavConfig
 from mmsba.nav.earth import E2_WGS84, OMEGA_IE, OMEGA_IE_ECEF, gravity_gradient_ecef
+from mmsba.nav.image_updates import ImageUpdates, image_innovation
 from mmsba.nav.imu import ImuData
 from mmsba.nav.measurements import GnssFixes, PoseUpdate
 from mmsba.nav.mechanization import NavState, _exp_so3
@@ -102,6 +103,12 @@ class FilterStats:
     n_pose_rejected: int = 0
     #: per pose update: (time s, NIS, accepted by the chi-square gate)
     pose_innovations: list = field(default_factory=list)
+    #: control-point image updates (tight feedback): applied, rejected by the 2-dof gate, point behind its camera
+    n_image: int = 0
+    n_image_rejected: int = 0
+    n_image_behind: int = 0
+    #: per image update: (time s, image id, point id, NIS, accepted)
+    image_innovations: list = field(default_factory=list)
     gnss_nis_mean: float = float("nan")
     #: per GNSS update: (time s, innovation E, N, U m — predicted minus measured antenna, NIS)
     gnss_innovations: list = field(default_factory=list)
@@ -158,8 +165,16 @@ class ForwardFilter:
 
     def __init__(self, imu: ImuData, cfg: NavConfig, state: NavState, alignment: Alignment,
                  gnss: GnssFixes | None = None, pose_updates: list[PoseUpdate] | None = None,
-                 static_windows=(), detect_stops: bool = True, epoch_times=(), shared: SharedErrors | None = None):
+                 static_windows=(), detect_stops: bool = True, epoch_times=(), shared: SharedErrors | None = None,
+                 image_updates: ImageUpdates | None = None):
         self.imu, self.cfg, self.s = imu, cfg, state
+        if image_updates is not None and len(image_updates) and image_updates.shared is not None:
+            if shared is not None and shared.m > 0:
+                raise ValueError("image updates and pose updates with shared errors cannot be combined")
+            shared = image_updates.shared
+        self.images = None
+        if image_updates is not None:
+            self.images = image_updates.select((image_updates.time > imu.t[0]) & (image_updates.time <= imu.t[-1]))
         self.shared = shared if shared is not None and shared.m > 0 else None
         self.tracker: SharedTracker | None = None
         #: epochs (bool mask over the epochs) where the smoother evaluates the shared part exactly
@@ -182,10 +197,12 @@ class ForwardFilter:
         regular = np.arange(0, len(imu), step)
         self.g_idx = self._nearest(self.gnss.t)
         self.p_idx = self._nearest(np.array([p.time for p in self.poses]))
+        self.i_idx = self._nearest(self.images.time) if self.images is not None else np.zeros(0, int)
         # extra epochs (e.g. camera exposures) at their nearest samples: output there, no updates
         tx = np.asarray(epoch_times, float)
         x_idx = self._nearest(tx[(tx > imu.t[0]) & (tx <= imu.t[-1])])
-        self.idx = np.unique(np.concatenate([regular, [len(imu) - 1], self.g_idx, self.p_idx, x_idx])).astype(int)
+        self.idx = np.unique(np.concatenate([regular, [len(imu) - 1], self.g_idx, self.p_idx, self.i_idx,
+                                             x_idx])).astype(int)
         self.is_regular = np.isin(self.idx, regular)
         static = np.zeros(len(self.idx), bool)
         if detect_stops and cfg.zupt:
@@ -292,6 +309,42 @@ class ForwardFilter:
             return True
         return False
 
+    def _image_group(self, ks, t_e: float, w_b, dx_total) -> None:
+        """The image updates ``ks`` at the current epoch: ordered by their NIS at the epoch's prediction,
+        then applied one by one, each gated (2 dof, shared errors at their prior) after those before it."""
+        u, n = self.images, self.n
+        alpha = u.options.gate_alpha
+        gate = chi2_quantile(1 - alpha, 2) if alpha > 0 else np.inf
+        t_sig2 = u.time_sigma_s**2
+
+        def innovation(k):
+            y, H, G, dxdt = image_innovation(self.s, u, k, float(u.time[k]) - t_e, w_b, n)
+            if not (np.all(np.isfinite(y)) and np.all(np.isfinite(H))):
+                return None
+            R = np.eye(2) * float(u.sigma_px[k]) ** 2 + t_sig2 * np.outer(dxdt, dxdt)
+            S = H @ self.P @ H.T + R
+            if self.tracker is not None and G is not None:
+                S = self.tracker.gate_covariance(S, H, G)
+            return y, H, G, R, float(y @ np.linalg.solve(S, y))
+
+        first = [innovation(k) for k in ks]
+        order = sorted(range(len(first)), key=lambda i: np.inf if first[i] is None else first[i][4])
+        for i in order:
+            k = ks[i]
+            got = innovation(k) if i != order[0] else first[i]
+            if got is None:
+                self.stats.n_image_behind += 1
+                self.stats.image_innovations.append((float(u.time[k]), u.image_ids[k], u.point_ids[k], np.inf, False))
+                continue
+            y, H, G, R, nis = got
+            accepted = nis <= gate
+            self.stats.image_innovations.append((float(u.time[k]), u.image_ids[k], u.point_ids[k], nis, bool(accepted)))
+            if accepted:
+                self._update(y, H, R, dx_total, G if self.tracker is not None else None)
+                self.stats.n_image += 1
+            else:
+                self.stats.n_image_rejected += 1
+
     def _H(self, m: int) -> np.ndarray:
         return np.zeros((m, self.n))
 
@@ -307,7 +360,8 @@ class ForwardFilter:
         tau_g, tau_a = self.grade.gyro_bias_tau, self.grade.accel_bias_tau
         g_by_epoch = np.searchsorted(idx, self.g_idx)
         p_by_epoch = np.searchsorted(idx, self.p_idx)
-        g_ptr = p_ptr = 0
+        i_by_epoch = np.searchsorted(idx, self.i_idx)
+        g_ptr = p_ptr = i_ptr = 0
         nis_sum, nis_cnt = 0.0, 0
         store.t[0] = imu.t[idx[0]]
         store.x[0] = s.pack()
@@ -410,6 +464,13 @@ class ForwardFilter:
                 else:
                     self.stats.n_pose_rejected += 1
                 p_ptr += 1
+            # control-point image updates (tight feedback): 2-D collinearity, one measurement at a time
+            if i_ptr < len(i_by_epoch) and i_by_epoch[i_ptr] == e:
+                j = i_ptr
+                while j < len(i_by_epoch) and i_by_epoch[j] == e:
+                    j += 1
+                self._image_group(range(i_ptr, j), t_e, sums[6:9] / T, dx_total)
+                i_ptr = j
             if self.is_regular[e]:
                 if self.static[e] and float(np.linalg.norm(s.v)) < cfg.static_max_speed_mps \
                         and (self.user_static[e] or not self._accelerating(f_e, s.r)):

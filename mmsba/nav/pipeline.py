@@ -50,8 +50,8 @@ def run_navigation(imu: ImuData, gnss: GnssFixes, cfg: NavConfig,
                    pose_updates: list[PoseUpdate] | None = None, static_windows=(),
                    detect_stops: bool = True, smooth: bool = True, store_ram_limit_bytes: float = 1.0e9,
                    progress: Callable[[str, float], None] | None = None,
-                   chain_rate_hz: float | None = None, chain_times=None, shared: SharedErrors | None = None
-                   ) -> NavResult:
+                   chain_rate_hz: float | None = None, chain_times=None, shared: SharedErrors | None = None,
+                   image_updates=None) -> NavResult:
     """Align at the start (the vehicle must be at rest for ``cfg.align_static_s``), run the forward
     filter over the whole IMU record, then the RTS smoother. Body-frame IMU increments expected
     (apply :attr:`NavConfig.body_from_imu` before). ``progress(stage, fraction)`` is optional.
@@ -60,7 +60,9 @@ def run_navigation(imu: ImuData, gnss: GnssFixes, cfg: NavConfig,
     either side of each of ``chain_times`` (e.g. the camera exposures) also become output epochs, so
     the trajectory is interpolated over one IMU interval there, not over 1/epoch_rate_hz (a cart's
     attitude changes too fast for that at the µrad level of a navigation-grade solution). ``shared``: the
-    errors the pose updates share (their ``G``), carried by :mod:`mmsba.nav.shared_errors`."""
+    errors the pose updates share (their ``G``), carried by :mod:`mmsba.nav.shared_errors`.
+    ``image_updates``: control-point image measurements (:class:`mmsba.nav.image_updates.ImageUpdates`,
+    tight feedback), their shared errors carried the same way."""
     g = gnss.select(np.isin(gnss.q, cfg.gnss_accept_q))
     if len(g) == 0:
         raise ValueError("no usable GNSS fixes")
@@ -87,7 +89,8 @@ def run_navigation(imu: ImuData, gnss: GnssFixes, cfg: NavConfig,
         h = 0.5 * float(np.median(imu.dt))
         extra = np.concatenate([np.asarray(chain_times, float) - h, np.asarray(chain_times, float) + h])
     kf = ForwardFilter(imu, cfg, s0, al, g, pose_updates, static_windows, detect_stops, epoch_times=extra,
-                       shared=shared)
+                       shared=shared, image_updates=image_updates)
+    shared = kf.shared
     store = EpochStore(len(kf.idx), kf.n, store_ram_limit_bytes)
     t_ep = imu.t[kf.idx]
     chain_ep = None
@@ -150,6 +153,19 @@ def pose_update_summary(stats: FilterStats, path: str | None, n_given: int) -> d
             "pose_nis_mean": float(np.mean(applied)) if applied else None}
 
 
+def image_update_summary(stats: FilterStats, n_given: int, source: str | None = None) -> dict:
+    """Image-update counts for the nav summary: given, applied, rejected by the 2-dof innovation gate
+    (listed with time, image, point and NIS), behind the camera, and the mean NIS of the applied ones."""
+    inn = stats.image_innovations
+    applied = [nis for _, _, _, nis, ok in inn if ok]
+    return {"image_updates_file": source, "image_updates_given": n_given, "image_updates": stats.n_image,
+            "image_updates_rejected": stats.n_image_rejected, "image_updates_behind_camera": stats.n_image_behind,
+            "image_updates_outside_imu": n_given - len(inn),
+            "image_rejected": [{"time": t, "image_id": im, "point_id": p, "nis": nis if np.isfinite(nis) else None}
+                               for t, im, p, nis, ok in inn if not ok],
+            "image_nis_mean": float(np.mean(applied)) if applied else None}
+
+
 def read_imu(path) -> ImuRates:
     """Read an IMU file as rates: the rtklibexplorer GPS-time CSV (header with ``gps_sow_s``) or the raw
     CSV with its ``.tag`` time-tag file beside it."""
@@ -188,7 +204,7 @@ def _load_imu(path, cfg: NavConfig, config_source) -> tuple[ImuData, ImuRates, d
 def navigate_files(imu_path, gnss_path, cfg: NavConfig, out_path,
                    progress: Callable[[str, float], None] | None = None,
                    config_source="navigation config", chain_rate_hz: float | None = 1.0, chain_times=None,
-                   pose_updates=None) -> dict:
+                   pose_updates=None, image_updates=None) -> dict:
     """Files in, ``trajectory.csv`` (smoothed), its error chain ``<stem>_cov.npz`` (at ``chain_rate_hz``
     and at the epochs nearest ``chain_times``, e.g. exposures; None and None: not written) and
     ``<stem>_forward.csv`` plus ``<stem>.json`` summary out, as one set: written aside and moved into
@@ -197,7 +213,10 @@ def navigate_files(imu_path, gnss_path, cfg: NavConfig, out_path,
     (:mod:`mmsba.nav.input_checks`): what they refuse is a NavInputError; lines left out are counted in
     the summary's ``input_checks`` and listed in its ``input_warnings``. ``pose_updates``: a poses.csv
     path (times checked against the IMU span, in the output time scale) or a list of
-    :class:`PoseUpdate`. Returns the summary.
+    :class:`PoseUpdate`; ``image_updates``: control-point image measurements (tight feedback), an
+    :class:`mmsba.nav.image_updates.ImageUpdateFiles` (observations.csv with the project's images and control
+    points, calibration.json, cameras.json) or an :class:`~mmsba.nav.image_updates.ImageUpdates`.
+    Returns the summary.
 
     Times: seconds of the GPS week as in the files, or, with ``cfg.time_scale = "gps_seconds"``,
     seconds since the GPS epoch (the week of the IMU file added to IMU and GNSS times alike)."""
@@ -213,14 +232,14 @@ def navigate_files(imu_path, gnss_path, cfg: NavConfig, out_path,
     json_path = out_path.with_suffix(".json")
     with staged_files(out_path, json_path) as tmp:  # the files appear together, the summary last
         summary = _navigate(imu_path, gnss_path, cfg, out_path, fwd_path, tmp, progress, config_source,
-                            chain_rate_hz, chain_times, pose_updates)
+                            chain_rate_hz, chain_times, pose_updates, image_updates)
         summary["wall_time_s"] = time.perf_counter() - t_wall
         write_json_summary(tmp / json_path.name, summary)
     return summary
 
 
 def _navigate(imu_path, gnss_path, cfg: NavConfig, out_path, fwd_path, tmp, progress, config_source,
-              chain_rate_hz, chain_times, pose_updates) -> dict:
+              chain_rate_hz, chain_times, pose_updates, image_updates=None) -> dict:
     """Check the inputs, navigate and write both trajectories and the error chain into the staging
     folder ``tmp``; returns the summary."""
     from pathlib import Path
@@ -258,8 +277,18 @@ def _navigate(imu_path, gnss_path, cfg: NavConfig, out_path, fwd_path, tmp, prog
             shared_path = str(sp)
             shared = SharedErrors(sh.names, sh.prior, sh.estimate, sh.calibration)
         pose_updates = pose_updates_from_table(table, sh)
+    image_source = None
+    if image_updates is not None:
+        from mmsba.nav.image_updates import ImageUpdateFiles
+
+        if isinstance(image_updates, ImageUpdateFiles):
+            image_source = str(image_updates.observations or image_updates.project)
+            image_updates = image_updates.load()
+        if pose_updates and shared is not None:
+            raise ValueError("tight (image updates) and loose (pose updates with shared errors) feedback cannot be "
+                             "combined in one run")
     res = run_navigation(imu, fixes, cfg, pose_updates=pose_updates, progress=progress, chain_rate_hz=chain_rate_hz,
-                         chain_times=chain_times, shared=shared)
+                         chain_times=chain_times, shared=shared, image_updates=image_updates)
     write_trajectory_csv(tmp / out_path.name, trajectory_table(res.smoothed))
     cov_path = None
     if res.smoothed.chain is not None:
@@ -281,6 +310,10 @@ def _navigate(imu_path, gnss_path, cfg: NavConfig, out_path, fwd_path, tmp, prog
         "qc": qc_summary(res.stats, float(imu.t[0]), float(imu.t[-1])),
         "gnss_nis_mean": finite_or_none(res.stats.gnss_nis_mean),  # None: no GNSS update
         **pose_update_summary(res.stats, poses_path, len(pose_updates or [])),
+        **({} if image_updates is None else image_update_summary(res.stats, len(image_updates), image_source)),
+        "image_shared_errors": None if image_updates is None or image_updates.shared is None else {
+            "control_point_errors": int(image_updates.shared.estimate.sum()),
+            "calibration_errors": int((~image_updates.shared.estimate).sum())},
         "pose_shared_errors": None if shared is None else {
             "file": shared_path, "control_point_errors": int(shared.estimate.sum()),
             "calibration_errors": int((~shared.estimate).sum())},
