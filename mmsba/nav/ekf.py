@@ -33,7 +33,7 @@ from mmsba.geometry.rotations import ENU_FROM_NED, exp_so3, log_so3, skew
 from mmsba.nav.alignment import Alignment
 from mmsba.nav.config import NavConfig
 from mmsba.nav.earth import E2_WGS84, OMEGA_IE, OMEGA_IE_ECEF, gravity_gradient_ecef
-from mmsba.nav.image_updates import ImageUpdates, image_innovation
+from mmsba.nav.image_updates import ImageUpdates
 from mmsba.nav.imu import ImuData
 from mmsba.nav.measurements import GnssFixes, PoseUpdate
 from mmsba.nav.mechanization import NavState, _exp_so3
@@ -43,6 +43,9 @@ from mmsba.stats import chi2_quantile
 IP, IV, IA, IBG, IBA, ISG, ISA = (slice(0, 3), slice(3, 6), slice(6, 9), slice(9, 12), slice(12, 15),
                                   slice(15, 18), slice(18, 21))
 _OMEGA = skew(OMEGA_IE_ECEF)
+#: image updates of one exposure are linearised again once the corrections since the last linearisation
+#: exceed these (attitude rad, position m): the second-order error stays below ~0.1 px at 10 m
+RELINEARISE_RAD, RELINEARISE_M = 1e-4, 0.005
 
 
 class EpochStore:
@@ -310,40 +313,57 @@ class ForwardFilter:
         return False
 
     def _image_group(self, ks, t_e: float, w_b, dx_total) -> None:
-        """The image updates ``ks`` at the current epoch: ordered by their NIS at the epoch's prediction,
-        then applied one by one, each gated (2 dof, shared errors at their prior) after those before it."""
+        """The image updates ``ks`` at the current epoch, linearised at the epoch's prediction (one batch per
+        exposure time), ordered by their NIS there, then applied one by one (the sequential form of the
+        batch update: each innovation moved by H times the corrections before it), each gated (2 dof,
+        shared errors at their prior) against the covariance the updates before it left."""
+        from mmsba.nav.image_updates import image_innovations
+
         u, n = self.images, self.n
         alpha = u.options.gate_alpha
         gate = chi2_quantile(1 - alpha, 2) if alpha > 0 else np.inf
         t_sig2 = u.time_sigma_s**2
+        ks = np.asarray(list(ks), int)
+        for tm in np.unique(u.time[ks]):
+            kk = ks[u.time[ks] == tm]
+            Y, Hs, Gs, dxdt = image_innovations(self.s, u, kk, float(tm) - t_e, w_b, n)
+            Rs = np.eye(2) * (u.sigma_px[kk] ** 2)[:, None, None] + t_sig2 * np.einsum("ki,kj->kij", dxdt, dxdt)
+            ok = np.all(np.isfinite(Y), axis=1) & np.all(np.isfinite(Hs), axis=(1, 2))
 
-        def innovation(k):
-            y, H, G, dxdt = image_innovation(self.s, u, k, float(u.time[k]) - t_e, w_b, n)
-            if not (np.all(np.isfinite(y)) and np.all(np.isfinite(H))):
-                return None
-            R = np.eye(2) * float(u.sigma_px[k]) ** 2 + t_sig2 * np.outer(dxdt, dxdt)
-            S = H @ self.P @ H.T + R
-            if self.tracker is not None and G is not None:
-                S = self.tracker.gate_covariance(S, H, G)
-            return y, H, G, R, float(y @ np.linalg.solve(S, y))
+            def nis_of(y, H, R, G):
+                S = H @ self.P @ H.T + R
+                if self.tracker is not None and G is not None:
+                    S = self.tracker.gate_covariance(S, H, G)
+                return float(y @ np.linalg.solve(S, y))
 
-        first = [innovation(k) for k in ks]
-        order = sorted(range(len(first)), key=lambda i: np.inf if first[i] is None else first[i][4])
-        for i in order:
-            k = ks[i]
-            got = innovation(k) if i != order[0] else first[i]
-            if got is None:
-                self.stats.n_image_behind += 1
-                self.stats.image_innovations.append((float(u.time[k]), u.image_ids[k], u.point_ids[k], np.inf, False))
-                continue
-            y, H, G, R, nis = got
-            accepted = nis <= gate
-            self.stats.image_innovations.append((float(u.time[k]), u.image_ids[k], u.point_ids[k], nis, bool(accepted)))
-            if accepted:
-                self._update(y, H, R, dx_total, G if self.tracker is not None else None)
-                self.stats.n_image += 1
-            else:
-                self.stats.n_image_rejected += 1
+            Gi = [None] * len(kk) if Gs is None else Gs
+            first = np.array([nis_of(Y[i], Hs[i], Rs[i], Gi[i]) if ok[i] else np.inf for i in range(len(kk))])
+            applied = np.zeros(n)  # corrections since the linearisation
+            order = np.argsort(first, kind="stable")
+            for j, i in enumerate(order):
+                k = kk[i]
+                if np.linalg.norm(applied[IA]) > RELINEARISE_RAD or np.linalg.norm(applied[IP]) > RELINEARISE_M:
+                    rest = order[j:]  # a large correction (a weak prediction): linearise the rest again
+                    Y[rest], Hs[rest], g, dxdt[rest] = image_innovations(self.s, u, kk[rest], float(tm) - t_e, w_b, n)
+                    if Gs is not None:
+                        Gs[rest] = g
+                    ok[rest] = np.all(np.isfinite(Y[rest]), axis=1) & np.all(np.isfinite(Hs[rest]), axis=(1, 2))
+                    applied[:] = 0.0
+                if not ok[i]:
+                    self.stats.n_image_behind += 1
+                    self.stats.image_innovations.append((float(tm), u.image_ids[k], u.point_ids[k], np.inf, False))
+                    continue
+                y = Y[i] - Hs[i] @ applied
+                nis = nis_of(y, Hs[i], Rs[i], Gi[i])
+                accepted = nis <= gate
+                self.stats.image_innovations.append((float(tm), u.image_ids[k], u.point_ids[k], nis, bool(accepted)))
+                if accepted:
+                    before = dx_total.copy()
+                    self._update(y, Hs[i], Rs[i], dx_total, Gi[i] if self.tracker is not None else None)
+                    applied += dx_total - before
+                    self.stats.n_image += 1
+                else:
+                    self.stats.n_image_rejected += 1
 
     def _H(self, m: int) -> np.ndarray:
         return np.zeros((m, self.n))

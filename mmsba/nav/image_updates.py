@@ -121,11 +121,20 @@ def _carry(s, tau: float, w_body) -> tuple[np.ndarray, np.ndarray]:
 def project_point(rig: ImageRig, camera_id: str, r: np.ndarray, C: np.ndarray, X_ecef: np.ndarray
                   ) -> tuple[np.ndarray, np.ndarray]:
     """Predicted pixel (2,) (NaN behind the camera) and B = d pixel / d X_ecef (2, 3) at body pose (r, C)."""
-    bfc = rig.body_from_cam[camera_id]
-    Rc, tc = bfc.R, bfc.t
-    Xc = Rc.T @ (C.T @ (X_ecef - r) - tc)
-    xy, D = rig.projector.project_with_jacobian(np.array([camera_id], dtype=object), Xc[None])
-    return xy[0], D[0] @ Rc.T @ C.T
+    xy, B = project_points(rig, [camera_id], r, C, np.asarray(X_ecef, float)[None])
+    return xy[0], B[0]
+
+
+def project_points(rig: ImageRig, camera_ids, r: np.ndarray, C: np.ndarray, X_ecef: np.ndarray
+                   ) -> tuple[np.ndarray, np.ndarray]:
+    """:func:`project_point` for K points (K, 3) in cameras ``camera_ids`` (K,) at one body pose: pixels
+    (K, 2) and B (K, 2, 3), one projector call per camera."""
+    cams = np.array(camera_ids, dtype=object)
+    Rc_T = np.stack([rig.body_from_cam[c].R.T for c in cams])
+    tc = np.stack([rig.body_from_cam[c].t for c in cams])
+    Xc = np.einsum("kij,kj->ki", Rc_T, (X_ecef - r) @ C - tc)
+    xy, D = rig.projector.project_with_jacobian(cams, Xc)
+    return xy, D @ Rc_T @ C.T
 
 
 def image_innovation(s, u: ImageUpdates, k: int, tau: float, w_body, n: int
@@ -133,31 +142,47 @@ def image_innovation(s, u: ImageUpdates, k: int, tau: float, w_body, n: int
     """Innovation y (2,) (predicted − measured px), H (2, n), G (2, m) (None without shared errors) and the
     pixel's time derivative (2,) of measurement ``k`` taken ``tau`` s after the epoch of nominal state
     ``s``, the body turning at ``w_body`` (rad/s, body axes, w.r.t. inertial). Module docstring."""
+    y, H, G, dxdt = image_innovations(s, u, np.array([k]), tau, w_body, n)
+    return y[0], H[0], None if G is None else G[0], dxdt[0]
+
+
+def image_innovations(s, u: ImageUpdates, ks: np.ndarray, tau: float, w_body, n: int
+                      ) -> tuple[np.ndarray, np.ndarray, np.ndarray | None, np.ndarray]:
+    """:func:`image_innovation` for the measurements ``ks`` (K,) of one exposure time at once: y (K, 2),
+    H (K, 2, n), G (K, 2, m) or None, dx/dt (K, 2)."""
     rig = u.rig
-    cam = u.camera_ids[k]
+    ks = np.asarray(ks, int)
+    cams = [u.camera_ids[k] for k in ks]
     r, C = _carry(s, tau, w_body)
-    X = u.X_ecef[k]
-    xy, B = project_point(rig, cam, r, C, X)
+    X = u.X_ecef[ks]
+    xy, B = project_points(rig, cams, r, C, X)
     d = X - r
-    H = np.zeros((2, n))
-    H[:, IP] = -B
-    H[:, IV] = -tau * B
-    H[:, IA] = B @ skew(d)
-    J_pose = np.hstack([-B, B @ skew(d)])  # pixel per move [dp, eps] of the body pose (ECEF)
+    Bd = np.einsum("kij,kjl->kil", B, skew(d))  # B [d×]
+    K = len(ks)
+    H = np.zeros((K, 2, n))
+    H[:, :, IP] = -B
+    H[:, :, IV] = -tau * B
+    H[:, :, IA] = Bd
     rate = np.concatenate([s.v, C @ np.asarray(w_body, float) - OMEGA_IE_ECEF])
+    J_pose = np.concatenate([-B, Bd], axis=2)  # pixel per move [dp, eps] of the body pose (ECEF)
     dxdt = J_pose @ rate
     G = None
     if u.shared is not None:
-        G = np.zeros((2, rig.m))
-        c = rig.point_col.get(u.point_ids[k])
-        if c is not None:
-            G[:, c:c + 3] = -B @ rig.R_ew
-        c = rig.cam_col.get(cam)
-        if c is not None:
-            G[:, c:c + 6] = -J_pose @ calibration_pose_jacobian(C, rig.body_from_cam[cam], rig.cal_J[cam])
+        G = np.zeros((K, 2, rig.m))
+        M = {}
+        for i, k in enumerate(ks):
+            c = rig.point_col.get(u.point_ids[k])
+            if c is not None:
+                G[i, :, c:c + 3] = -B[i] @ rig.R_ew
+            cam = cams[i]
+            c = rig.cam_col.get(cam)
+            if c is not None:
+                if cam not in M:
+                    M[cam] = calibration_pose_jacobian(C, rig.body_from_cam[cam], rig.cal_J[cam])
+                G[i, :, c:c + 6] = -J_pose[i] @ M[cam]
         if rig.time_col >= 0:
-            G[:, rig.time_col] = -dxdt
-    return xy - u.xy[k], H, G, dxdt
+            G[:, :, rig.time_col] = -dxdt
+    return xy - u.xy[ks], H, G, dxdt
 
 
 def calibration_pose_jacobian(C: np.ndarray, body_from_cam, J_cal: np.ndarray) -> np.ndarray:
