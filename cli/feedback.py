@@ -19,7 +19,10 @@ def register(app: typer.Typer) -> None:
         cameras: Path = typer.Option(None, help="cameras.json with the intrinsics to use (default: the project's)"),
         baselines: str = typer.Option("without,zupt-nhc", help="rows without feedback, comma separated: without "
                                                                "(pure INS smoothing, Table 4), zupt-nhc"),
-        sweep: str = typer.Option("", help="control-point density sweep: spacings in metres, e.g. 10,20,50"),
+        sweep: str = typer.Option("", help="control-point density sweep: spacings in metres, e.g. 10,20,50; "
+                                           "'sparse' adds a network where no exposure sees more than 2 control points"),
+        mode: str = typer.Option("loose", help="loose: resected exposures as pose updates (the paper); tight: every "
+                                               "control-point measurement a 2-D image update of the filter"),
         open_sky: Path = typer.Option(None, help="DG run folder of an open-sky survey, for the with / open-sky ratio"),
         alpha: float = typer.Option(0.001, help="false-alarm rate of the resection's statistical tests"),
         per_image: bool = typer.Option(False, help="resect single images (the paper) instead of whole rig "
@@ -37,14 +40,19 @@ def register(app: typer.Typer) -> None:
 
         Example: mmsba feedback sim-survey/project --calibration calib/calibration.json \\
                  --cameras calib/cameras.json --sweep 10,20,50 --out feedback
+        (tight: ... --mode tight --sweep 20,50,sparse --out feedback-tight)
         """
         from dataclasses import replace
 
-        from mmsba.pipelines.feedback import FeedbackOptions, parse_spacings, run_feedback
+        from mmsba.pipelines.feedback import MODES, FeedbackOptions, parse_spacings, run_feedback
 
+        if mode not in MODES:
+            raise typer.BadParameter(f"choose from {', '.join(MODES)}, not {mode!r}", param_hint="--mode")
         with fail_cleanly():
+            tokens = [x.strip() for x in sweep.split(",") if x.strip()]
             opt = FeedbackOptions(baselines=tuple(b.strip() for b in baselines.split(",") if b.strip()),
-                                  sweep_spacings_m=parse_spacings(sweep), open_sky=open_sky, workers=workers)
+                                  sweep_spacings_m=parse_spacings(",".join(x for x in tokens if x != "sparse")),
+                                  sweep_sparse="sparse" in tokens, open_sky=open_sky, workers=workers, mode=mode)
             opt.resect = replace(opt.resect, alpha=alpha, per_image=per_image)
             opt.dg = replace(opt.dg, max_range_m=max_range, pass_gap_s=pass_gap)
             r = run_feedback(project, calibration, cameras, out, opt, log=lambda m: console.log(m))

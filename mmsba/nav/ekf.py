@@ -110,7 +110,7 @@ class FilterStats:
     n_image: int = 0
     n_image_rejected: int = 0
     n_image_behind: int = 0
-    #: per image update: (time s, image id, point id, NIS, accepted)
+    #: per image update: (time s, image id, point id, NIS, accepted, observations.csv line or -1)
     image_innovations: list = field(default_factory=list)
     gnss_nis_mean: float = float("nan")
     #: per GNSS update: (time s, innovation E, N, U m — predicted minus measured antenna, NIS)
@@ -324,6 +324,10 @@ class ForwardFilter:
         gate = chi2_quantile(1 - alpha, 2) if alpha > 0 else np.inf
         t_sig2 = u.time_sigma_s**2
         ks = np.asarray(list(ks), int)
+
+        def line(k):
+            return -1 if u.lines is None else int(u.lines[k])
+
         for tm in np.unique(u.time[ks]):
             kk = ks[u.time[ks] == tm]
             Y, Hs, Gs, dxdt = image_innovations(self.s, u, kk, float(tm) - t_e, w_b, n)
@@ -351,12 +355,14 @@ class ForwardFilter:
                     applied[:] = 0.0
                 if not ok[i]:
                     self.stats.n_image_behind += 1
-                    self.stats.image_innovations.append((float(tm), u.image_ids[k], u.point_ids[k], np.inf, False))
+                    self.stats.image_innovations.append((float(tm), u.image_ids[k], u.point_ids[k], np.inf, False,
+                                                         line(k)))
                     continue
                 y = Y[i] - Hs[i] @ applied
                 nis = nis_of(y, Hs[i], Rs[i], Gi[i])
                 accepted = nis <= gate
-                self.stats.image_innovations.append((float(tm), u.image_ids[k], u.point_ids[k], nis, bool(accepted)))
+                self.stats.image_innovations.append((float(tm), u.image_ids[k], u.point_ids[k], nis, bool(accepted),
+                                                     line(k)))
                 if accepted:
                     before = dx_total.copy()
                     self._update(y, Hs[i], Rs[i], dx_total, Gi[i] if self.tracker is not None else None)

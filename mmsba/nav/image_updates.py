@@ -84,7 +84,7 @@ class ImageUpdates:
     """Control-point image measurements (sorted by time): exposure ``time`` (GPS s, time offset applied),
     ``image_ids``, ``camera_ids``, ``point_ids``, ``xy`` (K, 2) px, ``sigma_px`` (K,), the points'
     ECEF coordinates ``X_ecef`` (K, 3), ``exposure`` (K,) index of the exposure; the rig and the shared
-    errors (None: none carried)."""
+    errors (None: none carried); ``time_sigma_s`` the trigger jitter."""
 
     time: np.ndarray
     image_ids: list[str]
@@ -98,6 +98,8 @@ class ImageUpdates:
     shared: SharedErrors | None
     time_sigma_s: float = 0.0
     options: ImageUpdateOptions = field(default_factory=ImageUpdateOptions)
+    #: observations.csv line of each measurement (None: not from a file)
+    lines: np.ndarray | None = None
 
     def __len__(self) -> int:
         return len(self.time)
@@ -106,7 +108,8 @@ class ImageUpdates:
         k = np.flatnonzero(keep)
         return ImageUpdates(self.time[k], [self.image_ids[i] for i in k], [self.camera_ids[i] for i in k],
                             [self.point_ids[i] for i in k], self.xy[k], self.sigma_px[k], self.X_ecef[k],
-                            self.exposure[k], self.rig, self.shared, self.time_sigma_s, self.options)
+                            self.exposure[k], self.rig, self.shared, self.time_sigma_s, self.options,
+                            None if self.lines is None else self.lines[k])
 
 
 def _carry(s, tau: float, w_body) -> tuple[np.ndarray, np.ndarray]:
@@ -264,7 +267,8 @@ def build_image_updates(project, calibration, cameras=None, options: ImageUpdate
                    {c: calibration_jacobian(cal.cameras[c].body_from_cam) for c in used_cams},
                    np.asarray(frame.ecef_from_world, float), point_col, cam_col, time_col, m)
     return ImageUpdates(t, [obs.image_ids[k] for k in rows], cam_of, pids, obs.xy[rows].reshape(-1, 2),
-                        sig_px[rows], X_ecef, exposure, rig, shared, project.exposure_time_sigma_s, opt)
+                        sig_px[rows], X_ecef, exposure, rig, shared, project.exposure_time_sigma_s, opt,
+                        np.array([obs.lines[k] if obs.lines else k + 2 for k in rows], int))
 
 
 @dataclass

@@ -155,14 +155,15 @@ def pose_update_summary(stats: FilterStats, path: str | None, n_given: int) -> d
 
 def image_update_summary(stats: FilterStats, n_given: int, source: str | None = None) -> dict:
     """Image-update counts for the nav summary: given, applied, rejected by the 2-dof innovation gate
-    (listed with time, image, point and NIS), behind the camera, and the mean NIS of the applied ones."""
+    (listed with time, image, point, NIS and observations.csv line), behind the camera, and the mean NIS of
+    the applied ones."""
     inn = stats.image_innovations
-    applied = [nis for _, _, _, nis, ok in inn if ok]
+    applied = [x[3] for x in inn if x[4]]
     return {"image_updates_file": source, "image_updates_given": n_given, "image_updates": stats.n_image,
             "image_updates_rejected": stats.n_image_rejected, "image_updates_behind_camera": stats.n_image_behind,
             "image_updates_outside_imu": n_given - len(inn),
-            "image_rejected": [{"time": t, "image_id": im, "point_id": p, "nis": nis if np.isfinite(nis) else None}
-                               for t, im, p, nis, ok in inn if not ok],
+            "image_rejected": [{"time": t, "image_id": im, "point_id": p, "nis": nis if np.isfinite(nis) else None,
+                                "line": ln} for t, im, p, nis, ok, ln in inn if not ok],
             "image_nis_mean": float(np.mean(applied)) if applied else None}
 
 

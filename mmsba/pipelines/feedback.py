@@ -15,7 +15,13 @@ real stages, each reading the files the previous one wrote:
 folders as ``mmsba dg`` writes them), ``poses.csv`` (+ rejections, summary), ``trajectory.csv`` (the
 corrected trajectory with its error chain), ``report/`` and ``feedback.json`` / ``feedback.md``.
 A control-point density sweep (``sweep_spacings_m``) thins the control points used by the resection to
-one group every ~S m and repeats steps 3–5 for each S, into ``sweep/<S>m/``.
+one group every ~S m and repeats steps 3–5 for each S, into ``sweep/<S>m/``; ``sweep_sparse`` adds the
+sparse network (:func:`sparse_control`: no exposure sees more than 2 control points) into ``sweep/sparse/``.
+
+``mode="tight"`` replaces steps 3–4: no resection; every control-point measurement is a 2-D image update
+of the navigation filter (:mod:`mmsba.nav.image_updates`), so exposures with 1–2 control points help.
+The run folders and the report are the same (``nav-with/``, ``with/``, ``trajectory.csv``); the counts of
+the image updates (applied, gated, listed in ``nav-with/trajectory.json``) stand where the resection's do.
 """
 
 from __future__ import annotations
@@ -32,7 +38,11 @@ from mmsba.georef.run import DGOptions
 from mmsba.io.control_points import ControlPoints
 from mmsba.io.project import Project, load_project
 from mmsba.nav.config import NavConfig
+from mmsba.nav.image_updates import ImageUpdateOptions
 from mmsba.resection.run import ResectOptions
+
+#: feedback modes: loose (resected exposures as pose updates, the paper) or tight (image updates)
+MODES = ("loose", "tight")
 
 #: the rows without feedback: name → (label, NavConfig overrides)
 BASELINES = {
@@ -59,7 +69,9 @@ class FeedbackOptions:
     for the with-feedback / open-sky ratio; ``navigated``: a folder :func:`navigate_baselines` wrote for
     the same project (its ``nav-<row>/`` are taken instead of navigating again when their inputs and
     configuration are the ones this run would use; otherwise navigated here); ``workers`` 2: the rows
-    without feedback are georeferenced in a second process while the feedback loop runs (same results)."""
+    without feedback are georeferenced in a second process while the feedback loop runs (same results);
+    ``mode``: ``loose`` (resection → pose updates) or ``tight`` (image updates, ``image`` their options);
+    ``sweep_sparse``: a sweep row with :func:`sparse_control`'s network."""
 
     dg: DGOptions = field(default_factory=_default_dg)
     resect: ResectOptions = field(default_factory=ResectOptions)
@@ -69,6 +81,9 @@ class FeedbackOptions:
     open_sky: Path | None = None
     navigated: Path | None = None
     workers: int = 1
+    mode: str = "loose"
+    image: ImageUpdateOptions = field(default_factory=ImageUpdateOptions)
+    sweep_sparse: bool = False
 
 
 @dataclass
@@ -110,6 +125,44 @@ def thin_control(points: ControlPoints, spacing_m: float, group_radius_m: float 
     return ControlPoints(list(points.ids), points.xyz, points.sigma, role)
 
 
+def sparse_control(project: Project, max_per_exposure: int = 2, calibration_time_offset_s: float = 0.0
+                   ) -> ControlPoints:
+    """A sparse control network: the project's control points thinned so that no exposure (images within
+    :data:`mmsba.georef.poses.SAME_EXPOSURE_S` of one time) sees more than ``max_per_exposure`` of them, so
+    no image either (the others marked ``unused``). Greedy in the order of each point's first sighting: a
+    point is kept when no exposure that sees it would then see more than the limit (even rig resection,
+    needing 3, cannot run)."""
+    from mmsba.georef.poses import SAME_EXPOSURE_S
+
+    cp = project.control_points
+    ci = cp.index()
+    obs = project.observations
+    img = project.images.index()
+    t = np.asarray(project.images.time, float)
+    order = np.argsort(t, kind="stable")
+    exp_of = np.empty(len(t), int)
+    exp_of[order] = np.concatenate([[0], np.cumsum(np.diff(t[order]) > SAME_EXPOSURE_S)])[:len(t)]
+    seen: dict[str, set] = {}
+    first: dict[str, float] = {}
+    for im, p in zip(obs.image_ids, obs.point_ids, strict=True):
+        if p in ci and cp.role[ci[p]] == "control":
+            i = img[im]
+            seen.setdefault(p, set()).add(int(exp_of[i]))
+            first[p] = min(first.get(p, np.inf), float(t[i]))
+    count: dict[int, int] = {}
+    role = list(cp.role)
+    for p in sorted(first, key=lambda q: (first[q], q)):
+        if all(count.get(e, 0) < max_per_exposure for e in seen[p]):
+            for e in seen[p]:
+                count[e] = count.get(e, 0) + 1
+        else:
+            role[ci[p]] = "unused"
+    for p in cp.ids:  # control points never measured: unused too (they change nothing)
+        if cp.role[ci[p]] == "control" and p not in first:
+            role[ci[p]] = "unused"
+    return ControlPoints(list(cp.ids), cp.xyz, cp.sigma, role)
+
+
 def nav_config(project: Project) -> NavConfig:
     """The project's navigation config (``nav_config`` in project.toml), or the defaults."""
     p = project.file("nav_config")
@@ -140,11 +193,12 @@ def gnss_outages(gnss: Path, min_gap_s: float = 5.0) -> list[tuple[float, float]
     return [(float(t[i]), float(t[i + 1])) for i in gap]
 
 
-def _navigate(imu: Path, gnss: Path, cfg: NavConfig, out: Path, pose_updates=None) -> dict:
+def _navigate(imu: Path, gnss: Path, cfg: NavConfig, out: Path, pose_updates=None, image_updates=None) -> dict:
     from mmsba.nav.pipeline import navigate_files
 
     out.mkdir(parents=True, exist_ok=True)
-    return navigate_files(imu, gnss, cfg, out / "trajectory.csv", pose_updates=pose_updates)
+    return navigate_files(imu, gnss, cfg, out / "trajectory.csv", pose_updates=pose_updates,
+                          image_updates=image_updates)
 
 
 def _baseline_configs(project: Project) -> dict[str, NavConfig]:
@@ -218,9 +272,11 @@ def _resect(project: Project, cal, cams, opts: ResectOptions, trajectory: Path, 
 
 def _feedback_chain(project: Project, inputs: tuple, opt: FeedbackOptions, imu: Path, gnss: Path, cfg: NavConfig,
                     predicted_from: Path, out: Path, log: Callable[[str], None]) -> dict:
-    """Steps 3–5 into ``out``: resect → nav with pose updates → DG. ``inputs``: (calibration path,
-    cameras path or None). Returns the rows' summaries."""
+    """Steps 3–5 into ``out``: resect → nav with pose updates → DG (tight: nav with image updates → DG).
+    ``inputs``: (calibration path, cameras path or None). Returns the rows' summaries."""
     cal_path, cams_path = inputs
+    if opt.mode == "tight":
+        return _tight_chain(project, inputs, opt, imu, gnss, cfg, out, log)
     log("resection of the exposures that see >= 3 control points")
     poses = out / "resection" / "poses.csv"
     rs = _resect(project, cal_path, cams_path, opt.resect, predicted_from, poses)
@@ -234,10 +290,37 @@ def _feedback_chain(project: Project, inputs: tuple, opt: FeedbackOptions, imu: 
     return {"resection": rs, "nav": _nav_row(nv), "dg": dg}
 
 
+def _tight_chain(project: Project, inputs: tuple, opt: FeedbackOptions, imu: Path, gnss: Path, cfg: NavConfig,
+                 out: Path, log: Callable[[str], None]) -> dict:
+    """Tight steps 3–5 into ``out``: nav with every control-point measurement as an image update → DG."""
+    from mmsba.nav.image_updates import build_image_updates
+
+    cal_path, cams_path = inputs
+    u = build_image_updates(project, cal_path, cams_path, opt.image)
+    if len(u) == 0:
+        raise RuntimeError("no control-point measurements: no image updates for the tight feedback")
+    n_exp = len(np.unique(u.exposure))
+    log(f"navigation with {len(u)} control-point image updates ({n_exp} exposures)")
+    nv = _navigate(imu, gnss, cfg, out / "nav-with", image_updates=u)
+    traj = out / "nav-with" / "trajectory.csv"
+    log("direct georeferencing with the corrected trajectory")
+    dg = _dg(project, inputs, opt.dg, out / "with", traj, "tight control-point feedback")
+    per_exp = np.bincount(u.exposure)
+    counts = {"measurements": len(u), "applied": nv["image_updates"], "rejected": nv["image_updates_rejected"],
+              "behind_camera": nv["image_updates_behind_camera"], "outside_imu": nv["image_updates_outside_imu"],
+              "exposures": n_exp, "control_points": len(set(u.point_ids)),
+              "max_control_points_per_exposure": int(max((len({u.point_ids[k] for k in np.flatnonzero(u.exposure == e)})
+                                                          for e in range(len(per_exp))), default=0)),
+              "nis_mean": nv["image_nis_mean"]}
+    return {"image_updates": counts, "nav": _nav_row(nv), "dg": dg}
+
+
 def _nav_row(s: dict) -> dict:
     keep = ("trajectory", "epochs", "gnss_updates", "gnss_rejected", "zupt_updates", "nhc_updates",
             "pose_updates_given", "pose_updates", "pose_updates_rejected", "pose_updates_outside_imu", "pose_rejected",
-            "pose_nis_mean", "smoothed_sigma_enu_m_max", "wall_time_s")
+            "pose_nis_mean", "image_updates_given", "image_updates", "image_updates_rejected",
+            "image_updates_behind_camera", "image_updates_outside_imu", "image_rejected", "image_nis_mean",
+            "smoothed_sigma_enu_m_max", "wall_time_s")
     return {k: s[k] for k in keep if k in s}
 
 
@@ -273,11 +356,13 @@ def _run_feedback(project_dir, calibration, cameras, out: Path, opt: FeedbackOpt
     unknown = [b for b in (*opt.baselines, opt.feedback_on) if b not in BASELINES]
     if unknown:
         raise ValueError(f"unknown baseline(s) {', '.join(unknown)}: choose from {', '.join(BASELINES)}")
+    if opt.mode not in MODES:
+        raise ValueError(f"feedback mode must be one of {', '.join(MODES)}, not {opt.mode!r}")
     if "without" not in opt.baselines:
         raise ValueError("the baselines must include 'without' (pure INS smoothing, the paper's Table 4)")
     out.mkdir(parents=True, exist_ok=True)
     summary: dict = {"project": str(project_dir), "calibration": str(calibration),
-                     "cameras": str(cameras) if cameras else None, "rows": {}, "nav": {}}
+                     "cameras": str(cameras) if cameras else None, "mode": opt.mode, "rows": {}, "nav": {}}
     cfgs = _baseline_configs(project)
     for b in opt.baselines:
         label = BASELINES[b][0]
@@ -302,7 +387,10 @@ def _run_feedback(project_dir, calibration, cameras, out: Path, opt: FeedbackOpt
         rows = baseline_dgs(project.folder, inputs, opt.dg, jobs)
         chain = _feedback_chain(project, inputs, opt, imu, gnss, cfgs[opt.feedback_on], predicted, out, log)
     summary["rows"].update(zip(opt.baselines, rows, strict=True))
-    summary["resection"] = chain["resection"]
+    if opt.mode == "tight":
+        summary["image_updates"] = chain["image_updates"]
+    else:
+        summary["resection"] = chain["resection"]
     summary["nav"]["with"] = chain["nav"]
     summary["rows"]["with"] = chain["dg"]
     for name in ("trajectory.csv", "trajectory_cov.npz"):  # the corrected trajectory, beside the report
@@ -311,26 +399,41 @@ def _run_feedback(project_dir, calibration, cameras, out: Path, opt: FeedbackOpt
             shutil.copyfile(src, out / name)
 
     sweep = []
-    for s in opt.sweep_spacings_m:
-        log(f"density sweep: control every ~{s:g} m")
-        thin = replace(project, control_points=thin_control(project.control_points, s))
+    label = BASELINES[opt.feedback_on][0].split(" (")[0] + (" + tight" if opt.mode == "tight" else "") + " + feedback"
+    cases = [(s, f"{s:g}m") for s in opt.sweep_spacings_m] + ([(None, "sparse")] if opt.sweep_sparse else [])
+    for s, name in cases:
+        if s is None:
+            log("density sweep: sparse network (no exposure sees more than 2 control points)")
+            thin = replace(project, control_points=sparse_control(project))
+        else:
+            log(f"density sweep: control every ~{s:g} m")
+            thin = replace(project, control_points=thin_control(project.control_points, s))
         n_ctrl = sum(r == "control" for r in thin.control_points.role)
-        d = out / "sweep" / f"{s:g}m"
-        c = _feedback_chain(thin, inputs, opt, imu, gnss, cfgs[opt.feedback_on], predicted, d, log)
+        try:
+            c = _feedback_chain(thin, inputs, opt, imu, gnss, cfgs[opt.feedback_on], predicted, out / "sweep" / name,
+                                log)
+        except RuntimeError as e:  # e.g. loose feedback on the sparse network: nothing to resect
+            sweep.append({"label": label, "spacing_m": s, "network": name, "control_points": n_ctrl,
+                          "pose_updates": 0, "failed": str(e)})
+            continue
         t3 = c["dg"]["table3"]
-        sweep.append({"label": BASELINES[opt.feedback_on][0].split(" (")[0] + " + feedback", "spacing_m": s,
-                      "control_points": n_ctrl, "pose_updates": c["resection"]["counts"]["resected"],
-                      "rms_3d_m": t3["rows"]["RMS"]["3D"], "predicted_rms_3d_m": c["dg"]["predicted_rms_3d_m"],
-                      "mean_nees": c["dg"]["nees"]["mean_nees"], "run": c["dg"]["run"]})
+        n_upd = c["image_updates"]["applied"] if opt.mode == "tight" else c["resection"]["counts"]["resected"]
+        sweep.append({"label": label, "spacing_m": s, "network": name, "control_points": n_ctrl,
+                      "pose_updates": n_upd, "rms_3d_m": t3["rows"]["RMS"]["3D"],
+                      "predicted_rms_3d_m": c["dg"]["predicted_rms_3d_m"],
+                      "mean_nees": c["dg"]["nees"]["mean_nees"], "run": c["dg"]["run"],
+                      **({"image_updates": c["image_updates"]} if opt.mode == "tight" else {})})
     summary["sweep"] = sweep
 
     log("report")
     rows = [ReportRow(b, summary["rows"][b]["label"], out / b) for b in opt.baselines]
-    rows.append(ReportRow("with", "control-point feedback", out / "with"))
+    rows.append(ReportRow("with", ("tight " if opt.mode == "tight" else "") + "control-point feedback", out / "with"))
     outages = gnss_outages(gnss)
     summary["gnss_outages"] = [list(o) for o in outages]
-    rep = build_feedback_report(rows, out / "report", open_sky=opt.open_sky, outages=outages, sweep=sweep or None,
-                                notes=[f"Resection: {chain['resection']['counts']}."])
+    note = (f"Tight feedback, image updates: {chain['image_updates']}." if opt.mode == "tight"
+            else f"Resection: {chain['resection']['counts']}.")
+    rep = build_feedback_report(rows, out / "report", open_sky=opt.open_sky, outages=outages,
+                                sweep=[r for r in sweep if "failed" not in r] or None, notes=[note])
     summary["table6"] = rep["table6"]
     summary["with_over_open_sky_rms_3d"] = rep["with_over_open_sky_rms_3d"]
     write_json(out / "feedback.json", summary)
@@ -338,7 +441,8 @@ def _run_feedback(project_dir, calibration, cameras, out: Path, opt: FeedbackOpt
     record_run(out, "feedback", {"project": str(project_dir), "calibration": str(calibration),
                                  "cameras": str(cameras) if cameras else None, "baselines": list(opt.baselines),
                                  "feedback_on": opt.feedback_on, "sweep_spacings_m": list(opt.sweep_spacings_m),
-                                 "workers": opt.workers, "resect": asdict(opt.resect)})
+                                 "workers": opt.workers, "resect": asdict(opt.resect), "mode": opt.mode,
+                                 "image": asdict(opt.image), "sweep_sparse": opt.sweep_sparse})
     return summary
 
 
@@ -353,5 +457,5 @@ def parse_spacings(text: str) -> tuple[float, ...]:
     return vals
 
 
-__all__ = ("FeedbackOptions", "FeedbackResult", "run_feedback", "thin_control", "parse_spacings",
-                          "BASELINES")
+__all__ = ("FeedbackOptions", "FeedbackResult", "run_feedback", "thin_control", "sparse_control", "parse_spacings",
+           "BASELINES", "MODES")

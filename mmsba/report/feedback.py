@@ -68,6 +68,7 @@ def _sweep_plot(sweep: list[dict]) -> bytes:
     from mmsba.report.plots import _figure, _png
 
     fig, ax = _figure(6.0, 4.0)
+    sweep = [s for s in sweep if s.get("spacing_m") is not None]  # the sparse network has no spacing: table only
     labels = sorted({s["label"] for s in sweep})
     for lab in labels:
         r = sorted((s for s in sweep if s["label"] == lab), key=lambda s: s["spacing_m"])
@@ -182,7 +183,8 @@ def build_feedback_report(rows: Sequence[ReportRow], out: str | Path, before: st
         md += ["", "## Control-point density", "",
                _md_table(["trajectory", "control spacing (m)", "control points", "pose updates", "RMS 3D (m)",
                           "predicted RMS 3D (m)", "mean NEES"],
-                         [[s["label"], f"{s['spacing_m']:g}", str(s.get("control_points", "")),
+                         [[s["label"], f"{s['spacing_m']:g}" if s.get("spacing_m") is not None else
+                           "sparse (<= 2 per exposure)", str(s.get("control_points", "")),
                            str(s.get("pose_updates", "")), _f(s["rms_3d_m"]), _f(s.get("predicted_rms_3d_m")),
                            _f(s.get("mean_nees"), 2)] for s in sweep])]
     write_text(out / "feedback.md", "\n".join(md) + "\n")
