@@ -46,6 +46,8 @@ _OMEGA = skew(OMEGA_IE_ECEF)
 #: image updates of one exposure are linearised again once the corrections since the last linearisation
 #: exceed these (attitude rad, position m): the second-order error stays below ~0.1 px at 10 m
 RELINEARISE_RAD, RELINEARISE_M = 1e-4, 0.005
+#: an exposure whose predicted pixel sigma exceeds this (px) is linearised at the iterated EKF's point
+ITERATE_ABOVE_PX = 5.0
 
 
 class EpochStore:
@@ -110,6 +112,11 @@ class FilterStats:
     n_image: int = 0
     n_image_rejected: int = 0
     n_image_behind: int = 0
+    #: exposures linearised at the iterated EKF's point (the prediction too far): (time s, position and
+    #: attitude distance from the prediction, m and rad)
+    image_refits: list = field(default_factory=list)
+    #: exposure times whose iterated linearisation did not converge (their measurements rejected)
+    image_refits_failed: list = field(default_factory=list)
     #: per image update: (time s, image id, point id, NIS, accepted, observations.csv line or -1)
     image_innovations: list = field(default_factory=list)
     gnss_nis_mean: float = float("nan")
@@ -312,6 +319,94 @@ class ForwardFilter:
             return True
         return False
 
+    def _iterated_linearisation(self, kk, tau: float, w_b, Y, Hs) -> NavState | bool | None:
+        """A linearisation point for one exposure's measurements ``kk`` when the prediction is too far for its
+        own (a measurement's NIS beyond the gate when linearised there, the predicted pixel sigma above
+        :data:`ITERATE_ABOVE_PX`, or a point behind its camera): the
+        iterated EKF's — Gauss–Newton on prior + measurements, x_{i+1} = x̂ − K_i (h(x_i) + H_i (x̂ − x_i) − z),
+        the shared errors in each measurement's covariance, measurements whose residual after an iteration
+        is beyond 4 times the gate left out of the next. None when not needed, False when it does not
+        converge (the exposure's measurements are then rejected: a linearisation that far off would
+        corrupt the state). Counted in ``stats.image_refits``."""
+        from mmsba.nav.image_updates import image_innovations
+
+        u, n = self.images, self.n
+        alpha = u.options.gate_alpha
+        if alpha <= 0:
+            return None
+        gate = chi2_quantile(1 - alpha, 2)
+        finite = np.all(np.isfinite(Y), axis=1) & np.all(np.isfinite(Hs), axis=(1, 2))
+        if finite.all():
+            HPH = Hs @ self.P @ np.swapaxes(Hs, 1, 2)
+            nis = [float(Y[i] @ np.linalg.solve(HPH[i] + np.eye(2) * u.sigma_px[k] ** 2, Y[i]))
+                   for i, k in enumerate(kk)]
+            # linear enough: every NIS inside the gate and the prediction's pixel sigma small
+            if max(nis) <= gate and np.sqrt(np.max(np.diagonal(HPH, axis1=1, axis2=2))) <= ITERATE_ABOVE_PX:
+                return None
+        inlier = np.ones(len(kk), bool)
+        x = NavState(self.s.r.copy(), self.s.v.copy(), self.s.C.copy())
+        sh = self.shared
+        Pinv = np.linalg.inv(self.P)
+
+        def lin(x):  # innovations at x referred to x̂, their Jacobian and covariance, the cost at x
+            Yi, Hi, Gi, _ = image_innovations(x, u, kk, tau, w_b, n)
+            use = inlier & np.all(np.isfinite(Yi), axis=1) & np.all(np.isfinite(Hi), axis=(1, 2))
+            idx = np.flatnonzero(use)
+            dxl = np.zeros(n)
+            dxl[IP] = self.s.r - x.r
+            dxl[IV] = self.s.v - x.v
+            dxl[IA] = log_so3(self.s.C @ x.C.T)
+            Rk = np.eye(2) * (u.sigma_px[kk[idx]] ** 2)[:, None, None]
+            if sh is not None and Gi is not None:
+                Rk = Rk + (Gi[idx] @ sh.prior) @ np.swapaxes(Gi[idx], 1, 2)
+            w = np.einsum("ka,kab,kb->k", Yi[idx], np.linalg.inv(Rk), Yi[idx])
+            cost = float(dxl @ Pinv @ dxl + w.sum()) + 1e6 * float((inlier & ~use).sum())
+            return idx, Yi, Hi, Rk, dxl, w, cost
+
+        def moved(delta):
+            E = np.empty((3, 3))
+            _exp_so3(*(-delta[IA]), E)
+            return NavState(self.s.r - delta[IP], self.s.v - delta[IV], E @ self.s.C)
+
+        idx, Yi, Hi, Rk, dxl, w, cost = lin(x)
+        for it in range(25):
+            if len(idx) == 0:
+                return False
+            yt = (Yi[idx] + Hi[idx] @ dxl).reshape(-1)
+            H = Hi[idx].reshape(-1, n)
+            R = np.zeros((len(yt), len(yt)))
+            for a in range(len(idx)):
+                R[2 * a:2 * a + 2, 2 * a:2 * a + 2] = Rk[a]
+            PHt = self.P @ H.T
+            try:
+                delta = PHt @ np.linalg.solve(H @ PHt + R, yt)  # x_{i+1} = x̂ − δ (closed-loop convention)
+            except np.linalg.LinAlgError:
+                return False
+            d_old = dxl.copy()
+            for _half in range(8):  # step halving while the cost grows
+                x_new = moved(delta)
+                got = lin(x_new)
+                if got[6] <= cost * (1 + 1e-9) + 1e-9:
+                    break
+                delta = 0.5 * (delta + d_old)  # halfway back towards the current iterate x = x̂ − d_old
+            else:  # no descent left: x is the minimum (to the halving's resolution)
+                x_new, got = x, (idx, Yi, Hi, Rk, dxl, w, cost)
+            step = np.concatenate([x_new.r - x.r, log_so3(x_new.C @ x.C.T)])
+            x = x_new
+            idx, Yi, Hi, Rk, dxl, w, cost = got
+            if it >= 3:  # measurements far beyond the gate at the iterate: left out (a wrong id), refit
+                bad = w > 4 * gate
+                if bad.any():
+                    inlier[idx[bad]] = False
+                    idx, Yi, Hi, Rk, dxl, w, cost = lin(x)
+                    continue
+            if np.linalg.norm(step[:3]) < 1e-4 and np.linalg.norm(step[3:]) < 1e-6:
+                d = np.concatenate([self.s.r - x.r, log_so3(self.s.C @ x.C.T)])
+                self.stats.image_refits.append((float(u.time[kk[0]]), float(np.linalg.norm(d[:3])),
+                                                float(np.linalg.norm(d[3:]))))
+                return x
+        return False
+
     def _image_group(self, ks, t_e: float, w_b, dx_total) -> None:
         """The image updates ``ks`` at the current epoch, linearised at the epoch's prediction (one batch per
         exposure time), ordered by their NIS there, then applied one by one (the sequential form of the
@@ -331,6 +426,21 @@ class ForwardFilter:
         for tm in np.unique(u.time[ks]):
             kk = ks[u.time[ks] == tm]
             Y, Hs, Gs, dxdt = image_innovations(self.s, u, kk, float(tm) - t_e, w_b, n)
+            s_fit = self._iterated_linearisation(kk, float(tm) - t_e, w_b, Y, Hs)
+            if s_fit is False:  # the prediction too far and no iterated solution: the exposure is rejected
+                for k in kk:
+                    self.stats.n_image_rejected += 1
+                    self.stats.image_innovations.append((float(tm), u.image_ids[k], u.point_ids[k], np.inf, False,
+                                                         line(k)))
+                self.stats.image_refits_failed.append(float(tm))
+                continue
+            if s_fit is not None:  # linearised at the iterated EKF's point: y = h(fit) + H (x̂ − fit) − z
+                Y, Hs, Gs, dxdt = image_innovations(s_fit, u, kk, float(tm) - t_e, w_b, n)
+                dx = np.zeros(n)
+                dx[IP] = self.s.r - s_fit.r
+                dx[IV] = self.s.v - s_fit.v
+                dx[IA] = log_so3(self.s.C @ s_fit.C.T)
+                Y = Y + Hs @ dx
             Rs = np.eye(2) * (u.sigma_px[kk] ** 2)[:, None, None] + t_sig2 * np.einsum("ki,kj->kij", dxdt, dxdt)
             ok = np.all(np.isfinite(Y), axis=1) & np.all(np.isfinite(Hs), axis=(1, 2))
 
@@ -346,7 +456,8 @@ class ForwardFilter:
             order = np.argsort(first, kind="stable")
             for j, i in enumerate(order):
                 k = kk[i]
-                if np.linalg.norm(applied[IA]) > RELINEARISE_RAD or np.linalg.norm(applied[IP]) > RELINEARISE_M:
+                if s_fit is None and (np.linalg.norm(applied[IA]) > RELINEARISE_RAD
+                                      or np.linalg.norm(applied[IP]) > RELINEARISE_M):
                     rest = order[j:]  # a large correction (a weak prediction): linearise the rest again
                     Y[rest], Hs[rest], g, dxdt[rest] = image_innovations(self.s, u, kk[rest], float(tm) - t_e, w_b, n)
                     if Gs is not None:

@@ -164,7 +164,9 @@ def image_update_summary(stats: FilterStats, n_given: int, source: str | None = 
             "image_updates_outside_imu": n_given - len(inn),
             "image_rejected": [{"time": t, "image_id": im, "point_id": p, "nis": nis if np.isfinite(nis) else None,
                                 "line": ln} for t, im, p, nis, ok, ln in inn if not ok],
-            "image_nis_mean": float(np.mean(applied)) if applied else None}
+            "image_nis_mean": float(np.mean(applied)) if applied else None,
+            "image_refits": [{"time": t, "position_m": dp, "attitude_rad": da} for t, dp, da in stats.image_refits],
+            "image_refits_failed": list(stats.image_refits_failed)}
 
 
 def read_imu(path) -> ImuRates:
