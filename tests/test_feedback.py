@@ -153,3 +153,76 @@ def test_navigation_made_beforehand_is_taken_only_when_inputs_and_config_match(c
     assert _reuse_navigation(made, "without", imu, gnss, other, tmp_path / "copy2") is None
     assert _reuse_navigation(made, "without", gnss, gnss, cfg, tmp_path / "copy3") is None
     assert _reuse_navigation(made, "zupt-nhc", imu, gnss, cfg, tmp_path / "copy4") is None  # not made
+
+
+def test_sparse_control_leaves_no_exposure_with_more_than_two_points():
+    """Greedy sparse network: no exposure (images at one time) sees more than 2 kept control points, a point is
+    dropped only when keeping it would break that, check points untouched."""
+    from mmsba.io.control_points import Field
+    from mmsba.io.images import Images, Observations
+    from mmsba.io.project import Project
+    from mmsba.pipelines.feedback import sparse_control
+
+    rng = np.random.default_rng(2)
+    pts = _groups(np.arange(0.0, 61.0, 10.0))  # 7 groups of 4 + a check point
+    img_ids, cams, times, o_img, o_pt = [], [], [], [], []
+    for e, x in enumerate(np.arange(-5.0, 66.0, 2.0)):  # exposures every 2 m, two cameras, seeing 6 m around
+        for c in ("c0", "c1"):
+            iid = f"E{e}_{c}"
+            img_ids.append(iid)
+            cams.append(c)
+            times.append(100.0 + e)
+            for i, p in enumerate(pts.ids):
+                if abs(pts.xyz[i, 0] - x) < 6.0 and rng.uniform() < 0.8:
+                    o_img.append(iid)
+                    o_pt.append(p)
+    obs = Observations(o_img, o_pt, np.zeros((len(o_img), 2)), np.full(len(o_img), np.nan))
+    project = Project("t", Field("f", ORIGIN), pts, {}, Images(img_ids, cams, np.array(times)), obs)
+    sp = sparse_control(project)
+    kept = {p for p, r in zip(sp.ids, sp.role, strict=True) if r == "control"}
+    assert sp.role[-1] == "check" and len(kept) >= 5
+    per_exposure: dict[float, set] = {}
+    for im, p in zip(o_img, o_pt, strict=True):
+        if p in kept:
+            per_exposure.setdefault(times[img_ids.index(im)], set()).add(p)
+    assert max(len(v) for v in per_exposure.values()) == 2
+    # maximal: every dropped point would push some exposure that sees it above 2
+    for p in set(pts.ids[:-1]) - kept:
+        seen = {times[img_ids.index(im)] for im, q in zip(o_img, o_pt, strict=True) if q == p}
+        assert any(len(per_exposure.get(t, set())) >= 2 for t in seen), p
+
+
+def test_cli_tight_options_are_checked(tmp_path):
+    r = CliRunner().invoke(app, ["feedback", str(tmp_path), "--calibration", str(tmp_path / "c.json"),
+                                 "--mode", "snug", "--out", str(tmp_path / "o")])
+    assert r.exit_code == 2 and "--mode" in r.output
+    f = tmp_path / "x.csv"
+    f.write_text("a\n")
+    r = CliRunner().invoke(app, ["nav", "--imu", str(f), "--gnss", str(f), "--image-updates", str(f),
+                                 "--out", str(tmp_path / "t.csv")])
+    assert r.exit_code == 2 and "--calibration" in r.output
+
+
+@pytest.mark.slow
+def test_feedback_tight_mode_writes_the_same_folders(tmp_path):
+    """``mmsba feedback --mode tight`` on a 1-min outage: the loose mode's run folders and report, the image
+    updates counted, and the sparse network (no exposure with more than 2 control points) in the sweep."""
+    r = CliRunner().invoke(app, ["simulate", "--scenario", "survey", "--seed", "2", "--indoor-minutes", "1",
+                                 "--imu-grade", "tactical", "--out", str(tmp_path / "sim")])
+    assert r.exit_code == 0, r.output
+    truth = tmp_path / "sim" / "truth"
+    r = CliRunner().invoke(app, ["feedback", str(tmp_path / "sim" / "project"), "--calibration",
+                                 str(truth / "calibration.json"), "--cameras", str(truth / "cameras.json"),
+                                 "--mode", "tight", "--baselines", "without", "--sweep", "sparse",
+                                 "--out", str(tmp_path / "fb")])
+    assert r.exit_code == 0, r.output
+    fb = tmp_path / "fb"
+    for row in ("without", "with"):
+        assert (fb / row / "points.csv").is_file() and (fb / f"nav-{row}" / "trajectory.csv").is_file()
+    assert (fb / "trajectory_cov.npz").is_file() and (fb / "report" / "feedback.html").is_file()
+    s = json.loads((fb / "feedback.json").read_text())
+    assert s["mode"] == "tight" and s["image_updates"]["applied"] > 0.99 * s["image_updates"]["measurements"]
+    (sparse,) = s["sweep"]
+    assert sparse["network"] == "sparse" and sparse["image_updates"]["max_control_points_per_exposure"] <= 2
+    nav = json.loads((fb / "nav-with" / "trajectory.json").read_text())
+    assert nav["image_updates"] == s["image_updates"]["applied"] and "image_rejected" in nav
