@@ -345,7 +345,6 @@ class ForwardFilter:
                 return None
         inlier = np.ones(len(kk), bool)
         x = NavState(self.s.r.copy(), self.s.v.copy(), self.s.C.copy())
-        sh = self.shared
         Pinv = np.linalg.inv(self.P)
 
         def lin(x):  # innovations at x referred to x̂, their Jacobian and covariance, the cost at x
@@ -357,8 +356,10 @@ class ForwardFilter:
             dxl[IV] = self.s.v - x.v
             dxl[IA] = log_so3(self.s.C @ x.C.T)
             Rk = np.eye(2) * (u.sigma_px[kk[idx]] ** 2)[:, None, None]
-            if sh is not None and Gi is not None:
-                Rk = Rk + (Gi[idx] @ sh.prior) @ np.swapaxes(Gi[idx], 1, 2)
+            if self.tracker is not None and Gi is not None:  # G Σ Gᵀ with the sparse prior
+                Gs2 = Gi[idx].reshape(-1, Gi.shape[2])
+                Rk = Rk + np.einsum("kai,kbi->kab", (self.tracker.prior_sparse @ Gs2.T).T.reshape(len(idx), 2, -1),
+                                    Gi[idx])
             w = np.einsum("ka,kab,kb->k", Yi[idx], np.linalg.inv(Rk), Yi[idx])
             cost = float(dxl @ Pinv @ dxl + w.sum()) + 1e6 * float((inlier & ~use).sum())
             return idx, Yi, Hi, Rk, dxl, w, cost
