@@ -356,7 +356,7 @@ class ForwardFilter:
             dxl[IV] = self.s.v - x.v
             dxl[IA] = log_so3(self.s.C @ x.C.T)
             Rk = np.eye(2) * (u.sigma_px[kk[idx]] ** 2)[:, None, None]
-            if self.tracker is not None and Gi is not None:  # G Σ Gᵀ with the sparse prior
+            if self.tracker is not None and Gi is not None and len(idx):  # G Σ Gᵀ with the sparse prior
                 Gs2 = Gi[idx].reshape(-1, Gi.shape[2])
                 Rk = Rk + np.einsum("kai,kbi->kab", (self.tracker.prior_sparse @ Gs2.T).T.reshape(len(idx), 2, -1),
                                     Gi[idx])
