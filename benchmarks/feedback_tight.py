@@ -9,10 +9,10 @@ drawn and stated) and the true intrinsics; then
 - ``mmsba feedback --mode loose`` at 10 m and thinned to 20 / 50 / 100 m (``thin_control``) and on the
   sparse network (``sparse_control``: no exposure sees more than 2 control points, so no resection runs);
 - ``mmsba feedback --mode tight`` on the same networks (its pure-INS navigation taken from the loose run);
-- tight on a copy of the project where 2 % of the control-point measurements (among those whose image also
-  measures another control point) carry the ID of the nearest other control point measured in the same
-  image, at 10 m and thinned to 100 m (long gaps, weak predictions): the share of them the 2-dof gate
-  rejects, and the DG RMS against the clean run's.
+- tight on a copy of the project where 2 % of the control-point measurements carry the ID of the nearest
+  control point within 5 m (its group) not measured in that image (a project holds a point once per image),
+  at 10 m and thinned to 100 m (long gaps, weak predictions): the share of them the 2-dof gate rejects, and
+  the DG RMS against the clean run's.
 
 Rows: 3D RMS over all check points and over those seen in the outage, with seed-bootstrap 95 % intervals;
 mean NEES/3 (bootstrap) and NEES/3 of one check point per seed (the one seen nearest the outage middle,
@@ -54,14 +54,26 @@ def swap_ids(project_dir: Path, out_dir: Path, fraction: float, rng) -> list[int
     by_image: dict[str, list[int]] = {}
     for k in ctrl:
         by_image.setdefault(obs.image_ids[k], []).append(k)
-    eligible = [k for k in ctrl if len({obs.point_ids[j] for j in by_image[obs.image_ids[k]]}) > 1]
+    ctrl_ids = [q for q in cp.ids if cp.role[ci[q]] == "control"]
+    X = np.array([cp.xyz[ci[q]] for q in ctrl_ids])
+
+    def neighbour(k):  # the nearest control point within 5 m not measured in the same image (a file holds a
+        # point once per image), or None
+        seen = {obs.point_ids[j] for j in by_image[obs.image_ids[k]]}
+        d = np.linalg.norm(X - cp.xyz[ci[obs.point_ids[k]]], axis=1)
+        for i in np.argsort(d):
+            if d[i] > 5.0:
+                return None
+            if ctrl_ids[i] not in seen:
+                return ctrl_ids[i]
+        return None
+
+    eligible = [k for k in ctrl if neighbour(k) is not None]
     n = int(round(fraction * len(ctrl)))
     pick = rng.choice(eligible, size=min(n, len(eligible)), replace=False)
     ids = list(obs.point_ids)
     for k in pick:
-        others = {obs.point_ids[j] for j in by_image[obs.image_ids[k]]} - {obs.point_ids[k]}
-        x = cp.xyz[ci[obs.point_ids[k]]]
-        ids[k] = min(others, key=lambda q: (np.linalg.norm(cp.xyz[ci[q]] - x), q))
+        ids[k] = neighbour(k)
     obs.point_ids = ids
     write_observations(out_dir / p.meta["files"]["observations"], obs)
     return sorted(int(k) + 2 for k in pick)  # line numbers (header is line 1)
