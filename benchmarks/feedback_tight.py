@@ -57,9 +57,11 @@ def swap_ids(project_dir: Path, out_dir: Path, fraction: float, rng) -> list[int
     ctrl_ids = [q for q in cp.ids if cp.role[ci[q]] == "control"]
     X = np.array([cp.xyz[ci[q]] for q in ctrl_ids])
 
+    taken: set = set()  # (image, id) given to a swapped measurement
+
     def neighbour(k):  # the nearest control point within 5 m not measured in the same image (a file holds a
         # point once per image), or None
-        seen = {obs.point_ids[j] for j in by_image[obs.image_ids[k]]}
+        seen = {obs.point_ids[j] for j in by_image[obs.image_ids[k]]} | {q for im, q in taken if im == obs.image_ids[k]}
         d = np.linalg.norm(X - cp.xyz[ci[obs.point_ids[k]]], axis=1)
         for i in np.argsort(d):
             if d[i] > 5.0:
@@ -74,6 +76,11 @@ def swap_ids(project_dir: Path, out_dir: Path, fraction: float, rng) -> list[int
     ids = list(obs.point_ids)
     for k in pick:
         ids[k] = neighbour(k)
+        if ids[k] is None:  # its neighbour went to another swap in this image
+            ids[k] = obs.point_ids[k]
+        else:
+            taken.add((obs.image_ids[k], ids[k]))
+    pick = [k for k in pick if ids[k] != obs.point_ids[k]]
     obs.point_ids = ids
     write_observations(out_dir / p.meta["files"]["observations"], obs)
     return sorted(int(k) + 2 for k in pick)  # line numbers (header is line 1)
