@@ -33,6 +33,7 @@ from mmsba.geometry.rotations import ENU_FROM_NED, exp_so3, log_so3, skew
 from mmsba.nav.alignment import Alignment
 from mmsba.nav.config import NavConfig
 from mmsba.nav.earth import E2_WGS84, OMEGA_IE, OMEGA_IE_ECEF, gravity_gradient_ecef
+from mmsba.nav.image_updates import ImageUpdates
 from mmsba.nav.imu import ImuData
 from mmsba.nav.measurements import GnssFixes, PoseUpdate
 from mmsba.nav.mechanization import NavState, _exp_so3
@@ -59,6 +60,11 @@ except ImportError:  # pragma: no cover - numpy without the private module
 def _skew3(v) -> np.ndarray:
     """skew() of one 3-vector (the same values, without the batch machinery)."""
     return np.array([[0.0, -v[2], v[1]], [v[2], 0.0, -v[0]], [-v[1], v[0], 0.0]])
+#: image updates of one exposure are linearised again once the corrections since the last linearisation
+#: exceed these (attitude rad, position m): the second-order error stays below ~0.1 px at 10 m
+RELINEARISE_RAD, RELINEARISE_M = 1e-4, 0.005
+#: an exposure whose predicted pixel sigma exceeds this (px) is linearised at the iterated EKF's point
+ITERATE_ABOVE_PX = 5.0
 
 
 class EpochStore:
@@ -119,6 +125,17 @@ class FilterStats:
     n_pose_rejected: int = 0
     #: per pose update: (time s, NIS, accepted by the chi-square gate)
     pose_innovations: list = field(default_factory=list)
+    #: control-point image updates (tight feedback): applied, rejected by the 2-dof gate, point behind its camera
+    n_image: int = 0
+    n_image_rejected: int = 0
+    n_image_behind: int = 0
+    #: exposures linearised at the iterated EKF's point (the prediction too far): (time s, position and
+    #: attitude distance from the prediction, m and rad)
+    image_refits: list = field(default_factory=list)
+    #: exposure times whose iterated linearisation did not converge (their measurements rejected)
+    image_refits_failed: list = field(default_factory=list)
+    #: per image update: (time s, image id, point id, NIS, accepted, observations.csv line or -1)
+    image_innovations: list = field(default_factory=list)
     gnss_nis_mean: float = float("nan")
     #: per GNSS update: (time s, innovation E, N, U m — predicted minus measured antenna, NIS)
     gnss_innovations: list = field(default_factory=list)
@@ -175,8 +192,16 @@ class ForwardFilter:
 
     def __init__(self, imu: ImuData, cfg: NavConfig, state: NavState, alignment: Alignment,
                  gnss: GnssFixes | None = None, pose_updates: list[PoseUpdate] | None = None,
-                 static_windows=(), detect_stops: bool = True, epoch_times=(), shared: SharedErrors | None = None):
+                 static_windows=(), detect_stops: bool = True, epoch_times=(), shared: SharedErrors | None = None,
+                 image_updates: ImageUpdates | None = None):
         self.imu, self.cfg, self.s = imu, cfg, state
+        if image_updates is not None and len(image_updates) and image_updates.shared is not None:
+            if shared is not None and shared.m > 0:
+                raise ValueError("image updates and pose updates with shared errors cannot be combined")
+            shared = image_updates.shared
+        self.images = None
+        if image_updates is not None:
+            self.images = image_updates.select((image_updates.time > imu.t[0]) & (image_updates.time <= imu.t[-1]))
         self.shared = shared if shared is not None and shared.m > 0 else None
         self.tracker: SharedTracker | None = None
         #: epochs (bool mask over the epochs) where the smoother evaluates the shared part exactly
@@ -199,10 +224,12 @@ class ForwardFilter:
         regular = np.arange(0, len(imu), step)
         self.g_idx = self._nearest(self.gnss.t)
         self.p_idx = self._nearest(np.array([p.time for p in self.poses]))
+        self.i_idx = self._nearest(self.images.time) if self.images is not None else np.zeros(0, int)
         # extra epochs (e.g. camera exposures) at their nearest samples: output there, no updates
         tx = np.asarray(epoch_times, float)
         x_idx = self._nearest(tx[(tx > imu.t[0]) & (tx <= imu.t[-1])])
-        self.idx = np.unique(np.concatenate([regular, [len(imu) - 1], self.g_idx, self.p_idx, x_idx])).astype(int)
+        self.idx = np.unique(np.concatenate([regular, [len(imu) - 1], self.g_idx, self.p_idx, self.i_idx,
+                                             x_idx])).astype(int)
         self.is_regular = np.isin(self.idx, regular)
         static = np.zeros(len(self.idx), bool)
         if detect_stops and cfg.zupt:
@@ -313,6 +340,170 @@ class ForwardFilter:
             return True
         return False
 
+    def _iterated_linearisation(self, kk, tau: float, w_b, Y, Hs) -> NavState | bool | None:
+        """A linearisation point for one exposure's measurements ``kk`` when the prediction is too far for its
+        own (a measurement's NIS beyond the gate when linearised there, the predicted pixel sigma above
+        :data:`ITERATE_ABOVE_PX`, or a point behind its camera): the
+        iterated EKF's — Gauss–Newton on prior + measurements, x_{i+1} = x̂ − K_i (h(x_i) + H_i (x̂ − x_i) − z),
+        the shared errors in each measurement's covariance, measurements whose residual after an iteration
+        is beyond 4 times the gate left out of the next. None when not needed, False when it does not
+        converge (the exposure's measurements are then rejected: a linearisation that far off would
+        corrupt the state). Counted in ``stats.image_refits``."""
+        from mmsba.nav.image_updates import image_innovations
+
+        u, n = self.images, self.n
+        alpha = u.options.gate_alpha
+        if alpha <= 0:
+            return None
+        gate = chi2_quantile(1 - alpha, 2)
+        finite = np.all(np.isfinite(Y), axis=1) & np.all(np.isfinite(Hs), axis=(1, 2))
+        if finite.all():
+            HPH = Hs @ self.P @ np.swapaxes(Hs, 1, 2)
+            nis = [float(Y[i] @ np.linalg.solve(HPH[i] + np.eye(2) * u.sigma_px[k] ** 2, Y[i]))
+                   for i, k in enumerate(kk)]
+            # linear enough: every NIS inside the gate and the prediction's pixel sigma small
+            if max(nis) <= gate and np.sqrt(np.max(np.diagonal(HPH, axis1=1, axis2=2))) <= ITERATE_ABOVE_PX:
+                return None
+        inlier = np.ones(len(kk), bool)
+        x = NavState(self.s.r.copy(), self.s.v.copy(), self.s.C.copy())
+        Pinv = np.linalg.inv(self.P)
+
+        def lin(x):  # innovations at x referred to x̂, their Jacobian and covariance, the cost at x
+            Yi, Hi, Gi, _ = image_innovations(x, u, kk, tau, w_b, n)
+            use = inlier & np.all(np.isfinite(Yi), axis=1) & np.all(np.isfinite(Hi), axis=(1, 2))
+            idx = np.flatnonzero(use)
+            dxl = np.zeros(n)
+            dxl[IP] = self.s.r - x.r
+            dxl[IV] = self.s.v - x.v
+            dxl[IA] = log_so3(self.s.C @ x.C.T)
+            Rk = np.eye(2) * (u.sigma_px[kk[idx]] ** 2)[:, None, None]
+            if self.tracker is not None and Gi is not None and len(idx):  # G Σ Gᵀ with the sparse prior
+                Gs2 = Gi[idx].reshape(-1, Gi.shape[2])
+                Rk = Rk + np.einsum("kai,kbi->kab", (self.tracker.prior_sparse @ Gs2.T).T.reshape(len(idx), 2, -1),
+                                    Gi[idx])
+            w = np.einsum("ka,kab,kb->k", Yi[idx], np.linalg.inv(Rk), Yi[idx])
+            cost = float(dxl @ Pinv @ dxl + w.sum()) + 1e6 * float((inlier & ~use).sum())
+            return idx, Yi, Hi, Rk, dxl, w, cost
+
+        def moved(delta):
+            E = np.empty((3, 3))
+            _exp_so3(*(-delta[IA]), E)
+            return NavState(self.s.r - delta[IP], self.s.v - delta[IV], E @ self.s.C)
+
+        idx, Yi, Hi, Rk, dxl, w, cost = lin(x)
+        for it in range(25):
+            if len(idx) == 0:
+                return False
+            yt = (Yi[idx] + Hi[idx] @ dxl).reshape(-1)
+            H = Hi[idx].reshape(-1, n)
+            R = np.zeros((len(yt), len(yt)))
+            for a in range(len(idx)):
+                R[2 * a:2 * a + 2, 2 * a:2 * a + 2] = Rk[a]
+            PHt = self.P @ H.T
+            try:
+                delta = PHt @ np.linalg.solve(H @ PHt + R, yt)  # x_{i+1} = x̂ − δ (closed-loop convention)
+            except np.linalg.LinAlgError:
+                return False
+            d_old = dxl.copy()
+            for _half in range(8):  # step halving while the cost grows
+                x_new = moved(delta)
+                got = lin(x_new)
+                if got[6] <= cost * (1 + 1e-9) + 1e-9:
+                    break
+                delta = 0.5 * (delta + d_old)  # halfway back towards the current iterate x = x̂ − d_old
+            else:  # no descent left: x is the minimum (to the halving's resolution)
+                x_new, got = x, (idx, Yi, Hi, Rk, dxl, w, cost)
+            step = np.concatenate([x_new.r - x.r, log_so3(x_new.C @ x.C.T)])
+            x = x_new
+            idx, Yi, Hi, Rk, dxl, w, cost = got
+            if it >= 3:  # measurements far beyond the gate at the iterate: left out (a wrong id), refit
+                bad = w > 4 * gate
+                if bad.any():
+                    inlier[idx[bad]] = False
+                    idx, Yi, Hi, Rk, dxl, w, cost = lin(x)
+                    continue
+            if np.linalg.norm(step[:3]) < 1e-4 and np.linalg.norm(step[3:]) < 1e-6:
+                d = np.concatenate([self.s.r - x.r, log_so3(self.s.C @ x.C.T)])
+                self.stats.image_refits.append((float(u.time[kk[0]]), float(np.linalg.norm(d[:3])),
+                                                float(np.linalg.norm(d[3:]))))
+                return x
+        return False
+
+    def _image_group(self, ks, t_e: float, w_b, dx_total) -> None:
+        """The image updates ``ks`` at the current epoch, linearised at the epoch's prediction (one batch per
+        exposure time), ordered by their NIS there, then applied one by one (the sequential form of the
+        batch update: each innovation moved by H times the corrections before it), each gated (2 dof,
+        shared errors at their prior) against the covariance the updates before it left."""
+        from mmsba.nav.image_updates import image_innovations
+
+        u, n = self.images, self.n
+        alpha = u.options.gate_alpha
+        gate = chi2_quantile(1 - alpha, 2) if alpha > 0 else np.inf
+        t_sig2 = u.time_sigma_s**2
+        ks = np.asarray(list(ks), int)
+
+        def line(k):
+            return -1 if u.lines is None else int(u.lines[k])
+
+        for tm in np.unique(u.time[ks]):
+            kk = ks[u.time[ks] == tm]
+            Y, Hs, Gs, dxdt = image_innovations(self.s, u, kk, float(tm) - t_e, w_b, n)
+            s_fit = self._iterated_linearisation(kk, float(tm) - t_e, w_b, Y, Hs)
+            if s_fit is False:  # the prediction too far and no iterated solution: the exposure is rejected
+                for k in kk:
+                    self.stats.n_image_rejected += 1
+                    self.stats.image_innovations.append((float(tm), u.image_ids[k], u.point_ids[k], np.inf, False,
+                                                         line(k)))
+                self.stats.image_refits_failed.append(float(tm))
+                continue
+            if s_fit is not None:  # linearised at the iterated EKF's point: y = h(fit) + H (x̂ − fit) − z
+                Y, Hs, Gs, dxdt = image_innovations(s_fit, u, kk, float(tm) - t_e, w_b, n)
+                dx = np.zeros(n)
+                dx[IP] = self.s.r - s_fit.r
+                dx[IV] = self.s.v - s_fit.v
+                dx[IA] = log_so3(self.s.C @ s_fit.C.T)
+                Y = Y + Hs @ dx
+            Rs = np.eye(2) * (u.sigma_px[kk] ** 2)[:, None, None] + t_sig2 * np.einsum("ki,kj->kij", dxdt, dxdt)
+            ok = np.all(np.isfinite(Y), axis=1) & np.all(np.isfinite(Hs), axis=(1, 2))
+
+            def nis_of(y, H, R, G):
+                S = H @ self.P @ H.T + R
+                if self.tracker is not None and G is not None:
+                    S = self.tracker.gate_covariance(S, H, G)
+                return float(y @ np.linalg.solve(S, y))
+
+            Gi = [None] * len(kk) if Gs is None else Gs
+            first = np.array([nis_of(Y[i], Hs[i], Rs[i], Gi[i]) if ok[i] else np.inf for i in range(len(kk))])
+            applied = np.zeros(n)  # corrections since the linearisation
+            order = np.argsort(first, kind="stable")
+            for j, i in enumerate(order):
+                k = kk[i]
+                if s_fit is None and (np.linalg.norm(applied[IA]) > RELINEARISE_RAD
+                                      or np.linalg.norm(applied[IP]) > RELINEARISE_M):
+                    rest = order[j:]  # a large correction (a weak prediction): linearise the rest again
+                    Y[rest], Hs[rest], g, dxdt[rest] = image_innovations(self.s, u, kk[rest], float(tm) - t_e, w_b, n)
+                    if Gs is not None:
+                        Gs[rest] = g
+                    ok[rest] = np.all(np.isfinite(Y[rest]), axis=1) & np.all(np.isfinite(Hs[rest]), axis=(1, 2))
+                    applied[:] = 0.0
+                if not ok[i]:
+                    self.stats.n_image_behind += 1
+                    self.stats.image_innovations.append((float(tm), u.image_ids[k], u.point_ids[k], np.inf, False,
+                                                         line(k)))
+                    continue
+                y = Y[i] - Hs[i] @ applied
+                nis = nis_of(y, Hs[i], Rs[i], Gi[i])
+                accepted = nis <= gate
+                self.stats.image_innovations.append((float(tm), u.image_ids[k], u.point_ids[k], nis, bool(accepted),
+                                                     line(k)))
+                if accepted:
+                    before = dx_total.copy()
+                    self._update(y, Hs[i], Rs[i], dx_total, Gi[i] if self.tracker is not None else None)
+                    applied += dx_total - before
+                    self.stats.n_image += 1
+                else:
+                    self.stats.n_image_rejected += 1
+
     def _H(self, m: int) -> np.ndarray:
         return np.zeros((m, self.n))
 
@@ -328,7 +519,8 @@ class ForwardFilter:
         tau_g, tau_a = self.grade.gyro_bias_tau, self.grade.accel_bias_tau
         g_by_epoch = np.searchsorted(idx, self.g_idx)
         p_by_epoch = np.searchsorted(idx, self.p_idx)
-        g_ptr = p_ptr = 0
+        i_by_epoch = np.searchsorted(idx, self.i_idx)
+        g_ptr = p_ptr = i_ptr = 0
         nis_sum, nis_cnt = 0.0, 0
         store.t[0] = imu.t[idx[0]]
         store.x[0] = s.pack()
@@ -431,6 +623,13 @@ class ForwardFilter:
                 else:
                     self.stats.n_pose_rejected += 1
                 p_ptr += 1
+            # control-point image updates (tight feedback): 2-D collinearity, one measurement at a time
+            if i_ptr < len(i_by_epoch) and i_by_epoch[i_ptr] == e:
+                j = i_ptr
+                while j < len(i_by_epoch) and i_by_epoch[j] == e:
+                    j += 1
+                self._image_group(range(i_ptr, j), t_e, sums[6:9] / T, dx_total)
+                i_ptr = j
             if self.is_regular[e]:
                 if self.static[e] and float(np.linalg.norm(s.v)) < cfg.static_max_speed_mps \
                         and (self.user_static[e] or not self._accelerating(f_e, s.r)):
