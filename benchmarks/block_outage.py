@@ -19,14 +19,12 @@ benchmarks/feedback_outage.py (bootstrap over seeds).
 from __future__ import annotations
 
 import argparse
-import json
-import tempfile
 import time
 from pathlib import Path
 
 import numpy as np
 
-from benchmarks.feedback_outage import _boot, _rms3, errors_vs_truth
+from benchmarks.feedback_outage import _boot, _rms3, errors_vs_truth, run_seeds
 
 ROWS = ("without", "with", "block")
 
@@ -109,26 +107,7 @@ def main() -> None:
                                                                "seeds already there are not re-run)")
     ap.add_argument("--only-done", action="store_true", help="summarize the seeds already in --results, run none")
     args = ap.parse_args()
-    done: dict[int, dict] = {}
-    if args.results and args.results.is_file():
-        for line in args.results.read_text().splitlines():
-            r = json.loads(line)
-            done[r["seed"]] = r
-    results = []
-    for seed in range(args.first_seed, args.first_seed + args.seeds):
-        if seed not in done and args.only_done:
-            continue
-        if seed not in done:
-            with tempfile.TemporaryDirectory() as tmp:
-                done[seed] = run_seed(seed, args, Path(tmp))
-            if args.results:
-                with open(args.results, "a") as f:
-                    f.write(json.dumps(done[seed]) + "\n")
-        r = done[seed]
-        results.append(r)
-        print(f"seed {seed}: " + ", ".join(
-            f"{k} {np.sqrt(np.mean(np.sum(np.asarray(v['e']).reshape(-1, 3) ** 2, 1))):.3f} m"
-            for k, v in r["rows"].items()), flush=True)
+    results = run_seeds(args, run_seed)
     print()
     print(summarize(results, args))
 

@@ -157,21 +157,10 @@ def summarize(results: list[dict], args) -> str:
     return "\n".join(lines) + "\n"
 
 
-def main() -> None:
-    ap = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
-    ap.add_argument("--seeds", type=int, default=20)
-    ap.add_argument("--first-seed", type=int, default=0)
-    ap.add_argument("--grade", default="navigation", choices=("navigation", "tactical", "mems"))
-    ap.add_argument("--indoor-minutes", type=float, default=10.0)
-    ap.add_argument("--calibration", default="stand-in", choices=("stand-in", "real"))
-    ap.add_argument("--stand-in", type=float, nargs=2, default=(0.002, 0.02), metavar=("LEVER_M", "BORESIGHT_DEG"),
-                    help="stand-in calibration: sigmas of the lever arm (m) and boresight (deg), drawn and stated")
-    ap.add_argument("--sweep", default="", help="control spacings (m), e.g. 10,20,50")
-    ap.add_argument("--results", type=Path, default=None, help="JSON lines file: per-seed results (appended; "
-                                                               "seeds already there are not re-run)")
-    ap.add_argument("--only-done", action="store_true", help="summarize the seeds already in --results, run none")
-    args = ap.parse_args()
-    args.sweep = tuple(float(x) for x in args.sweep.split(",") if x.strip())
+def run_seeds(args, run_seed) -> list[dict]:
+    """Per-seed results of seeds ``args.first_seed`` … ``+ args.seeds``: read from the JSON-lines file
+    ``args.results`` where a seed is there already, else ``run_seed(seed, args, tmp_dir)`` (appended to
+    it); with ``args.only_done`` only those already there. Prints each seed's 3D RMS per row."""
     done: dict[int, dict] = {}
     if args.results and args.results.is_file():
         for line in args.results.read_text().splitlines():
@@ -189,9 +178,29 @@ def main() -> None:
                     f.write(json.dumps(done[seed]) + "\n")
         r = done[seed]
         results.append(r)
+        took = f" ({r['time_s']:.0f} s)" if isinstance(r.get("time_s"), (int, float)) else ""
         print(f"seed {seed}: " + ", ".join(
             f"{k} {np.sqrt(np.mean(np.sum(np.asarray(v['e']).reshape(-1, 3) ** 2, 1))):.3f} m"
-            for k, v in r["rows"].items()) + f" ({r['time_s']:.0f} s)", flush=True)
+            for k, v in r["rows"].items()) + took, flush=True)
+    return results
+
+
+def main() -> None:
+    ap = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
+    ap.add_argument("--seeds", type=int, default=20)
+    ap.add_argument("--first-seed", type=int, default=0)
+    ap.add_argument("--grade", default="navigation", choices=("navigation", "tactical", "mems"))
+    ap.add_argument("--indoor-minutes", type=float, default=10.0)
+    ap.add_argument("--calibration", default="stand-in", choices=("stand-in", "real"))
+    ap.add_argument("--stand-in", type=float, nargs=2, default=(0.002, 0.02), metavar=("LEVER_M", "BORESIGHT_DEG"),
+                    help="stand-in calibration: sigmas of the lever arm (m) and boresight (deg), drawn and stated")
+    ap.add_argument("--sweep", default="", help="control spacings (m), e.g. 10,20,50")
+    ap.add_argument("--results", type=Path, default=None, help="JSON lines file: per-seed results (appended; "
+                                                               "seeds already there are not re-run)")
+    ap.add_argument("--only-done", action="store_true", help="summarize the seeds already in --results, run none")
+    args = ap.parse_args()
+    args.sweep = tuple(float(x) for x in args.sweep.split(",") if x.strip())
+    results = run_seeds(args, run_seed)
     print()
     print(summarize(results, args))
 

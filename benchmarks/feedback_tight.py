@@ -27,7 +27,6 @@ import argparse
 import json
 import shutil
 import sys
-import tempfile
 import time
 from pathlib import Path
 
@@ -35,7 +34,7 @@ import numpy as np
 from scipy.stats import chi2
 
 sys.path.insert(0, str(Path(__file__).parent))
-from feedback_outage import _boot, _rms3, errors_vs_truth  # noqa: E402
+from feedback_outage import _boot, _rms3, errors_vs_truth, run_seeds  # noqa: E402
 
 SPACINGS = (20.0, 50.0, 100.0)  # thinned from the simulated 10 m
 
@@ -245,26 +244,7 @@ def main() -> None:
                                                                "seeds already there are not re-run)")
     ap.add_argument("--only-done", action="store_true", help="summarize the seeds already in --results, run none")
     args = ap.parse_args()
-    done: dict[int, dict] = {}
-    if args.results and args.results.is_file():
-        for line in args.results.read_text().splitlines():
-            r = json.loads(line)
-            done[r["seed"]] = r
-    results = []
-    for seed in range(args.first_seed, args.first_seed + args.seeds):
-        if seed not in done and args.only_done:
-            continue
-        if seed not in done:
-            with tempfile.TemporaryDirectory() as tmp:
-                done[seed] = run_seed(seed, args, Path(tmp))
-            if args.results:
-                with open(args.results, "a") as f:
-                    f.write(json.dumps(done[seed]) + "\n")
-        r = done[seed]
-        results.append(r)
-        print(f"seed {seed}: " + ", ".join(
-            f"{k} {np.sqrt(np.mean(np.sum(np.asarray(v['e']).reshape(-1, 3) ** 2, 1))):.3f} m"
-            for k, v in r["rows"].items()) + f" ({r['time_s']:.0f} s)", flush=True)
+    results = run_seeds(args, run_seed)
     print()
     if results:
         print(summarize(results, args))
