@@ -46,6 +46,31 @@ def ransac_cam_from_world(xy: np.ndarray, xyz: np.ndarray, camera: pycolmap.Came
     return Rigid3.from_pycolmap(ans["cam_from_world"]), np.asarray(ans["inlier_mask"], bool)
 
 
+def ransac_rig_from_world(xy: np.ndarray, xyz: np.ndarray, camera_ids, cameras: dict, cam_from_rig: dict,
+                          max_error_px: float = 12.0, seed: int = 0) -> tuple[Rigid3, np.ndarray] | None:
+    """LO-RANSAC generalized absolute pose (GP3P) + refinement (pycolmap) of a rig exposure: rig_from_world
+    and the inlier mask, or None. ``xy`` (N, 2) px in cameras ``camera_ids`` (N,), ``xyz`` (N, 3) points
+    (m; centred here so large coordinates such as ECEF keep their precision), ``cameras`` pycolmap
+    cameras and ``cam_from_rig`` :class:`Rigid3` by camera id. >= 3 measurements over all cameras; with
+    exactly 3 the pose is one of several solutions (callers settle the ambiguity)."""
+    xy, xyz = np.asarray(xy, float).reshape(-1, 2), np.asarray(xyz, float).reshape(-1, 3)
+    if len(xy) < 3:
+        return None
+    ids = sorted(set(camera_ids))
+    col = {c: i for i, c in enumerate(ids)}
+    X0 = xyz.mean(axis=0)
+    est = pycolmap.RANSACOptions()
+    est.max_error = max_error_px
+    est.random_seed = seed
+    ans = pycolmap.estimate_and_refine_generalized_absolute_pose(
+        xy, xyz - X0, [col[c] for c in camera_ids], [cam_from_rig[c].to_pycolmap() for c in ids],
+        [cameras[c] for c in ids], est)
+    if ans is None:
+        return None
+    r = Rigid3.from_pycolmap(ans["rig_from_world"])
+    return Rigid3(r.R, r.t - r.R @ X0), np.asarray(ans["inlier_mask"], bool)
+
+
 def p3p_solutions(xy: np.ndarray, xyz: np.ndarray, camera: pycolmap.Camera) -> list[Rigid3]:
     """Every cam_from_world solution (up to four) of the 3-point problem (OpenCV's solveP3P on the
     undistorted normalised image coordinates): the ambiguity a single P3P RANSAC pick hides."""

@@ -65,6 +65,9 @@ def _skew3(v) -> np.ndarray:
 RELINEARISE_RAD, RELINEARISE_M = 1e-4, 0.005
 #: an exposure whose predicted pixel sigma exceeds this (px) is linearised at the iterated EKF's point
 ITERATE_ABOVE_PX = 5.0
+#: above this predicted pixel sigma (px; ~0.1 rad at a 1000 px focal length, where the second-order term of
+#: the projection reaches ~10 px) Gauss–Newton from the prediction is not trusted: only a resection start
+REACQUIRE_ABOVE_PX = 100.0
 
 
 class EpochStore:
@@ -346,9 +349,20 @@ class ForwardFilter:
         :data:`ITERATE_ABOVE_PX`, or a point behind its camera): the
         iterated EKF's — Gauss–Newton on prior + measurements, x_{i+1} = x̂ − K_i (h(x_i) + H_i (x̂ − x_i) − z),
         the shared errors in each measurement's covariance, measurements whose residual after an iteration
-        is beyond 4 times the gate left out of the next. None when not needed, False when it does not
-        converge (the exposure's measurements are then rejected: a linearisation that far off would
-        corrupt the state). Counted in ``stats.image_refits``."""
+        is beyond 4 times the gate left out of the next.
+
+        Starts: the prediction; when its pixel sigma exceeds :data:`REACQUIRE_ABOVE_PX` (after a long gap the
+        prediction can be metres off, where Gauss–Newton from it may settle in a wrong minimum) or its
+        Gauss–Newton fails, the generalized resection of the exposure instead (LO-RANSAC GP3P over its cameras,
+        :func:`mmsba.ba.resection.ransac_rig_from_world`; >= 3 measurements, else the exposure is rejected),
+        whose solution must also fit the measurements (chi-square of their residuals at the gate's alpha,
+        2 dof each). Gauss–Newton fails when the first step finds no descent, when it does not converge, and,
+        from the prediction, when the solution's predicted pixel sigma exceeds :data:`REACQUIRE_ABOVE_PX` (it
+        walked into a region where the projection is far from linear, e.g. a point grazing its camera). The
+        cost's prior is the marginal of position, velocity and attitude (what the measurements see).
+
+        None when not needed, False when no start gives such a solution (the exposure's measurements are then
+        rejected: a linearisation that far off would corrupt the state). Counted in ``stats.image_refits``."""
         from mmsba.nav.image_updates import image_innovations
 
         u, n = self.images, self.n
@@ -357,16 +371,69 @@ class ForwardFilter:
             return None
         gate = chi2_quantile(1 - alpha, 2)
         finite = np.all(np.isfinite(Y), axis=1) & np.all(np.isfinite(Hs), axis=(1, 2))
+        sig_px = np.inf
         if finite.all():
             HPH = Hs @ self.P @ np.swapaxes(Hs, 1, 2)
             nis = [float(Y[i] @ np.linalg.solve(HPH[i] + np.eye(2) * u.sigma_px[k] ** 2, Y[i]))
                    for i, k in enumerate(kk)]
+            sig_px = float(np.sqrt(np.max(np.diagonal(HPH, axis1=1, axis2=2))))
             # linear enough: every NIS inside the gate and the prediction's pixel sigma small
-            if max(nis) <= gate and np.sqrt(np.max(np.diagonal(HPH, axis1=1, axis2=2))) <= ITERATE_ABOVE_PX:
+            if max(nis) <= gate and sig_px <= ITERATE_ABOVE_PX:
                 return None
+        # the measurements see only position, velocity and attitude: their marginal prior (the other states
+        # follow through the update, not through the cost)
+        Pinv = np.zeros((n, n))
+        Pinv[:9, :9] = np.linalg.inv(self.P[:9, :9])
+        reacquire = sig_px > REACQUIRE_ABOVE_PX
+        best = None
+        if not reacquire:
+            best = self._gauss_newton(NavState(self.s.r.copy(), self.s.v.copy(), self.s.C.copy()), kk, tau, w_b,
+                                      Pinv, gate, image_innovations, False)
+        if best is None:  # re-acquisition (or the prediction's start failed): the resection's start
+            rs = self._resection_start(kk, tau, w_b)
+            if rs is not None:
+                best = self._gauss_newton(rs, kk, tau, w_b, Pinv, gate, image_innovations, reacquire)
+        if best is None:
+            return False
+        x = best[0]
+        d = np.concatenate([self.s.r - x.r, log_so3(self.s.C @ x.C.T)])
+        self.stats.image_refits.append((float(u.time[kk[0]]), float(np.linalg.norm(d[:3])),
+                                        float(np.linalg.norm(d[3:]))))
+        return x
+
+    def _resection_start(self, kk, tau: float, w_b) -> NavState | None:
+        """The nominal state at the epoch whose body pose at the exposure is the generalized resection of
+        the measurements ``kk`` (>= 3; the velocity the prediction's), or None."""
+        from mmsba.ba.resection import ransac_rig_from_world
+
+        u = self.images
+        if len(kk) < 3:
+            return None
+        rig = u.rig
+        cams = [u.camera_ids[k] for k in kk]
+        pyc = {c: rig.projector._cams[c] for c in set(cams)}
+        cfr = {c: rig.body_from_cam[c].inverse() for c in set(cams)}
+        try:
+            ans = ransac_rig_from_world(u.xy[kk], u.X_ecef[kk], cams, pyc, cfr,
+                                        max_error_px=max(12.0, 4 * float(np.max(u.sigma_px[kk]))))
+        except (RuntimeError, ValueError):
+            return None
+        if ans is None or ans[1].sum() < 3:
+            return None
+        world_from_body = ans[0].inverse()  # ECEF from body at the exposure
+        # undo the carry of mmsba.nav.image_updates._carry: C_exp = a C b, r_exp = r + v tau
+        a, b = np.empty((3, 3)), np.empty((3, 3))
+        _exp_so3(*(-OMEGA_IE_ECEF * tau), a)
+        _exp_so3(*(np.asarray(w_b, float) * tau), b)
+        C = a.T @ world_from_body.R @ b.T
+        return NavState(world_from_body.t - self.s.v * tau, self.s.v.copy(), C)
+
+    def _gauss_newton(self, x, kk, tau: float, w_b, Pinv, gate: float, image_innovations, check: bool):
+        """Gauss–Newton from the nominal state ``x`` for the exposure ``kk`` (docstring of
+        :meth:`_iterated_linearisation`): (state, cost) when it converged (and, with ``check``, its
+        measurement residuals pass the chi-square test at the gate's alpha, 2 dof per measurement), else None."""
+        u, n = self.images, self.n
         inlier = np.ones(len(kk), bool)
-        x = NavState(self.s.r.copy(), self.s.v.copy(), self.s.C.copy())
-        Pinv = np.linalg.inv(self.P)
 
         def lin(x):  # innovations at x referred to x̂, their Jacobian and covariance, the cost at x
             Yi, Hi, Gi, _ = image_innovations(x, u, kk, tau, w_b, n)
@@ -393,7 +460,7 @@ class ForwardFilter:
         idx, Yi, Hi, Rk, dxl, w, cost = lin(x)
         for it in range(25):
             if len(idx) == 0:
-                return False
+                return None
             yt = (Yi[idx] + Hi[idx] @ dxl).reshape(-1)
             H = Hi[idx].reshape(-1, n)
             R = np.zeros((len(yt), len(yt)))
@@ -403,7 +470,7 @@ class ForwardFilter:
             try:
                 delta = PHt @ np.linalg.solve(H @ PHt + R, yt)  # x_{i+1} = x̂ − δ (closed-loop convention)
             except np.linalg.LinAlgError:
-                return False
+                return None
             d_old = dxl.copy()
             for _half in range(8):  # step halving while the cost grows
                 x_new = moved(delta)
@@ -411,7 +478,9 @@ class ForwardFilter:
                 if got[6] <= cost * (1 + 1e-9) + 1e-9:
                     break
                 delta = 0.5 * (delta + d_old)  # halfway back towards the current iterate x = x̂ − d_old
-            else:  # no descent left: x is the minimum (to the halving's resolution)
+            else:  # no descent left: x is the minimum (to the halving's resolution) unless it is the start
+                if it == 0:
+                    return None
                 x_new, got = x, (idx, Yi, Hi, Rk, dxl, w, cost)
             step = np.concatenate([x_new.r - x.r, log_so3(x_new.C @ x.C.T)])
             x = x_new
@@ -423,11 +492,13 @@ class ForwardFilter:
                     idx, Yi, Hi, Rk, dxl, w, cost = lin(x)
                     continue
             if np.linalg.norm(step[:3]) < 1e-4 and np.linalg.norm(step[3:]) < 1e-6:
-                d = np.concatenate([self.s.r - x.r, log_so3(self.s.C @ x.C.T)])
-                self.stats.image_refits.append((float(u.time[kk[0]]), float(np.linalg.norm(d[:3])),
-                                                float(np.linalg.norm(d[3:]))))
-                return x
-        return False
+                if len(idx) == 0 or check and float(w.sum()) > chi2_quantile(1 - u.options.gate_alpha, 2 * len(idx)):
+                    return None
+                if not check and np.sqrt(np.max(np.einsum("kai,ij,kaj->ka", Hi[idx], self.P, Hi[idx]))) > \
+                        REACQUIRE_ABOVE_PX:  # from the prediction into a region where the projection is far
+                    return None  # from linear (a point grazing its camera): not a Gaussian update's point
+                return x, cost
+        return None
 
     def _image_group(self, ks, t_e: float, w_b, dx_total) -> None:
         """The image updates ``ks`` at the current epoch, linearised at the epoch's prediction (one batch per
