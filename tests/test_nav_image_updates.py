@@ -138,10 +138,12 @@ def outage():
     return m, imu, gnss
 
 
-def _survey(m, rng, sigma_cp=0.02, sigma_px=0.5, spacing_s=8.0):
-    """Control points 6 m to the right and left of the route every ``spacing_s`` s of the outage, measured
-    every 2 s by two side cameras (true pose, 0.5 px noise); listed coordinates with 2 cm survey errors."""
+def _survey(m, rng, sigma_cp=0.02, sigma_px=0.5, spacing_s=8.0, from_s=0.0):
+    """Control points 6 m to the right and left of the route every ``spacing_s`` s of the outage (from
+    ``from_s`` s after its start), measured every 2 s by two side cameras (true pose, 0.5 px noise); listed
+    coordinates with 2 cm survey errors."""
     t0, t1 = m.outages[0]
+    t0 = t0 + from_s
     R_ew = m.frame.ecef_from_world
     bfc = {"cL": Rigid3(R_LEFT, np.array([0.3, -0.05, -0.9])), "cR": Rigid3(R_RIGHT, np.array([0.3, 0.05, -0.9]))}
     ids, X = [], []
@@ -214,3 +216,66 @@ def test_image_updates_cut_the_outage_error_and_the_gate_rejects_a_wrong_id(outa
     assert np.abs(eu.pos).max() < 0.2 * np.abs(eb.pos).max()
     z = (eu.pos / eu.sigma_pos)[::20]
     assert np.mean(z**2) < 4.0  # stated sigmas not grossly overconfident (one seed; pooled in the benchmark)
+
+
+def test_reacquisition_after_a_long_gap_resects_instead_of_trusting_the_prediction():
+    """Tactical grade, no control for the first 150 s of a 3-min outage: the prediction is metres off (pixel sigma
+    far above REACQUIRE_ABOVE_PX) when the first exposure with control arrives; the update must start from
+    the exposure's generalized resection, not walk from the prediction into a wrong minimum."""
+    from mmsba.nav.config import NavConfig
+    from mmsba.nav.evaluate import errors_against_truth
+    from mmsba.nav.pipeline import run_navigation
+    from mmsba.sim.gnss import nav_mission, simulate_gnss
+    from mmsba.sim.imu import IMU_GRADES, add_imu_errors, simulate_ideal_imu
+
+    m = nav_mission(outage_minutes=3.0, open_seconds=30.0)
+    imu, _ = add_imu_errors(simulate_ideal_imu(m.traj, m.frame, 100.0), IMU_GRADES["tactical"], seed=21)
+    gnss, _ = simulate_gnss(m.traj, m.frame, (0.1, 0.2, -0.8), sigma_enu=(0.02, 0.02, 0.04), outages=m.outages,
+                            seed=22)
+    t0, t1 = m.outages[0]
+    u, _, _ = _survey(m, np.random.default_rng(5), spacing_s=4.0, from_s=150.0)
+    cfg = NavConfig(imu_grade="tactical", lever_arm_antenna_m=(0.1, 0.2, -0.8), align_static_s=50.0, nhc=False,
+                    zupt=False)
+    base = run_navigation(imu, gnss, cfg, detect_stops=False, smooth=False)
+    res = run_navigation(imu, gnss, cfg, detect_stops=False, smooth=False, image_updates=u)
+    first = float(u.time[0])
+    eb = errors_against_truth(base.forward, m.traj, m.frame).window(first - 1.0, first)
+    assert np.abs(eb.pos).max() > 2.0  # the gap is long: metres of drift before the first control exposure
+    big = [r for r in res.stats.image_refits if r[1] > 1.0]
+    assert big and abs(big[0][0] - first) < 1e-6  # the first exposure re-acquired (moved by metres)
+    e = errors_against_truth(res.forward, m.traj, m.frame).window(first + 5.0, t1)
+    assert np.abs(e.pos).max() < 0.1
+    z = e.pos / e.sigma_pos
+    assert np.mean(z**2) < 9.0  # locked on, not overconfident by orders of magnitude
+
+
+def test_generalized_resection_recovers_a_rig_pose_at_ecef_scale_from_three_rays_in_two_cameras():
+    """ransac_rig_from_world (the re-acquisition's start): 2 points in the right camera, 2 in the left, ECEF
+    coordinates (6e6 m: centred inside), noise-free rays: the body pose to 0.1 mm / 1e-4°, and a wrong id flagged
+    (what the update needs is a start; its precision is the filter's business)."""
+    from mmsba.ba.resection import ransac_rig_from_world
+    from mmsba.geometry.rotations import log_so3
+
+    rng = np.random.default_rng(8)
+    r = np.array([-2.95e6, 5.07e6, 2.47e6])
+    C = exp_so3(rng.normal(size=3))
+    bfc = {"cL": Rigid3(R_LEFT, np.array([0.3, -0.05, -0.9])), "cR": Rigid3(R_RIGHT, np.array([0.3, 0.05, -0.9]))}
+    rig = _rig(bfc, np.eye(3), time_col=False)
+    xy, X, cams = [], [], []
+    for c, pts in (("cR", [(0.8, -0.4, 6.0), (-1.0, 0.5, 7.0), (0.1, 0.9, 5.0)]),
+                   ("cL", [(0.5, 0.3, 6.5), (-0.7, -0.6, 5.5), (0.9, -0.2, 8.0)])):
+        for p in pts:
+            Xe = r + C @ (bfc[c].t + bfc[c].R @ np.array(p))
+            x, _ = project_point(rig, c, r, C, Xe)
+            xy.append(x)
+            X.append(Xe)
+            cams.append(c)
+    xy[4] = xy[4] + np.array([80.0, -60.0])  # a wrong id
+    pyc = {c: rig.projector._cams[c] for c in bfc}
+    ans = ransac_rig_from_world(np.array(xy), np.array(X), cams, pyc, {c: b.inverse() for c, b in bfc.items()})
+    assert ans is not None
+    wfb = ans[0].inverse()
+    assert np.linalg.norm(wfb.t - r) < 1e-4
+    assert np.degrees(np.linalg.norm(log_so3(wfb.R @ C.T))) < 1e-4
+    assert not ans[1][4] and ans[1].sum() == 5
+    assert ransac_rig_from_world(np.array(xy[:2]), np.array(X[:2]), cams[:2], pyc, {}) is None
