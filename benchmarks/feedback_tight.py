@@ -109,7 +109,8 @@ def run_seed(seed: int, args, work: Path) -> dict:
 
     t0 = time.perf_counter()
     _, proj, truth = simulate("survey", seed, work / "sim", indoor_minutes=args.indoor_minutes,
-                              sensors={"imu_grade": args.grade}, control_spacing_m=10.0)
+                              sensors={"imu_grade": args.grade}, control_spacing_m=10.0,
+                              survey_sigma_m=args.survey_sigma)
     cal = write_stand_in_calibration(truth / "calibration.json", work / "calibration.json", sigma_lever_m=0.002,
                                      sigma_boresight_deg=0.02, seed=10 + seed)
     cams = truth / "cameras.json"
@@ -181,7 +182,8 @@ def summarize(results: list[dict], args) -> str:
     rng = np.random.default_rng(1)
     N = len(results)
     names = list(dict.fromkeys(k for r in results for k in r["rows"]))
-    lines = [f"## {args.grade} grade, {args.indoor_minutes:g}-min indoor outage, {N} seeds "
+    lines = [f"## {args.grade} grade, {args.indoor_minutes:g}-min indoor outage, survey sigma "
+             f"{args.survey_sigma * 1000:g} mm, {N} seeds "
              f"({', '.join(str(r['seed']) for r in results)})", "",
              "| trajectory | seeds | check points | 3D RMS (m) [95 %] | in the outage: points, 3D RMS (m) [95 %] | "
              "mean NEES/3 [95 %] | NEES/3 one point per seed (χ² 95 %) |", "|---|---|---|---|---|---|---|"]
@@ -228,9 +230,68 @@ def summarize(results: list[dict], args) -> str:
             lines.append(f"- 2 % wrong IDs, network {net}: {rj} / {sw} rejected = {rj / max(sw, 1):.1%} "
                          f"[{lo:.1%}, {hi:.1%}] (Clopper–Pearson 95 %); all rejections "
                          f"{sum(x['rejected_total'] for x in c)}")
+    lines += _ratios(results, rng)
     parts = [f"{k} {np.mean([r['times_s'].get(k, 0) for r in results]):.0f} s" for k in results[0]["times_s"]]
     lines.append(f"- time per seed {np.mean([r['time_s'] for r in results]):.0f} s ({', '.join(parts)})")
     return "\n".join(lines) + "\n"
+
+
+def _rms_of(results, name) -> list[np.ndarray]:
+    return [np.asarray(r["rows"][name]["e"]).reshape(-1, 3) for r in results if name in r["rows"]]
+
+
+def _ratios(results: list[dict], rng) -> list[str]:
+    """Issue 13's ratios with paired seed-bootstrap 95 % intervals: tight on the sparse network over loose at
+    its best density (the lowest pooled RMS), and each wrong-ID row over the clean tight row."""
+    out = []
+    loose = [n for n in results[0]["rows"] if n.startswith("loose")]
+    pairs = [("tight sparse", min(loose, key=lambda n: _rms3(_rms_of(results, n))))]
+    pairs += [(n, "tight " + n.split(",")[-1].strip()) for n in results[0]["rows"] if "wrong" in n]
+    for num, den in pairs:
+        have = [r for r in results if num in r["rows"] and den in r["rows"]]
+        if not have:
+            continue
+        a, b = _rms_of(have, num), _rms_of(have, den)
+        idx = [rng.integers(len(have), size=len(have)) for _ in range(2000)]
+        vals = [_rms3([a[i] for i in k]) / _rms3([b[i] for i in k]) for k in idx]
+        out.append(f"- {num} / {den}: {_rms3(a) / _rms3(b):.2f} [{np.percentile(vals, 2.5):.2f}, "
+                   f"{np.percentile(vals, 97.5):.2f}] (3D RMS ratio, paired seed bootstrap 95 %)")
+    return out
+
+
+def density_plot(results: list[dict], path: Path) -> None:
+    """DG check-point 3D RMS (seed-bootstrap 95 % bars) against control spacing for loose and tight, the
+    sparse network and pure INS smoothing as horizontal references."""
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    rng = np.random.default_rng(2)
+    fig, ax = plt.subplots(figsize=(6.4, 4.2))
+    for mode, mk in (("loose", "o-"), ("tight", "s-")):
+        xs, ys, lo, hi = [], [], [], []
+        for sp in (10, 20, 50, 100):
+            es = _rms_of(results, f"{mode} {sp} m")
+            if es:
+                b = _boot(es, _rms3, rng)
+                xs.append(sp)
+                ys.append(_rms3(es))
+                lo.append(ys[-1] - b[0])
+                hi.append(b[1] - ys[-1])
+        ax.errorbar(xs, ys, yerr=[lo, hi], fmt=mk, capsize=3, label=f"{mode} feedback")
+    for name, ls in (("tight sparse", "--"), ("pure INS smoothing", ":")):
+        es = _rms_of(results, name)
+        if es:
+            ax.axhline(_rms3(es), ls=ls, color="grey", label=f"{name} ({_rms3(es):.3f} m)")
+    ax.set(xscale="log", yscale="log", xlabel="control group spacing (m)", ylabel="DG check points 3D RMS (m)",
+           title=f"{len(results)} seeds: DG error against control density")
+    ax.set_xticks([10, 20, 50, 100], ["10", "20", "50", "100"])
+    ax.grid(True, which="both", alpha=0.3)
+    ax.legend(fontsize=8)
+    fig.tight_layout()
+    fig.savefig(path, dpi=110)
+    plt.close(fig)
 
 
 def main() -> None:
@@ -239,15 +300,21 @@ def main() -> None:
     ap.add_argument("--first-seed", type=int, default=0)
     ap.add_argument("--grade", default="tactical", choices=("navigation", "tactical", "mems"))
     ap.add_argument("--indoor-minutes", type=float, default=1.0)
+    ap.add_argument("--survey-sigma", type=float, default=0.02,
+                    help="control / check point survey sigma per axis (m; the paper's field: about 2 cm)")
     ap.add_argument("--wrong-id", type=float, default=0.02, help="fraction of control measurements mis-identified")
     ap.add_argument("--results", type=Path, default=None, help="JSON lines file: per-seed results (appended; "
                                                                "seeds already there are not re-run)")
     ap.add_argument("--only-done", action="store_true", help="summarize the seeds already in --results, run none")
+    ap.add_argument("--plot", type=Path, default=None, help="PNG: DG 3D RMS against control density")
     args = ap.parse_args()
     results = run_seeds(args, run_seed)
     print()
     if results:
         print(summarize(results, args))
+        if args.plot:
+            density_plot(results, args.plot)
+            print(f"plot: {args.plot}")
 
 
 if __name__ == "__main__":

@@ -433,3 +433,17 @@ def test_a_degenerate_measurement_covariance_gives_no_pose_instead_of_an_excepti
                         lambda pose, J=None: (np.zeros((2 * len(d), 2 * len(d))), {}))
     f = fit_pose(m, pose)
     assert not f.converged and not np.isfinite(f.chi2)
+
+
+def test_survey_sigma_option_draws_and_states_the_control_survey_error():
+    """SimOptions.survey_sigma_m: listed − true coordinates have that spread (χ² 99 % bounds on the pooled
+    variance, both sides) and control_points.csv states it."""
+    sim = run_simulation(SimOptions(scenario="survey", seed=3, indoor_minutes=1.0, survey_sigma_m=0.005,
+                                    pos_source="error-model"))
+    cp, tp = sim.project.control_points, sim.truth_points
+    at = {p: i for i, p in enumerate(tp.ids)}
+    d = cp.xyz - tp.xyz[[at[p] for p in cp.ids]]
+    k = d.size
+    lo, hi = chi2.ppf([0.005, 0.995], k) / k
+    assert lo < np.mean(d**2) / 0.005**2 < hi
+    assert np.allclose(cp.sigma, 0.005)

@@ -60,6 +60,8 @@ class SimOptions:
     indoor_minutes: float = 10.0
     exposure_interval_s: float = 2.0
     control_spacing_m: float = 20.0  # survey: control-point groups every ~this along each wall
+    #: survey: 1-sigma survey error per axis (m) of the control and check points (drawn and stated)
+    survey_sigma_m: float = SURVEY_SIGMA_M
     exact_cameras: bool = False
     measure: dict = field(default_factory=dict)
     rig: dict = field(default_factory=dict)  # keyword arguments of ladybug_rig (lever_arm, boresight_rotvec, ...)
@@ -136,8 +138,8 @@ def run_simulation(opts: SimOptions) -> Simulation:
         mission = survey_mission(seed=opts.seed, **(mission_defaults | opts.mission_options))
         scene = mission.scene
         listed = ControlPoints(list(scene.ids), scene.xyz + (0.0 if opts.noise_free else 1.0)
-                               * rng.normal(0, SURVEY_SIGMA_M, scene.xyz.shape),
-                               np.full(scene.xyz.shape, SURVEY_SIGMA_M), list(scene.role))
+                               * rng.normal(0, opts.survey_sigma_m, scene.xyz.shape),
+                               np.full(scene.xyz.shape, opts.survey_sigma_m), list(scene.role))
         field_info = Field("survey-route", ORIGIN, CRS_EPSG, "Simulated survey route: street, building, street")
     traj = mission.trajectory
     cam_ids = rig.camera_ids
