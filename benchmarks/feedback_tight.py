@@ -115,7 +115,8 @@ def run_seed(seed: int, args, work: Path) -> dict:
                                      sigma_boresight_deg=0.02, seed=10 + seed)
     cams = truth / "cameras.json"
     dgo = DGOptions(IntersectOptions(), pass_gap_s=20.0, max_range_m=9.0, write_ply=False)
-    base = dict(dg=dgo, baselines=("without",), sweep_spacings_m=SPACINGS, sweep_sparse=True, workers=1)
+    base = dict(dg=dgo, baselines=("without",), sweep_spacings_m=SPACINGS, sweep_sparse=True, workers=1,
+                feedback_on=args.feedback_on)
     times = {}
     tt = time.perf_counter()
     loose = run_feedback(proj, cal, cams, work / "loose", FeedbackOptions(mode="loose", **base))
@@ -183,7 +184,7 @@ def summarize(results: list[dict], args) -> str:
     N = len(results)
     names = list(dict.fromkeys(k for r in results for k in r["rows"]))
     lines = [f"## {args.grade} grade, {args.indoor_minutes:g}-min indoor outage, survey sigma "
-             f"{args.survey_sigma * 1000:g} mm, {N} seeds "
+             f"{args.survey_sigma * 1000:g} mm, feedback on {args.feedback_on}, {N} seeds "
              f"({', '.join(str(r['seed']) for r in results)})", "",
              "| trajectory | seeds | check points | 3D RMS (m) [95 %] | in the outage: points, 3D RMS (m) [95 %] | "
              "mean NEES/3 [95 %] | NEES/3 one point per seed (χ² 95 %) |", "|---|---|---|---|---|---|---|"]
@@ -259,7 +260,7 @@ def _ratios(results: list[dict], rng) -> list[str]:
     return out
 
 
-def density_plot(results: list[dict], path: Path) -> None:
+def density_plot(results: list[dict], path: Path, what: str = "") -> None:
     """DG check-point 3D RMS (seed-bootstrap 95 % bars) against control spacing for loose and tight, the
     sparse network and pure INS smoothing as horizontal references."""
     import matplotlib
@@ -268,7 +269,7 @@ def density_plot(results: list[dict], path: Path) -> None:
     import matplotlib.pyplot as plt
 
     rng = np.random.default_rng(2)
-    fig, ax = plt.subplots(figsize=(6.4, 4.2))
+    fig, ax = plt.subplots(figsize=(6.4, 4.5))
     for mode, mk in (("loose", "o-"), ("tight", "s-")):
         xs, ys, lo, hi = [], [], [], []
         for sp in (10, 20, 50, 100):
@@ -285,7 +286,7 @@ def density_plot(results: list[dict], path: Path) -> None:
         if es:
             ax.axhline(_rms3(es), ls=ls, color="grey", label=f"{name} ({_rms3(es):.3f} m)")
     ax.set(xscale="log", yscale="log", xlabel="control group spacing (m)", ylabel="DG check points 3D RMS (m)",
-           title=f"{len(results)} seeds: DG error against control density")
+           title=f"DG error against control density\n({what}{len(results)} seeds)")
     ax.set_xticks([10, 20, 50, 100], ["10", "20", "50", "100"])
     ax.grid(True, which="both", alpha=0.3)
     ax.legend(fontsize=8)
@@ -300,6 +301,8 @@ def main() -> None:
     ap.add_argument("--first-seed", type=int, default=0)
     ap.add_argument("--grade", default="tactical", choices=("navigation", "tactical", "mems"))
     ap.add_argument("--indoor-minutes", type=float, default=1.0)
+    ap.add_argument("--feedback-on", default="without", choices=("without", "zupt-nhc"),
+                    help="the navigation the feedback runs in (the paper: pure INS smoothing)")
     ap.add_argument("--survey-sigma", type=float, default=0.02,
                     help="control / check point survey sigma per axis (m; the paper's field: about 2 cm)")
     ap.add_argument("--wrong-id", type=float, default=0.02, help="fraction of control measurements mis-identified")
@@ -313,7 +316,8 @@ def main() -> None:
     if results:
         print(summarize(results, args))
         if args.plot:
-            density_plot(results, args.plot)
+            density_plot(results, args.plot, f"{args.grade}, {args.indoor_minutes:g}-min outage, "
+                                              f"survey {args.survey_sigma * 1000:g} mm, ")
             print(f"plot: {args.plot}")
 
 
