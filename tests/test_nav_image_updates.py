@@ -221,7 +221,8 @@ def test_image_updates_cut_the_outage_error_and_the_gate_rejects_a_wrong_id(outa
 def test_reacquisition_after_a_long_gap_resects_instead_of_trusting_the_prediction():
     """Tactical grade, no control for the first 150 s of a 3-min outage: the prediction is metres off (pixel sigma
     far above REACQUIRE_ABOVE_PX) when the first exposure with control arrives; the update must start from
-    the exposure's generalized resection, not walk from the prediction into a wrong minimum."""
+    the exposure's generalized resection, not walk from the prediction into a wrong minimum; a blunder in
+    that exposure is left out of the fit and rejected."""
     from mmsba.nav.config import NavConfig
     from mmsba.nav.evaluate import errors_against_truth
     from mmsba.nav.pipeline import run_navigation
@@ -234,6 +235,9 @@ def test_reacquisition_after_a_long_gap_resects_instead_of_trusting_the_predicti
                             seed=22)
     t0, t1 = m.outages[0]
     u, _, _ = _survey(m, np.random.default_rng(5), spacing_s=4.0, from_s=150.0)
+    first_exp = np.flatnonzero(u.time == u.time[0])
+    assert len(first_exp) >= 4
+    u.xy[first_exp[1]] += np.array([250.0, -180.0])  # a blunder in the re-acquired exposure
     cfg = NavConfig(imu_grade="tactical", lever_arm_antenna_m=(0.1, 0.2, -0.8), align_static_s=50.0, nhc=False,
                     zupt=False)
     base = run_navigation(imu, gnss, cfg, detect_stops=False, smooth=False)
@@ -243,6 +247,8 @@ def test_reacquisition_after_a_long_gap_resects_instead_of_trusting_the_predicti
     assert np.abs(eb.pos).max() > 2.0  # the gap is long: metres of drift before the first control exposure
     big = [r for r in res.stats.image_refits if r[1] > 1.0]
     assert big and abs(big[0][0] - first) < 1e-6  # the first exposure re-acquired (moved by metres)
+    bad = (first, u.point_ids[first_exp[1]])
+    assert bad in {(t, p) for t, _, p, _, acc, _ in res.stats.image_innovations if not acc}  # left out, rejected
     e = errors_against_truth(res.forward, m.traj, m.frame).window(first + 5.0, t1)
     assert np.abs(e.pos).max() < 0.1
     z = e.pos / e.sigma_pos

@@ -355,10 +355,12 @@ class ForwardFilter:
         prediction can be metres off, where Gauss–Newton from it may settle in a wrong minimum) or its
         Gauss–Newton fails, the generalized resection of the exposure instead (LO-RANSAC GP3P over its cameras,
         :func:`mmsba.ba.resection.ransac_rig_from_world`; >= 3 measurements, else the exposure is rejected),
-        whose solution must also fit the measurements (chi-square of their residuals at the gate's alpha,
-        2 dof each). Gauss–Newton fails when the first step finds no descent, when it does not converge, and,
-        from the prediction, when the solution's predicted pixel sigma exceeds :data:`REACQUIRE_ABOVE_PX` (it
-        walked into a region where the projection is far from linear, e.g. a point grazing its camera). The
+        whose solution must keep >= 3 measurements and fit them (chi-square of their residuals at the gate's
+        alpha, 2 dof each). Measurements the accepted fit left out are rejected (not gated at a linearisation
+        that may be far from linear for them). Gauss–Newton fails when the first step finds no descent, when
+        it does not converge, and, from the prediction, when the solution's predicted pixel sigma exceeds
+        :data:`REACQUIRE_ABOVE_PX` (it walked into a region where the projection is far from linear, e.g. a
+        point grazing its camera). The
         cost's prior is the marginal of position, velocity and attitude (what the measurements see).
 
         None when not needed, False when no start gives such a solution (the exposure's measurements are then
@@ -391,19 +393,20 @@ class ForwardFilter:
                                       Pinv, gate, image_innovations, False)
         if best is None:  # re-acquisition (or the prediction's start failed): the resection's start
             rs = self._resection_start(kk, tau, w_b)
-            if rs is not None:
-                best = self._gauss_newton(rs, kk, tau, w_b, Pinv, gate, image_innovations, reacquire)
+            if rs is not None:  # its RANSAC outliers left out from the start
+                best = self._gauss_newton(rs[0], kk, tau, w_b, Pinv, gate, image_innovations, reacquire, rs[1])
         if best is None:
             return False
         x = best[0]
+        self._fit_used = best[2]
         d = np.concatenate([self.s.r - x.r, log_so3(self.s.C @ x.C.T)])
         self.stats.image_refits.append((float(u.time[kk[0]]), float(np.linalg.norm(d[:3])),
                                         float(np.linalg.norm(d[3:]))))
         return x
 
-    def _resection_start(self, kk, tau: float, w_b) -> NavState | None:
+    def _resection_start(self, kk, tau: float, w_b) -> tuple[NavState, np.ndarray] | None:
         """The nominal state at the epoch whose body pose at the exposure is the generalized resection of
-        the measurements ``kk`` (>= 3; the velocity the prediction's), or None."""
+        the measurements ``kk`` (>= 3; the velocity the prediction's) and its RANSAC inlier mask, or None."""
         from mmsba.ba.resection import ransac_rig_from_world
 
         u = self.images
@@ -426,14 +429,15 @@ class ForwardFilter:
         _exp_so3(*(-OMEGA_IE_ECEF * tau), a)
         _exp_so3(*(np.asarray(w_b, float) * tau), b)
         C = a.T @ world_from_body.R @ b.T
-        return NavState(world_from_body.t - self.s.v * tau, self.s.v.copy(), C)
+        return NavState(world_from_body.t - self.s.v * tau, self.s.v.copy(), C), ans[1]
 
-    def _gauss_newton(self, x, kk, tau: float, w_b, Pinv, gate: float, image_innovations, check: bool):
+    def _gauss_newton(self, x, kk, tau: float, w_b, Pinv, gate: float, image_innovations, check: bool,
+                      inlier: np.ndarray | None = None):
         """Gauss–Newton from the nominal state ``x`` for the exposure ``kk`` (docstring of
         :meth:`_iterated_linearisation`): (state, cost) when it converged (and, with ``check``, its
         measurement residuals pass the chi-square test at the gate's alpha, 2 dof per measurement), else None."""
         u, n = self.images, self.n
-        inlier = np.ones(len(kk), bool)
+        inlier = np.ones(len(kk), bool) if inlier is None else np.asarray(inlier, bool).copy()
 
         def lin(x):  # innovations at x referred to x̂, their Jacobian and covariance, the cost at x
             Yi, Hi, Gi, _ = image_innovations(x, u, kk, tau, w_b, n)
@@ -492,12 +496,15 @@ class ForwardFilter:
                     idx, Yi, Hi, Rk, dxl, w, cost = lin(x)
                     continue
             if np.linalg.norm(step[:3]) < 1e-4 and np.linalg.norm(step[3:]) < 1e-6:
-                if len(idx) == 0 or check and float(w.sum()) > chi2_quantile(1 - u.options.gate_alpha, 2 * len(idx)):
+                if len(idx) == 0 or check and (len(idx) < 3 or float(w.sum()) > chi2_quantile(
+                        1 - u.options.gate_alpha, 2 * len(idx))):  # a resection's start needs 3 to stand on
                     return None
                 if not check and np.sqrt(np.max(np.einsum("kai,ij,kaj->ka", Hi[idx], self.P, Hi[idx]))) > \
                         REACQUIRE_ABOVE_PX:  # from the prediction into a region where the projection is far
                     return None  # from linear (a point grazing its camera): not a Gaussian update's point
-                return x, cost
+                used = np.zeros(len(kk), bool)
+                used[idx] = True
+                return x, cost, used
         return None
 
     def _image_group(self, ks, t_e: float, w_b, dx_total) -> None:
@@ -536,6 +543,9 @@ class ForwardFilter:
                 Y = Y + Hs @ dx
             Rs = np.eye(2) * (u.sigma_px[kk] ** 2)[:, None, None] + t_sig2 * np.einsum("ki,kj->kij", dxdt, dxdt)
             ok = np.all(np.isfinite(Y), axis=1) & np.all(np.isfinite(Hs), axis=(1, 2))
+            # left out of the iterated fit (its residual there far beyond the gate, or unusable): rejected, not
+            # gated at a linearisation that may be far from linear for it (a point grazing its camera)
+            far = np.zeros(len(kk), bool) if s_fit is None else ~self._fit_used
 
             def nis_of(y, H, R, G):
                 S = H @ self.P @ H.T + R
@@ -557,6 +567,11 @@ class ForwardFilter:
                         Gs[rest] = g
                     ok[rest] = np.all(np.isfinite(Y[rest]), axis=1) & np.all(np.isfinite(Hs[rest]), axis=(1, 2))
                     applied[:] = 0.0
+                if far[i]:
+                    self.stats.n_image_rejected += 1
+                    self.stats.image_innovations.append((float(tm), u.image_ids[k], u.point_ids[k], np.inf, False,
+                                                         line(k)))
+                    continue
                 if not ok[i]:
                     self.stats.n_image_behind += 1
                     self.stats.image_innovations.append((float(tm), u.image_ids[k], u.point_ids[k], np.inf, False,
