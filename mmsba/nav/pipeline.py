@@ -252,6 +252,49 @@ def navigate_files(imu_path, gnss_path, cfg: NavConfig, out_path,
     return summary
 
 
+def _separation_report(res: NavResult, qc: dict, tmp, out_path) -> dict:
+    """The forward/backward separation (:mod:`mmsba.nav.separation`) for the summary, with its plot
+    ``<stem>_qc.png`` and a page ``<stem>_qc.html`` / ``.md`` (outage map, flags, separation) in ``tmp``."""
+    from pathlib import Path
+
+    from mmsba.io.atomic import write_text
+    from mmsba.nav.separation import forward_backward_separation, separation_plot
+    from mmsba.report import html
+
+    sep = forward_backward_separation(res.forward, res.smoothed)
+    summ = sep.summary()
+    stem = Path(out_path).stem
+    png = Path(tmp) / f"{stem}_qc.png"
+    separation_plot(sep, qc["gnss_outages"], png)
+    rows = [["horizontal separation max (m)", f"{summ['horizontal_max_m']:.3f}"],
+            ["horizontal separation RMS (m)", f"{summ['horizontal_rms_m']:.3f}"],
+            ["vertical separation max (m)", f"{summ['vertical_max_m']:.3f}"],
+            ["largest separation / sigma, E, N, U", ", ".join(f"{z:.1f}" for z in summ["normalised_max_enu"])],
+            ["NIS mean (3 dof; honest ≈ 3)", f"{summ['nis_mean']:.2f}"],
+            [f"epochs above the gate (α = {summ['gate_alpha']:g})", f"{summ['above_gate_fraction']:.2%}"],
+            ["GNSS outages (> 1.5 s without an applied fix)", f"{len(qc['gnss_outages'])}, "
+                                                              f"{qc['gnss_outage_total_s']:.1f} s in all"],
+            ["GNSS fixes gated", str(len(qc["gnss_gated_times"]))],
+            ["float fixes applied", str(qc["gnss_float_applied"])]]
+    spans = [[f"{a:.1f}", f"{b:.1f}", f"{b - a:.1f}"] for a, b in qc["gnss_outages"]]
+    flags = [[f"{a:.1f}", f"{b:.1f}", f"{b - a:.1f}"] for a, b in summ["flagged"]]
+    head = ["from (s)", "to (s)", "length (s)"]
+    page = html.page(f"Navigation QC: {stem}", [
+        html.paragraph("Forward − smoothed position against sqrt(P_f − P_s): the forward/backward separation "
+                       "test (mmsba.nav.separation). Flagged: epochs whose 3-dof NIS exceeds the gate."),
+        html.table("Quality figures", ["figure", "value"], rows), html.image(png.read_bytes(), "separation"),
+        html.table("GNSS outages", head, spans or [["—", "—", "—"]]),
+        html.table("Separation flagged", head, flags or [["—", "—", "—"]])])
+    write_text(Path(tmp) / f"{stem}_qc.html", page)
+    md = [f"# Navigation QC: {stem}", "", "| figure | value |", "|---|---|"] + [f"| {a} | {b} |" for a, b in rows]
+    md += ["", f"![separation]({png.name})", "", "## GNSS outages", "", "| " + " | ".join(head) + " |",
+           "|---|---|---|"] + [f"| {' | '.join(r)} |" for r in spans or [["—", "—", "—"]]] + [
+        "", "## Separation flagged", "", "| " + " | ".join(head) + " |", "|---|---|---|"] + [
+        f"| {' | '.join(r)} |" for r in flags or [["none", "", ""]]]
+    write_text(Path(tmp) / f"{stem}_qc.md", "\n".join(md) + "\n")
+    return summ
+
+
 def _navigate(imu_path, gnss_path, cfg: NavConfig, out_path, fwd_path, tmp, progress, config_source,
               chain_rate_hz, chain_times, pose_updates, image_updates=None) -> dict:
     """Check the inputs, navigate and write both trajectories and the error chain into the staging
@@ -310,6 +353,8 @@ def _navigate(imu_path, gnss_path, cfg: NavConfig, out_path, fwd_path, tmp, prog
         write_trajectory_cov(tmp / cov_path.name, res.smoothed,
                              f"mmsba nav: {Path(imu_path).name} + {Path(gnss_path).name}")
     write_trajectory_csv(tmp / fwd_path.name, trajectory_table(res.forward))
+    qc = qc_summary(res.stats, float(imu.t[0]), float(imu.t[-1]))
+    qc["separation"] = _separation_report(res, qc, tmp, out_path)
     _, _, _, _, sig_p, sig_a = res.smoothed.local_level()
     summary = {
         "imu": str(imu_path), "gnss": str(gnss_path), "trajectory": str(out_path),
@@ -321,7 +366,7 @@ def _navigate(imu_path, gnss_path, cfg: NavConfig, out_path, fwd_path, tmp, prog
         "epochs": res.stats.n_epochs, "gnss_updates": res.stats.n_gnss,
         "gnss_rejected": res.stats.n_gnss_rejected, "zupt_updates": res.stats.n_zupt,
         "nhc_updates": res.stats.n_nhc,
-        "qc": qc_summary(res.stats, float(imu.t[0]), float(imu.t[-1])),
+        "qc": qc,
         "gnss_nis_mean": finite_or_none(res.stats.gnss_nis_mean),  # None: no GNSS update
         **pose_update_summary(res.stats, poses_path, len(pose_updates or [])),
         **({} if image_updates is None else image_update_summary(res.stats, len(image_updates), image_source)),
