@@ -364,7 +364,8 @@ def test_interrupted_nav_keeps_the_previous_files(nav_inputs, tmp_path, monkeypa
     r = runner.invoke(app, ["nav", *nav_inputs, "--out", str(out)])
     assert r.exit_code == 0, r.output
     summary = json.loads(out.with_suffix(".json").read_text())
-    assert [f["path"] for f in summary["files"]] == ["trajectory.csv", "trajectory_cov.npz", "trajectory_forward.csv"]
+    assert [f["path"] for f in summary["files"]] == ["trajectory.csv", "trajectory_cov.npz", "trajectory_forward.csv",
+                                                     "trajectory_qc.html", "trajectory_qc.md", "trajectory_qc.png"]
     assert summary["trajectory"] == str(out) and summary["complete"] is True
     with staged_files(out, out.with_suffix(".json")) as tmp:  # a previous set that the next run would change
         for name in ("trajectory.csv", "trajectory_forward.csv"):
