@@ -91,9 +91,10 @@ def register(app: typer.Typer) -> None:
         console.print(f"wrote {summary['trajectory']} ({summary['epochs']} epochs, "
                       f"{summary['gnss_updates']} GNSS updates, {summary['wall_time_s']:.1f} s)")
         sep = summary["qc"]["separation"]
-        console.print(f"forward/backward separation: horizontal max {sep['horizontal_max_m']:.3f} m, NIS mean "
-                      f"{sep['nis_mean']:.2f} (≈ 3 when consistent), {len(sep['flagged'])} interval(s) flagged; "
-                      f"QC page {Path(out).with_name(Path(out).stem + '_qc.html')}")
+        if "error" not in sep:
+            console.print(f"forward/backward separation: horizontal max {sep['horizontal_max_m']:.3f} m, NIS mean "
+                          f"{sep['nis_mean']:.2f} (≈ 3 when consistent), {len(sep['flagged'])} interval(s) "
+                          f"flagged; QC page {Path(out).with_name(Path(out).stem + '_qc.html')}")
         if image_updates is not None:
             console.print(f"image updates: {summary['image_updates']} applied, {summary['image_updates_rejected']} "
                           f"rejected by the gate (listed in {Path(out).with_suffix('.json')})")

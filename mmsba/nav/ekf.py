@@ -355,13 +355,13 @@ class ForwardFilter:
         prediction can be metres off, where Gauss–Newton from it may settle in a wrong minimum) or its
         Gauss–Newton fails, the generalized resection of the exposure instead (LO-RANSAC GP3P over its cameras,
         :func:`mmsba.ba.resection.ransac_rig_from_world`; >= 3 measurements, else the exposure is rejected),
-        whose solution must keep >= 3 measurements and fit them (chi-square of their residuals at the gate's
-        alpha, 2 dof each). Measurements the accepted fit left out are rejected (not gated at a linearisation
-        that may be far from linear for them). Gauss–Newton fails when the first step finds no descent, when
-        it does not converge, and, from the prediction, when the solution's predicted pixel sigma exceeds
-        :data:`REACQUIRE_ABOVE_PX` (it walked into a region where the projection is far from linear, e.g. a
-        point grazing its camera). The
-        cost's prior is the marginal of position, velocity and attitude (what the measurements see).
+        whose solution must keep >= 4 measurements and pass the chi-square test of their residuals (at the
+        gate's alpha, 2 dof per measurement kept). Measurements the accepted fit left
+        out are rejected (not gated at a linearisation that may be far from linear for them). Gauss–Newton
+        fails when the first step finds no descent, when it does not converge, and, from the prediction,
+        when the solution's predicted pixel sigma exceeds :data:`REACQUIRE_ABOVE_PX` (it walked into a region
+        where the projection is far from linear, e.g. a point grazing its camera). The cost's prior is the
+        marginal of position, velocity and attitude (what the measurements see).
 
         None when not needed, False when no start gives such a solution (the exposure's measurements are then
         rejected: a linearisation that far off would corrupt the state). Counted in ``stats.image_refits``."""
@@ -373,12 +373,13 @@ class ForwardFilter:
             return None
         gate = chi2_quantile(1 - alpha, 2)
         finite = np.all(np.isfinite(Y), axis=1) & np.all(np.isfinite(Hs), axis=(1, 2))
-        sig_px = np.inf
+        sig_px = np.inf  # the prediction's pixel sigma over the finite rows (none finite: infinite)
+        if finite.any():
+            HPH = Hs[finite] @ self.P @ np.swapaxes(Hs[finite], 1, 2)
+            sig_px = float(np.sqrt(np.max(np.diagonal(HPH, axis1=1, axis2=2))))
         if finite.all():
-            HPH = Hs @ self.P @ np.swapaxes(Hs, 1, 2)
             nis = [float(Y[i] @ np.linalg.solve(HPH[i] + np.eye(2) * u.sigma_px[k] ** 2, Y[i]))
                    for i, k in enumerate(kk)]
-            sig_px = float(np.sqrt(np.max(np.diagonal(HPH, axis1=1, axis2=2))))
             # linear enough: every NIS inside the gate and the prediction's pixel sigma small
             if max(nis) <= gate and sig_px <= ITERATE_ABOVE_PX:
                 return None
@@ -394,7 +395,7 @@ class ForwardFilter:
         if best is None:  # re-acquisition (or the prediction's start failed): the resection's start
             rs = self._resection_start(kk, tau, w_b)
             if rs is not None:  # its RANSAC outliers left out from the start
-                best = self._gauss_newton(rs[0], kk, tau, w_b, Pinv, gate, image_innovations, reacquire, rs[1])
+                best = self._gauss_newton(rs[0], kk, tau, w_b, Pinv, gate, image_innovations, True, rs[1])
         if best is None:
             return False
         x = best[0]
@@ -434,8 +435,9 @@ class ForwardFilter:
     def _gauss_newton(self, x, kk, tau: float, w_b, Pinv, gate: float, image_innovations, check: bool,
                       inlier: np.ndarray | None = None):
         """Gauss–Newton from the nominal state ``x`` for the exposure ``kk`` (docstring of
-        :meth:`_iterated_linearisation`): (state, cost) when it converged (and, with ``check``, its
-        measurement residuals pass the chi-square test at the gate's alpha, 2 dof per measurement), else None."""
+        :meth:`_iterated_linearisation`; ``inlier``: the measurements to start with, default all): (state,
+        cost, measurements used) when it converged (with ``check``: >= 4 used and their residuals within the
+        chi-square quantile at the gate's alpha, 2 dof per measurement used), else None."""
         u, n = self.images, self.n
         inlier = np.ones(len(kk), bool) if inlier is None else np.asarray(inlier, bool).copy()
 
@@ -496,8 +498,12 @@ class ForwardFilter:
                     idx, Yi, Hi, Rk, dxl, w, cost = lin(x)
                     continue
             if np.linalg.norm(step[:3]) < 1e-4 and np.linalg.norm(step[3:]) < 1e-6:
-                if len(idx) == 0 or check and (len(idx) < 3 or float(w.sum()) > chi2_quantile(
-                        1 - u.options.gate_alpha, 2 * len(idx))):  # a resection's start needs 3 to stand on
+                # from a resection's start: >= 4 measurements kept (redundancy >= 2, so that the residual test
+                # says something; a 3-ray GP3P fits exactly) and their residuals within χ²(2 per measurement).
+                # Not the MAP's whole cost: after long gaps the prior term of valid re-acquisitions was far
+                # beyond it (survey seeds 3 and 5 at 50 m: 0.13 → 2.8 m outage RMS with it)
+                if len(idx) == 0 or check and (len(idx) < 4 or float(w.sum()) > chi2_quantile(
+                        1 - u.options.gate_alpha, 2 * len(idx))):
                     return None
                 if not check and np.sqrt(np.max(np.einsum("kai,ij,kaj->ka", Hi[idx], self.P, Hi[idx]))) > \
                         REACQUIRE_ABOVE_PX:  # from the prediction into a region where the projection is far
@@ -545,7 +551,7 @@ class ForwardFilter:
             ok = np.all(np.isfinite(Y), axis=1) & np.all(np.isfinite(Hs), axis=(1, 2))
             # left out of the iterated fit (its residual there far beyond the gate, or unusable): rejected, not
             # gated at a linearisation that may be far from linear for it (a point grazing its camera)
-            far = np.zeros(len(kk), bool) if s_fit is None else ~self._fit_used
+            far = np.zeros(len(kk), bool) if s_fit is None else ~self._fit_used & ok
 
             def nis_of(y, H, R, G):
                 S = H @ self.P @ H.T + R

@@ -354,7 +354,11 @@ def _navigate(imu_path, gnss_path, cfg: NavConfig, out_path, fwd_path, tmp, prog
                              f"mmsba nav: {Path(imu_path).name} + {Path(gnss_path).name}")
     write_trajectory_csv(tmp / fwd_path.name, trajectory_table(res.forward))
     qc = qc_summary(res.stats, float(imu.t[0]), float(imu.t[-1]))
-    qc["separation"] = _separation_report(res, qc, tmp, out_path)
+    try:  # the QC page is a report on the run, not part of it: a failure there is recorded, not fatal
+        qc["separation"] = _separation_report(res, qc, tmp, out_path)
+    except (ValueError, np.linalg.LinAlgError, OSError, RuntimeError) as e:
+        qc["separation"] = {"error": f"{type(e).__name__}: {e}"}
+        warnings.append(f"forward/backward separation and QC page not made: {e}")
     _, _, _, _, sig_p, sig_a = res.smoothed.local_level()
     summary = {
         "imu": str(imu_path), "gnss": str(gnss_path), "trajectory": str(out_path),

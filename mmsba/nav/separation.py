@@ -13,7 +13,11 @@ dᵀ (P_f − P_s)⁻¹ d = (x_f − x_b)ᵀ (P_f + P_b)⁻¹ (x_f − x_b): the
 the full state. Here it is taken on the position marginal (ECEF → local ENU at the smoothed position):
 per epoch d (m, E/N/U), its sigma sqrt(diag(P_f − P_s)) and the 3-dof NIS, with (1 mm)² added to the
 covariance's diagonal so that sub-millimetre differences where both solutions agree (under GNSS, and at the
-record's end where P_f = P_s) carry no weight. An honest filter gives a NIS of mean ≈ 3 and
+record's end where P_f = P_s) carry no weight (under RTK, where the difference's sigma is itself about
+1 mm, this costs the test power). With shared errors (control points of pose or image updates) the forward
+solution only considers them while the smoother estimates them, so P_f − P_s is approximate there: the
+summary counts the epochs where it was indefinite beyond rounding (``indefinite_epochs``). An honest
+filter gives a NIS of mean ≈ 3 and
 ``alpha`` of epochs above the χ²(1 − alpha, 3) gate (neighbouring epochs are strongly correlated, so
 flags come in intervals).
 """
@@ -43,13 +47,18 @@ class Separation:
     sigma_enu: np.ndarray
     nis: np.ndarray
     alpha: float = 0.001
+    #: epochs whose P_f − P_s had an eigenvalue below −1e-3 of its largest (clipped to 0)
+    indefinite: int = 0
 
     @property
     def gate(self) -> float:
         return chi2_quantile(1 - self.alpha, 3)
 
-    def flagged_intervals(self, gap_s: float = 1.0) -> list[list[float]]:
-        """Intervals [t0, t1] (s) of epochs whose NIS exceeds the gate (epochs within ``gap_s`` merged)."""
+    def flagged_intervals(self, gap_s: float | None = None) -> list[list[float]]:
+        """Intervals [t0, t1] (s) of epochs whose NIS exceeds the gate (epochs within ``gap_s`` merged;
+        default 2.5 median epoch spacings, at least 1 s)."""
+        if gap_s is None:
+            gap_s = max(1.0, 2.5 * float(np.median(np.diff(self.t)))) if len(self.t) > 1 else 1.0
         tt = self.t[self.nis > self.gate]
         if len(tt) == 0:
             return []
@@ -73,7 +82,7 @@ class Separation:
                 "nis_mean": float(np.mean(self.nis)) if len(h) else 0.0,
                 "gate_alpha": self.alpha, "gate_chi2_3dof": self.gate,
                 "above_gate_fraction": float(np.mean(self.nis > self.gate)) if len(h) else 0.0,
-                "flagged": self.flagged_intervals()}
+                "indefinite_epochs": self.indefinite, "flagged": self.flagged_intervals()}
 
 
 def forward_backward_separation(forward: NavSolution, smoothed: NavSolution, alpha: float = 0.001) -> Separation:
@@ -87,10 +96,12 @@ def forward_backward_separation(forward: NavSolution, smoothed: NavSolution, alp
     C = Rt @ (forward.cov_r - smoothed.cov_r) @ R
     C = 0.5 * (C + np.swapaxes(C, 1, 2))
     w, V = np.linalg.eigh(C)
-    w = np.maximum(w, 0.0)  # P_f − P_s is PSD in exact arithmetic; clip the rounding
+    indefinite = int(np.sum(w[:, 0] < -1e-3 * np.maximum(w[:, -1], 1e-12)))
+    w = np.maximum(w, 0.0)  # P_f − P_s is PSD in exact arithmetic (without shared errors); clip
     C = (V * w[:, None, :]) @ np.swapaxes(V, 1, 2) + FLOOR_M2 * np.eye(3)
     nis = np.einsum("ki,ki->k", d, np.linalg.solve(C, d[:, :, None])[:, :, 0])
-    return Separation(np.asarray(smoothed.t, float), d, np.sqrt(np.diagonal(C, axis1=1, axis2=2)), nis, alpha)
+    return Separation(np.asarray(smoothed.t, float), d, np.sqrt(np.diagonal(C, axis1=1, axis2=2)), nis, alpha,
+                      indefinite)
 
 
 def separation_plot(sep: Separation, outages: list[list[float]], path) -> None:
