@@ -226,3 +226,6 @@ def test_feedback_tight_mode_writes_the_same_folders(tmp_path):
     assert sparse["network"] == "sparse" and sparse["image_updates"]["max_control_points_per_exposure"] <= 2
     nav = json.loads((fb / "nav-with" / "trajectory.json").read_text())
     assert nav["image_updates"] == s["image_updates"]["applied"] and "image_rejected" in nav
+    c = s["image_updates"]
+    assert c["exposures_relinearised"] == len(nav["image_refits"]) >= c["exposures_reacquired"]
+    assert c["exposures_rejected"] == len(nav["image_refits_failed"])

@@ -311,7 +311,12 @@ def _tight_chain(project: Project, inputs: tuple, opt: FeedbackOptions, imu: Pat
               "exposures": n_exp, "control_points": len(set(u.point_ids)),
               "max_control_points_per_exposure": int(max((len({u.point_ids[k] for k in np.flatnonzero(u.exposure == e)})
                                                           for e in range(len(per_exp))), default=0)),
-              "nis_mean": nv["image_nis_mean"]}
+              "nis_mean": nv["image_nis_mean"],
+              # exposures linearised at the iterated point, those moved by more than 1 m (re-acquired after a
+              # gap), and those rejected because no linearisation point was found (nav-with/trajectory.json)
+              "exposures_relinearised": len(nv["image_refits"]),
+              "exposures_reacquired": sum(r["position_m"] > 1.0 for r in nv["image_refits"]),
+              "exposures_rejected": len(nv["image_refits_failed"])}
     return {"image_updates": counts, "nav": _nav_row(nv), "dg": dg}
 
 
