@@ -286,11 +286,9 @@ def _separation_report(res: NavResult, qc: dict, tmp, out_path) -> dict:
         html.table("GNSS outages", head, spans or [["—", "—", "—"]]),
         html.table("Separation flagged", head, flags or [["—", "—", "—"]])])
     write_text(Path(tmp) / f"{stem}_qc.html", page)
-    md = [f"# Navigation QC: {stem}", "", "| figure | value |", "|---|---|"] + [f"| {a} | {b} |" for a, b in rows]
-    md += ["", f"![separation]({png.name})", "", "## GNSS outages", "", "| " + " | ".join(head) + " |",
-           "|---|---|---|"] + [f"| {' | '.join(r)} |" for r in spans or [["—", "—", "—"]]] + [
-        "", "## Separation flagged", "", "| " + " | ".join(head) + " |", "|---|---|---|"] + [
-        f"| {' | '.join(r)} |" for r in flags or [["none", "", ""]]]
+    md = [f"# Navigation QC: {stem}", "", html.markdown_table(["figure", "value"], rows),
+          f"![separation]({png.name})", "", "## GNSS outages", "", html.markdown_table(head, spans or [["—"] * 3]),
+          "## Separation flagged", "", html.markdown_table(head, flags or [["none", "", ""]])]
     write_text(Path(tmp) / f"{stem}_qc.md", "\n".join(md) + "\n")
     return summ
 

@@ -57,15 +57,11 @@ class Separation:
     def flagged_intervals(self, gap_s: float | None = None) -> list[list[float]]:
         """Intervals [t0, t1] (s) of epochs whose NIS exceeds the gate (epochs within ``gap_s`` merged;
         default 2.5 median epoch spacings, at least 1 s)."""
+        from mmsba.nav.pipeline import intervals
+
         if gap_s is None:
             gap_s = max(1.0, 2.5 * float(np.median(np.diff(self.t)))) if len(self.t) > 1 else 1.0
-        tt = self.t[self.nis > self.gate]
-        if len(tt) == 0:
-            return []
-        cut = np.flatnonzero(np.diff(tt) > gap_s)
-        starts = np.r_[tt[0], tt[cut + 1]]
-        ends = np.r_[tt[cut], tt[-1]]
-        return [[float(a), float(b)] for a, b in zip(starts, ends, strict=True)]
+        return intervals(self.t[self.nis > self.gate], gap_s)
 
     def summary(self) -> dict:
         """The figures for the nav summary's ``qc``: horizontal separation max / RMS (m), the largest

@@ -87,11 +87,6 @@ def _cal_rows(pred: Prediction, method: str) -> list[list[str]]:
     return rows
 
 
-def _md_table(head: list[str], rows: list[list[str]]) -> str:
-    return "\n".join(["| " + " | ".join(head) + " |", "|" + "---|" * len(head)]
-                     + ["| " + " | ".join(r) + " |" for r in rows]) + "\n"
-
-
 def _eop_rows(pred: Prediction) -> tuple[list[list[str]], dict]:
     """Per camera the median and largest predicted EOP sigmas: position (mm, 3D) and attitude about the
     camera axes (deg, worst axis)."""
@@ -144,11 +139,11 @@ def write_plan(out: str | Path, pred: Prediction, search: dict | None = None, sw
           f"median POS sigma at the exposures: {', '.join(f'{v * 1e3:.1f}' for v in ps[:3])} mm (E, N, U), "
           f"{', '.join(f'{v:.4f}' for v in np.degrees(ps[3:]))}° (roll, pitch, heading).", ""]
     for m in methods:
-        md += [f"## Lever arm and boresight, {m}", "", _md_table(sig_head, _cal_rows(pred, m))]
+        md += [f"## Lever arm and boresight, {m}", "", hp.markdown_table(sig_head, _cal_rows(pred, m))]
         if note:
             md += [note, ""]
     md += ["## EOPs (every image; eop_predicted.csv)", "",
-           _md_table(["camera", "images", "position σ 3D median / max (mm)",
+           hp.markdown_table(["camera", "images", "position σ 3D median / max (mm)",
                       "attitude σ about camera axes, worst axis, median / max (deg)"], eop_rows)]
     d_rows = []
     for k, D in enumerate(spec.distances_m):
@@ -161,7 +156,7 @@ def write_plan(out: str | Path, pred: Prediction, search: dict | None = None, sw
         d_rows.append(row)
     g0 = dg[methods[0]]
     md += ["## DG point at object distances (3D σ across the line of sight, worst camera)", "",
-           _md_table(["distance (m)", *[f"{m} total (m)" for m in methods],
+           hp.markdown_table(["distance (m)", *[f"{m} total (m)" for m in methods],
                       f"{methods[0]}: calibration", "POS position", "POS attitude", "image"], d_rows),
            f"POS of the survey: {', '.join(f'{v * 1e3:.1f}' for v in g0['pos_sigma_m'])} mm, "
            f"{', '.join(f'{v:.4f}' for v in g0['att_sigma_deg'])}° ({g0['pos_from']}). The range along the ray "
@@ -173,7 +168,7 @@ def write_plan(out: str | Path, pred: Prediction, search: dict | None = None, sw
         tgt = search["targets"]["boresight_rad"] if search else None
         plots["boresight_sigma.png"] = curve_plot(curve, over, methods, None if tgt is None else np.degrees(tgt))
         md += [f"## Boresight σ against {over}", "",
-               _md_table([over, "mission (min)", *[f"{m}: worst boresight σ (deg)" for m in methods],
+               hp.markdown_table([over, "mission (min)", *[f"{m}: worst boresight σ (deg)" for m in methods],
                           *([f"{m}: DG σ at {search['targets']['dg_distance_m']:g} m (m)" for m in methods]
                             if search else [])],
                          [[str(r[over]), f"{r['mission_s'] / 60:.1f}",
@@ -195,7 +190,7 @@ def write_plan(out: str | Path, pred: Prediction, search: dict | None = None, sw
         ws = fa["worst_sigma_rad"]
         md += ["", f"Limiting factor (two-step, at {search['factors_at']} {search['over']}): "
                f"**{fa['limiting_name']}**. Worst boresight σ (deg) with each factor removed:", "",
-               _md_table(["case", "σ (deg)"], [["as planned", f"{np.degrees(ws['all']):.4f}"]] + [
+               hp.markdown_table(["case", "σ (deg)"], [["as planned", f"{np.degrees(ws['all']):.4f}"]] + [
                    [f"without {FACTOR_NAMES[k]}", f"{np.degrees(ws[k]):.4f}"] for k in ("pos", "control",
                                                                                         "principal_point")]
                    + [["image geometry alone (all three removed)", f"{np.degrees(ws['geometry']):.4f}"]])]

@@ -212,10 +212,6 @@ def _write_report(run_dir: str | Path, out: Path, compare: str | Path | None, re
               f"{s['calibration']} ({s.get('calibration_method', '')}). Flags: chi-square test at "
               f"alpha = {opts['alpha']:g}, intersection angle below {opts['min_angle_deg']:g} deg.")
 
-    def md_table(head, rows):
-        return ("| " + " | ".join(head) + " |\n|" + "---|" * len(head) + "\n"
-                + "".join("| " + " | ".join(r) + " |\n" for r in rows))
-
     no_checks = ""
     if not c["check_points"]:
         no_checks = ("No check points: the run has no point of the check roles in control_points.csv, so there "
@@ -231,12 +227,12 @@ def _write_report(run_dir: str | Path, out: Path, compare: str | Path | None, re
           *([table3_markdown(s["table3_including_flagged"],
                              f"Including the {c['check_points_flagged']} flagged check points"), ""]
             if c["check_points_flagged"] else []),
-          "## Predicted and measured accuracy", "", md_table(["quantity", "value"], meas),
+          "## Predicted and measured accuracy", "", hp.markdown_table(["quantity", "value"], meas),
           "", "Calibration alone (lever-arm and boresight sigmas), predicted 3D sigma on the optical axis, "
-          "RMS over cameras:", "", md_table(["object distance (m)", "3D sigma (m)"], pred_rows), "",
-          "## Check points", "", md_table(check_head, check_rows)]
+          "RMS over cameras:", "", hp.markdown_table(["object distance (m)", "3D sigma (m)"], pred_rows), "",
+          "## Check points", "", hp.markdown_table(check_head, check_rows)]
     if flagged:
-        md += ["", "## Flagged points", "", md_table(["point", "reason"], flagged)]
+        md += ["", "## Flagged points", "", hp.markdown_table(["point", "reason"], flagged)]
     md += ["", f"3D overview: {'overview.png' if rendered else why}.", cmp_md]
     write_text(out / "report.md", "\n".join(md) + "\n")
     write_csv(out / "table3.csv", table3_csv_columns(t3))

@@ -98,11 +98,6 @@ def _side(ours: dict, theirs: dict) -> list[list[str]]:
            [[f"{r} (paper)"] + [_f(theirs["rows"][r][c]) for c in COLUMNS] for r in ROWS]
 
 
-def _md_table(head: list[str], rows: list[list[str]]) -> str:
-    return ("| " + " | ".join(head) + " |\n|" + "---|" * len(head) + "\n"
-            + "".join("| " + " | ".join(r) + " |\n" for r in rows))
-
-
 def build_feedback_report(rows: Sequence[ReportRow], out: str | Path, before: str = "without", after: str = "with",
                           open_sky: Path | None = None, outages: Sequence[tuple[float, float]] = (),
                           sweep: list[dict] | None = None, notes: Sequence[str] = ()) -> dict:
@@ -169,19 +164,19 @@ def build_feedback_report(rows: Sequence[ReportRow], out: str | Path, before: st
     if ratio_sky is not None:
         key_lines.append(f"With feedback / open sky, 3D RMS: {ratio_sky:.2f}× (the paper: 0.410 / 0.117 = 3.5×).")
     md = ["# Control-point feedback report", "", *key_lines, "", *notes, "",
-          "## All trajectories", "", _md_table(head, sky_row + summary_rows),
+          "## All trajectories", "", hp.markdown_table(head, sky_row + summary_rows),
           f"## Table 4 — without control-point feedback ({lb})", "",
           table3_markdown(t_b, f"Ours ({lb})"), table3_markdown(paper.TABLE4, "Paper's Table 4"),
           f"## Table 5 — with control-point feedback ({la})", "",
           table3_markdown(t_a, f"Ours ({la})"), table3_markdown(paper.TABLE5, "Paper's Table 5"),
           "## Table 6 — the rate of progress", "",
           "(RMS before − RMS after) / RMS after, in units of 100 %, as in the paper; and the plain ratio.", "",
-          _md_table(["(100%)", *COLUMNS], t6_rows) if t6_rows else "No check points in one of the two runs.",
+          hp.markdown_table(["(100%)", *COLUMNS], t6_rows) if t6_rows else "No check points in one of the two runs.",
           "", "2D and 3D: statistics of the error magnitudes, as in the paper. Errors: DG − surveyed (m).", "",
           "Plot: error_along_route.png" + (", density_sweep.png" if sweep else "")]
     if sweep:
         md += ["", "## Control-point density", "",
-               _md_table(["trajectory", "control spacing (m)", "control points", "pose updates", "RMS 3D (m)",
+               hp.markdown_table(["trajectory", "control spacing (m)", "control points", "pose updates", "RMS 3D (m)",
                           "predicted RMS 3D (m)", "mean NEES"],
                          [[s["label"], f"{s['spacing_m']:g}" if s.get("spacing_m") is not None else
                            "sparse (<= 2 per exposure)", str(s.get("control_points", "")),

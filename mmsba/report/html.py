@@ -27,6 +27,12 @@ def table(caption: str, header: list[str], rows: list[list[str]]) -> str:
     return f"<table><caption>{html.escape(caption)}</caption><thead><tr>{h}</tr></thead><tbody>{body}</tbody></table>"
 
 
+def markdown_table(head: list[str], rows: list[list[str]]) -> str:
+    """The Markdown counterpart of :func:`table`: a header row, its rule and one line per row."""
+    return ("| " + " | ".join(head) + " |\n|" + "---|" * len(head) + "\n"
+            + "".join("| " + " | ".join(str(c) for c in r) + " |\n" for r in rows))
+
+
 def image(png: bytes, alt: str) -> str:
     return f'<img alt="{html.escape(alt)}" src="data:image/png;base64,{base64.b64encode(png).decode()}">'
 
