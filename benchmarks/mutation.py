@@ -1,0 +1,141 @@
+"""Benchmark: mutation score of mmsba/geometry, mmsba/georef and mmsba/calibration (issue 10), with mutmut.
+
+Run (from the repository root): PYTHONPATH=. python benchmarks/mutation.py [--sample N] [--seed S]
+    [--all PACKAGE ...] [--results mutation.json] [--survivors survivors.txt]
+
+mutmut ([tool.mutmut] in pyproject.toml: what is mutated and which test files run) copies the tree into
+`mutants/`, makes every mutant (an operator, constant, argument or string changed in one place), runs the
+tests that reach the mutated function (one fork per mutant) and records killed / survived / no tests.
+Mutants of the packages named by --all are all run; of the others a random sample of --sample (seeded),
+so the score is an estimate with a Clopper-Pearson 95 % interval. "No tests" (no selected test reaches the
+function) counts as survived. The simulations the tests make are cached across mutants
+(MMSBA_TEST_SIM_CACHE, tests/conftest.py): the simulator is not under mutation.
+Prints one row per module and per package, and the surviving mutants (`mutmut show NAME` shows one).
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import os
+import subprocess
+import sys
+import tempfile
+import time
+from collections import Counter, defaultdict
+from pathlib import Path
+
+import numpy as np
+from scipy.stats import beta
+
+PACKAGES = ("geometry", "georef", "calibration")
+DETECTED = {"killed", "timeout", "segfault", "caught by type check"}
+STATUS = {1: "killed", 3: "killed", 0: "survived", 5: "no tests", 33: "no tests", 34: "skipped", 36: "timeout",
+          37: "caught by type check", -24: "timeout", 24: "timeout", 152: "timeout", 255: "timeout",
+          -11: "segfault", -9: "segfault", None: "not checked"}
+
+
+def mutmut(args: list[str], env: dict) -> None:
+    """Run mutmut, keeping its spinner out of the log but its failures in."""
+    t0 = time.time()
+    p = subprocess.run([sys.executable, "-m", "mutmut", *args], env=env, capture_output=True, text=True)
+    tail = "\n".join(line for line in p.stdout.replace("\r", "\n").splitlines() if "⠋" not in line)[-1500:]
+    print(f"  mutmut {args[0]} ({len(args) - 1} names): {time.time() - t0:.0f} s", flush=True)
+    if p.returncode != 0:
+        raise SystemExit(f"mutmut failed ({p.returncode}):\n{tail}\n{p.stderr[-3000:]}")
+
+
+def results(root: Path) -> dict[str, str]:
+    """Mutant name -> status, from mutmut's .meta files."""
+    out = {}
+    for meta in (root / "mutants" / "mmsba").rglob("*.py.meta"):
+        for name, code in json.loads(meta.read_text()).get("exit_code_by_key", {}).items():
+            out[name] = STATUS.get(code, "suspicious")
+    return out
+
+
+def module_of(name: str) -> str:
+    return ".".join(name.split(".")[:3])
+
+
+def interval(k: int, n: int) -> tuple[float, float]:
+    lo = beta.ppf(0.025, k, n - k + 1) if k > 0 else 0.0
+    hi = beta.ppf(0.975, k + 1, n - k) if k < n else 1.0
+    return float(lo), float(hi)
+
+
+def table(status: dict[str, str], names: list[str], total: Counter) -> tuple[str, dict]:
+    rows, summary = [], {}
+    groups: dict[str, list[str]] = defaultdict(list)
+    for n in names:
+        groups[module_of(n)].append(n)
+        groups[".".join(n.split(".")[:2])].append(n)
+    lines = ["| module | mutants | run | killed | survived | no tests | score | 95 % |",
+             "|---|---:|---:|---:|---:|---:|---:|---|"]
+    for g in sorted(groups, key=lambda s: (s.split(".")[1], s.count("."), s)):
+        c = Counter(status[n] for n in groups[g])
+        run = sum(c.values())
+        k = sum(c[s] for s in DETECTED)
+        lo, hi = interval(k, run)
+        bold = "**" if g.count(".") == 1 else ""
+        lines.append(f"| {bold}{g}{bold} | {total[g]} | {run} | {k} | {c['survived'] + c['suspicious']} | "
+                     f"{c['no tests']} | {bold}{100 * k / run:.1f} %{bold} | [{100 * lo:.1f}, {100 * hi:.1f}] |")
+        summary[g] = {"mutants": total[g], "run": run, "detected": k, "counts": dict(c), "score": k / run,
+                      "ci95": [lo, hi]}
+    rows.append("\n".join(lines))
+    return "\n".join(rows), summary
+
+
+def main() -> None:
+    ap = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
+    ap.add_argument("--sample", type=int, default=600, help="mutants sampled from the packages not in --all")
+    ap.add_argument("--seed", type=int, default=0)
+    ap.add_argument("--all", nargs="*", default=["geometry"], choices=PACKAGES, help="packages run in full")
+    ap.add_argument("--max-children", type=int, default=2)
+    ap.add_argument("--results", type=Path, help="write the table's figures and every status as JSON")
+    ap.add_argument("--survivors", type=Path, help="write the surviving mutants' names, one per line")
+    ap.add_argument("--sim-cache", type=Path, help="simulation cache folder (default: a temporary one)")
+    a = ap.parse_args()
+    root = Path.cwd()
+    if not (root / "pyproject.toml").is_file() or "[tool.mutmut]" not in (root / "pyproject.toml").read_text():
+        raise SystemExit("run from the repository root (pyproject.toml with [tool.mutmut])")
+    cache = a.sim_cache or Path(tempfile.mkdtemp(prefix="mmsba-sim-cache-"))
+    env = dict(os.environ, MMSBA_TEST_SIM_CACHE=str(cache), PYTHONPATH="")
+    t0 = time.time()
+    # 1. make the mutants and the test statistics (which tests reach which function); no mutant matches
+    mutmut(["run", "--max-children", str(a.max_children), "mmsba.no_such_module.*"], env)
+    everything = results(root)
+    total = Counter()
+    for n in everything:
+        total[module_of(n)] += 1
+        total[".".join(n.split(".")[:2])] += 1
+    full = sorted(n for n in everything if n.split(".")[1] in a.all)
+    rest = sorted(n for n in everything if n.split(".")[1] not in a.all)
+    rng = np.random.default_rng(a.seed)
+    sample = sorted(rng.choice(rest, size=min(a.sample, len(rest)), replace=False).tolist()) if rest else []
+    picked = full + sample
+    print(f"{len(everything)} mutants; running {len(full)} ({', '.join(a.all) or 'none'} in full) + "
+          f"{len(sample)} sampled (seed {a.seed})", flush=True)
+    # 2. run them, in chunks so that progress shows
+    chunk = 200
+    for i in range(0, len(picked), chunk):
+        mutmut(["run", "--max-children", str(a.max_children), *picked[i:i + chunk]], env)
+        print(f"  {min(i + chunk, len(picked))}/{len(picked)} mutants run", flush=True)
+    status = results(root)
+    text, summary = table(status, picked, total)
+    print(f"\nmutation score (mutmut, {time.time() - t0:.0f} s; killed = killed, timeout or crash; "
+          f"'no tests' counts as survived)\n")
+    print(text)
+    surv = [n for n in picked if status[n] not in DETECTED]
+    print(f"\n{len(surv)} not killed (mutmut show NAME); by function:")
+    for f, k in Counter(n.rsplit("__mutmut_", 1)[0] for n in surv).most_common(25):
+        print(f"  {k:4d}  {f}")
+    if a.survivors:
+        a.survivors.write_text("".join(f"{n}\t{status[n]}\n" for n in surv))
+    if a.results:
+        a.results.write_text(json.dumps({"seed": a.seed, "sample": a.sample, "all": a.all, "summary": summary,
+                                         "status": {n: status[n] for n in picked}}, indent=1))
+
+
+if __name__ == "__main__":
+    main()
