@@ -35,13 +35,13 @@ STATUS = {1: "killed", 3: "killed", 0: "survived", 5: "no tests", 33: "no tests"
           -11: "segfault", -9: "segfault", None: "not checked"}
 
 
-def mutmut(args: list[str], env: dict) -> None:
+def mutmut(args: list[str], env: dict, allow_no_match: bool = False) -> None:
     """Run mutmut, keeping its spinner out of the log but its failures in."""
     t0 = time.time()
     p = subprocess.run([sys.executable, "-m", "mutmut", *args], env=env, capture_output=True, text=True)
     tail = "\n".join(line for line in p.stdout.replace("\r", "\n").splitlines() if "⠋" not in line)[-1500:]
     print(f"  mutmut {args[0]} ({len(args) - 1} names): {time.time() - t0:.0f} s", flush=True)
-    if p.returncode != 0:
+    if p.returncode != 0 and not (allow_no_match and "nothing matches" in p.stderr):
         raise SystemExit(f"mutmut failed ({p.returncode}):\n{tail}\n{p.stderr[-3000:]}")
 
 
@@ -103,7 +103,7 @@ def main() -> None:
     env = dict(os.environ, MMSBA_TEST_SIM_CACHE=str(cache), PYTHONPATH="")
     t0 = time.time()
     # 1. make the mutants and the test statistics (which tests reach which function); no mutant matches
-    mutmut(["run", "--max-children", str(a.max_children), "mmsba.no_such_module.*"], env)
+    mutmut(["run", "--max-children", str(a.max_children), "mmsba.no_such_module.*"], env, allow_no_match=True)
     everything = results(root)
     total = Counter()
     for n in everything:

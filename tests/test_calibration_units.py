@@ -1,0 +1,246 @@
+"""mmsba.calibration.two_step on a small synthetic drive (tests/test_georef_units.py's): EOPs with
+anisotropic, correlated per-image covariances and a trajectory whose errors are drawn as the stated
+Gauss–Markov process; the calibration against the truth by its full joint covariance over all cameras
+(cross-covariances included), pooled over draws, bounded from both sides; outliers, the variance
+factor, the principal-point term and the refusals. Seconds, no survey simulation (benchmarks/mutation.py
+runs them for every mutant)."""
+
+import numpy as np
+import pytest
+from scipy.stats import chi2
+
+from mmsba.calibration.report import table2_markdown
+from mmsba.calibration.two_step import (
+    SOURCE_GAUSS_MARKOV,
+    TwoStepOptions,
+    per_image,
+    predicted_dg_error,
+    principal_point_rotation_cov,
+    rotation_covariance,
+    two_step,
+)
+from mmsba.geometry.rigid import Rigid3, calibration_from_body_from_cam
+from mmsba.geometry.rotations import exp_so3, log_so3
+from mmsba.io.calibration import CameraCalibration
+from mmsba.io.eop import EOPTable
+from mmsba.io.trajectory import TrajectoryTable
+from mmsba.trajectory import Trajectory
+from tests.test_georef_units import FRAME, RIG, SIG_ENU, SIG_RPY, T0, TRAJ, images
+
+TAU_POS, TAU_ATT = 8.0, 15.0
+TIMES = T0 + np.arange(2.0, 22.1, 2.5)  # 9 exposures
+CAMS = list(RIG.body_from_cam)
+
+
+def eop_covariances(n: int, rng) -> np.ndarray:
+    """Per-image EOP covariances: 3-8 mm, 0.005-0.02 deg, correlated position–attitude (as a resection's)."""
+    out = np.empty((n, 6, 6))
+    for i in range(n):
+        s = np.r_[rng.uniform(0.003, 0.008, 3), np.radians(rng.uniform(0.005, 0.02, 3))]
+        A = rng.normal(size=(6, 6)) * 0.4 + np.eye(6)
+        C = A @ A.T
+        d = np.sqrt(np.diag(C))
+        out[i] = (C / np.outer(d, d)) * np.outer(s, s)
+    return out
+
+
+def disturbed_trajectory(rng) -> Trajectory:
+    """TRAJ with errors drawn per component as a Gauss–Markov process (sigmas of its table, tau above)."""
+    tab = TRAJ.table
+    t = tab.time
+    dt = np.abs(t[:, None] - t[None, :])
+    e = np.empty((len(t), 6))
+    for c in range(6):
+        L = np.linalg.cholesky(np.exp(-dt / (TAU_POS if c < 3 else TAU_ATT)) + 1e-12 * np.eye(len(t)))
+        e[:, c] = L @ rng.normal(size=len(t)) * np.r_[SIG_ENU, SIG_RPY][c]
+    enu = TRAJ.position + e[:, :3]
+    geo = FRAME.geodetic_from_enu(enu)
+    return Trajectory(TrajectoryTable(t, geo[:, 0], geo[:, 1], geo[:, 2], tab.rpy + e[:, 3:], tab.sigma_enu,
+                                      tab.sigma_rpy), FRAME)
+
+
+def observed_eops(ims, cov, rng, scale=1.0) -> EOPTable:
+    """True world_from_cam of every image (true trajectory, true rig) plus EOP noise of covariance ``cov``."""
+    sample = TRAJ.interpolate(ims.time)
+    poses = [sample.rigid(i) * RIG.body_from_cam[c] for i, c in enumerate(ims.camera_ids)]
+    eop = EOPTable.from_poses(ims.ids, poses)
+    noise = np.stack([np.linalg.cholesky(c) @ rng.normal(size=6) for c in cov]) * scale
+    eop.center = eop.center + noise[:, :3]
+    eop.opk = eop.opk + noise[:, 3:]
+    eop.cov = cov
+    eop.__post_init__()
+    return eop
+
+
+def errors(cal) -> np.ndarray:
+    """Per camera (lever m, boresight omega phi kappa rad) minus the truth, stacked (6 n_cams,)."""
+    out = []
+    for c in CAMS:
+        l1, o1 = calibration_from_body_from_cam(cal.cameras[c].body_from_cam)
+        l0, o0 = calibration_from_body_from_cam(RIG.body_from_cam[c])
+        out.append(np.r_[l1 - l0, (o1 - o0 + np.pi) % (2 * np.pi) - np.pi])
+    return np.concatenate(out)
+
+
+def joint_covariance(cal) -> np.ndarray:
+    n = len(CAMS)
+    S = np.zeros((6 * n, 6 * n))
+    for i, a in enumerate(CAMS):
+        S[6 * i:6 * i + 6, 6 * i:6 * i + 6] = cal.cameras[a].covariance
+        for j in range(i + 1, n):
+            X = cal.cross[(a, CAMS[j])]
+            S[6 * i:6 * i + 6, 6 * j:6 * j + 6] = X
+            S[6 * j:6 * j + 6, 6 * i:6 * i + 6] = X.T
+    return S
+
+
+def run(seed, scale=1.0, **kw):
+    rng = np.random.default_rng(seed)
+    ims = images(TIMES)
+    cov = eop_covariances(len(ims), rng)
+    eop = observed_eops(ims, cov, rng, scale)
+    traj = disturbed_trajectory(rng)
+    opts = TwoStepOptions(tau_pos_s=TAU_POS, tau_att_s=TAU_ATT, **kw)
+    return two_step(eop, ims, traj, opts=opts), eop, traj, ims
+
+
+def test_two_step_joint_nees_over_all_cameras_is_inside_its_interval():
+    """The six cameras' 36 errors against their stated joint covariance (with the cross-covariances the
+    shared trajectory errors make), pooled over 16 draws; and the same without the cross terms must fail
+    (the trajectory errors are common to every camera of an exposure)."""
+    nees, nees_block, n = 0.0, 0.0, 0
+    for seed in range(16):
+        (cal, res), *_ = run(seed)
+        e = errors(cal)
+        S = joint_covariance(cal)
+        nees += e @ np.linalg.solve(S, e)
+        B = np.zeros_like(S)
+        for i in range(len(CAMS)):
+            B[6 * i:6 * i + 6, 6 * i:6 * i + 6] = S[6 * i:6 * i + 6, 6 * i:6 * i + 6]
+        nees_block += e @ np.linalg.solve(B, e)
+        n += len(e)
+    lo, hi = chi2.ppf([0.0005, 0.9995], n) / n
+    assert lo < nees / n < hi, (nees / n, lo, hi)
+    assert nees_block / n < 0.95 * nees / n  # the cross-covariances matter here (block-diagonal: too small)
+    # the shared trajectory errors correlate the cameras' lever arms strongly
+    S = joint_covariance(cal)
+    d = np.sqrt(np.diag(S))
+    assert np.max(np.abs(S / np.outer(d, d) - np.eye(len(d)))) > 0.5
+
+
+def test_per_image_calibration_is_eq_2_3_with_its_jacobians():
+    rng = np.random.default_rng(3)
+    ims = images(TIMES[:3])
+    cov = eop_covariances(len(ims), rng)
+    eop = observed_eops(ims, cov, rng, scale=0.0)
+    items, errs = per_image(eop, cov, ims, TRAJ, opts=TwoStepOptions(tau_pos_s=5.0, tau_att_s=7.0))
+    assert errs.source == SOURCE_GAUSS_MARKOV and errs.describe() == {"source": SOURCE_GAUSS_MARKOV,
+                                                                      "tau_pos_s": 5.0, "tau_att_s": 7.0,
+                                                                      "exposures": 3}
+    np.testing.assert_allclose(errs.times, TIMES[:3])
+    for k, it in enumerate(items):
+        assert it.image_id == ims.ids[k] and it.camera_id == ims.camera_ids[k] and it.eop_row == k
+        assert it.exposure == k // len(CAMS) and it.time == pytest.approx(ims.time[k])
+        truth = RIG.body_from_cam[it.camera_id]
+        np.testing.assert_allclose(it.body_from_cam.t, truth.t, atol=1e-9)
+        np.testing.assert_allclose(it.body_from_cam.R, truth.R, atol=1e-9)
+        np.testing.assert_allclose(it.traj_sigma, np.r_[SIG_ENU, SIG_RPY])
+        # the EOP part of the covariance is J C Jᵀ; d lever / d centre = R_bw, d lever / d body position = -R_bw
+        np.testing.assert_allclose(it.cov_eop, it.jac_eop @ cov[k] @ it.jac_eop.T, rtol=1e-10)
+        Rbw = TRAJ.interpolate([it.time]).rigid(0).R.T
+        np.testing.assert_allclose(it.jac_eop[:3, :3], Rbw, atol=1e-7)
+        np.testing.assert_allclose(it.jac_traj[:3, :3], -Rbw, atol=1e-7)
+        np.testing.assert_allclose(it.jac_eop[3:, :3], 0.0, atol=1e-7)
+        # a small body rotation turns the lever arm seen from the body: d lever / d heading is nonzero
+        assert np.linalg.norm(it.jac_traj[:3, 5]) > 0.1 * np.linalg.norm(truth.t)
+
+
+def test_outlier_image_is_reported_and_left_out_and_the_spread_is_table_2():
+    rng = np.random.default_rng(8)
+    times = T0 + np.arange(2.0, 22.1, 1.0)
+    ims = images(times)
+    cov = eop_covariances(len(ims), rng)
+    eop = observed_eops(ims, cov, rng)
+    bad = ims.ids.index(f"e4_{CAMS[2]}")
+    eop.center[bad] += 30 * np.sqrt(np.diag(cov[bad])[:3])
+    cal, res = two_step(eop, ims, disturbed_trajectory(rng), opts=TwoStepOptions(tau_pos_s=TAU_POS,
+                                                                                 tau_att_s=TAU_ATT))
+    r = res[CAMS[2]]
+    assert [o[0] for o in r.outliers] == [f"e4_{CAMS[2]}"] and r.outliers[0][1] > chi2.ppf(0.999, 6)
+    assert r.n_images == len(times) - 1 and int(r.used.sum()) == len(times) - 1 and not r.used[4]
+    assert all(not res[c].outliers and res[c].n_images == len(times) for c in CAMS if c != CAMS[2])
+    sel = [it for it, u in zip(r.per_image, r.used, strict=True) if u]
+    levers = np.array([it.body_from_cam.t for it in sel])
+    np.testing.assert_allclose(r.spread_lever_m, levers.std(axis=0, ddof=1))
+    R_mean = r.calibration.body_from_cam.R
+    d = log_so3(R_mean.T @ np.stack([it.body_from_cam.R for it in sel]))
+    n = len(sel)
+    np.testing.assert_allclose(r.spread_rot_cam_rad, np.sqrt((d**2).mean(0) * n / (n - 1)))
+    assert r.spread["dof"] == 6 * (n - 1) and set(r.spread) >= {"T", "p_value", "passed", "ratio", "axis_ratio"}
+    assert r.spread["ratio"] == pytest.approx(np.sqrt(r.spread["T"] / r.spread["dof"]))
+    assert r.spread["passed"] == (r.spread["p_value"] >= 0.001)
+    table = table2_markdown(res)
+    assert CAMS[2] in table and f"{len(times) - 1}" in table
+
+
+def test_variance_factor_scales_the_covariance_up_never_down():
+    """EOP noise 4x its stated sigma (and trajectory errors as stated): the variance factor sees it and
+    the mean's covariance grows by it; the stated sigmas of a run with the true noise are not shrunk."""
+    (cal4, res4), *_ = run(21, scale=4.0)
+    (cal1, res1), *_ = run(21, scale=1.0)
+    for c in CAMS:
+        assert res4[c].variance_factor > 4.0 and res4[c].scale == pytest.approx(res4[c].variance_factor)
+        assert res1[c].scale >= 1.0 and res1[c].scale == max(res1[c].variance_factor, 1.0)
+        ratio = np.diag(cal4.cameras[c].covariance) / np.diag(cal1.cameras[c].covariance)
+        assert np.all(ratio > 2.0)
+        assert not res4[c].spread["passed"]
+
+
+def test_principal_point_term_and_predicted_dg_error():
+    C = principal_point_rotation_cov(1000.0, 800.0, np.array([[4.0, 1.0], [1.0, 9.0]]))
+    np.testing.assert_allclose(C, [[9.0 / 800**2, -1.0 / 800e3, 0.0], [-1.0 / 800e3, 4.0 / 1e6, 0.0], [0, 0, 0]])
+    rng = np.random.default_rng(4)
+    ims = images(TIMES)
+    cov = eop_covariances(len(ims), rng)
+    eop = observed_eops(ims, cov, rng)
+    traj = disturbed_trajectory(rng)
+    opts = TwoStepOptions(tau_pos_s=TAU_POS, tau_att_s=TAU_ATT)
+    cal0, _ = two_step(eop, ims, traj, opts=opts)
+    common = {CAMS[0]: np.diag([4e-8, 9e-8, 1e-8])}
+    cal1, _ = two_step(eop, ims, traj, opts=opts, common_rotation_cov=common)
+    d = rotation_covariance(cal1.cameras[CAMS[0]]) - rotation_covariance(cal0.cameras[CAMS[0]])
+    np.testing.assert_allclose(d, common[CAMS[0]], atol=1e-12)
+    np.testing.assert_allclose(cal1.cameras[CAMS[1]].covariance, cal0.cameras[CAMS[1]].covariance)
+    assert cal1.meta["eop_errors"] == {"source": "per-image 6x6 (eop.csv covariance columns)",
+                                       "between_images": False, "principal_point_term": True}
+    assert cal0.meta["eop_errors"]["principal_point_term"] is False
+    assert cal0.meta["trajectory_errors"]["tau_pos_s"] == TAU_POS and cal0.method == "two-step"
+    c = cal0.cameras[CAMS[0]]
+    Cr = rotation_covariance(c)
+    want = np.sqrt(np.trace(c.covariance[:3, :3]) + 400.0 * (Cr[0, 0] + Cr[1, 1]))
+    assert predicted_dg_error(c, 20.0) == pytest.approx(want)
+    cal_s = CameraCalibration(Rigid3(exp_so3([0, 0, 0.3]), [0, 0, 0]), np.diag([1e-6, 4e-6, 0, 1e-8, 0, 0]))
+    assert predicted_dg_error(cal_s, 0.0) == pytest.approx(np.sqrt(5e-6))
+
+
+def test_two_step_refusals():
+    rng = np.random.default_rng(2)
+    ims = images(TIMES[:4])
+    cov = eop_covariances(len(ims), rng)
+    eop = observed_eops(ims, cov, rng)
+    eop.cov, eop.sigma = None, None
+    with pytest.raises(ValueError, match="the EOPs have no sigmas"):
+        two_step(eop, ims, TRAJ)
+    eop.sigma = np.sqrt(np.diagonal(cov, axis1=1, axis2=2))
+    cal, _ = two_step(eop, ims, TRAJ)
+    assert cal.meta["eop_errors"]["source"] == "per-image sigmas (eop.csv, no correlations)"
+    cal, _ = two_step(eop, ims, TRAJ, eop_cov=cov)
+    assert cal.meta["eop_errors"]["source"] == "per-image 6x6 (given)"
+    tab = TRAJ.table
+    bare = Trajectory(TrajectoryTable(tab.time, tab.lat_deg, tab.lon_deg, tab.h, tab.rpy), FRAME)
+    with pytest.raises(ValueError, match="the trajectory has no sigma columns"):
+        two_step(eop, ims, bare)
+    one = images(TIMES[:1])
+    e1 = observed_eops(one, cov[:len(one)], rng)
+    with pytest.raises(ValueError, match=f"camera {CAMS[0]}: fewer than 2 usable images"):
+        two_step(e1, one, TRAJ)
