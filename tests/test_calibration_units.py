@@ -244,3 +244,78 @@ def test_two_step_refusals():
     e1 = observed_eops(one, cov[:len(one)], rng)
     with pytest.raises(ValueError, match=f"camera {CAMS[0]}: fewer than 2 usable images"):
         two_step(e1, one, TRAJ)
+
+
+def one_step_problem(seed, n_points=70):
+    """Control points beside the route (surveyed to 5 mm, drawn), 0.5 px measurements of them from the true
+    poses, the trajectory with Gauss–Markov errors, start values 1 cm / 0.1° off."""
+    from mmsba.georef.camera_proj import Projector
+    from mmsba.georef.poses import image_poses
+    from mmsba.io.calibration import SystemCalibration
+    from mmsba.io.control_points import ControlPoints
+    from mmsba.io.images import Observations
+    from tests.test_georef_units import observations
+
+    rng = np.random.default_rng(seed)
+    ims = images(TIMES)
+    truth = SystemCalibration({c: CameraCalibration(b) for c, b in RIG.body_from_cam.items()})
+    poses = image_poses(ims, TRAJ, truth)
+    s = TRAJ.interpolate(rng.uniform(TRAJ.t_start, TRAJ.t_end, n_points))
+    side = np.column_stack([np.cos(s.rpy[:, 2]), -np.sin(s.rpy[:, 2]), np.zeros(n_points)])  # right of travel
+    pts = s.position + side * rng.uniform(4, 12, (n_points, 1)) * rng.choice([-1, 1], (n_points, 1))
+    pts[:, 2] += rng.uniform(-1.0, 4.0, n_points)
+    pts[::4, 2] += rng.uniform(6.0, 12.0, len(pts[::4]))  # some high up, for the camera looking up
+    img, pid, xy = observations(poses, pts, Projector(RIG.cameras), noise_px=0.5, rng=rng)
+    sig = np.full((n_points, 3), 0.005)
+    control = ControlPoints([f"p{k}" for k in range(n_points)], pts + rng.normal(0, 0.005, pts.shape), sig,
+                            ["control"] * n_points)
+    obs = Observations(img, pid, xy, np.full(len(xy), 0.5))
+    start = {c: Rigid3(b.R @ exp_so3(rng.normal(0, np.radians(0.1), 3)), b.t + rng.normal(0, 0.01, 3))
+             for c, b in RIG.body_from_cam.items()}
+    return ims, obs, control, disturbed_trajectory(rng), start
+
+
+def test_one_step_joint_nees_and_sigma0():
+    from mmsba.calibration.one_step import OneStepOptions, one_step
+
+    nees, n, s0 = 0.0, 0, []
+    for seed in range(5):
+        ims, obs, control, traj, start = one_step_problem(seed)
+        res = one_step(RIG.cameras, ims, obs, np.full(len(obs.xy), 0.5), control, traj, start,
+                       OneStepOptions(self_calibration=(), tau_pos_s=TAU_POS, tau_att_s=TAU_ATT))
+        e = errors(res.calibration)
+        nees += e @ np.linalg.solve(joint_covariance(res.calibration), e)
+        n += len(e)
+        s0.append(res.sigma0)
+        assert res.trajectory_errors == SOURCE_GAUSS_MARKOV and res.counts["exposures"] == len(TIMES)
+        assert res.counts["measurements_used"] == len(obs.xy) and res.counts["control_points"] <= len(control.ids)
+    lo, hi = chi2.ppf([0.0005, 0.9995], n) / n
+    assert lo < nees / n < hi, (nees / n, lo, hi)
+    assert 0.8 < np.mean(s0) < 1.2
+
+
+def test_one_step_refusals_name_the_cause():
+    from mmsba.calibration.one_step import OneStepOptions, one_step
+    from mmsba.io.images import Observations
+
+    ims, obs, control, traj, start = one_step_problem(1, n_points=40)
+    with pytest.raises(ValueError, match="time_offset must be one of off, estimate, auto, not 'sometimes'"):
+        one_step(RIG.cameras, ims, obs, obs.sigma_px, control, traj, start, OneStepOptions(time_offset="sometimes"))
+    cam_of = dict(zip(ims.ids, ims.camera_ids, strict=True))
+    keep = [i for i, im in enumerate(obs.image_ids) if cam_of[im] != CAMS[1]]
+    blind = Observations([obs.image_ids[i] for i in keep], [obs.point_ids[i] for i in keep], obs.xy[keep],
+                         obs.sigma_px[keep])
+    with pytest.raises(ValueError, match=f"camera.s. {CAMS[1]} have no measurement of a control point"):
+        one_step(RIG.cameras, ims, blind, blind.sigma_px, control, traj, start, OneStepOptions(self_calibration=()))
+    with pytest.raises(ValueError, match="the time offset enters through the pose priors: use pose='prior'"):
+        one_step(RIG.cameras, ims, obs, obs.sigma_px, control, traj, start,
+                 OneStepOptions(pose="fixed", time_offset="auto", self_calibration=()))
+    res = one_step(RIG.cameras, ims, obs, obs.sigma_px, control, traj, start,
+                   OneStepOptions(pose="fixed", self_calibration=()))
+    assert res.trajectory_errors == "fixed" and res.calibration.meta["trajectory_errors"] == {"source": "fixed"}
+    # fixed poses leave the trajectory's errors out of the sigmas: smaller than with the priors
+    prior = one_step(RIG.cameras, ims, obs, obs.sigma_px, control, traj, start,
+                     OneStepOptions(self_calibration=(), tau_pos_s=TAU_POS, tau_att_s=TAU_ATT))
+    for c in CAMS:
+        assert np.trace(res.calibration.cameras[c].covariance[:3, :3]) < \
+            np.trace(prior.calibration.cameras[c].covariance[:3, :3])
