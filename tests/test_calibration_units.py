@@ -319,3 +319,41 @@ def test_one_step_refusals_name_the_cause():
     for c in CAMS:
         assert np.trace(res.calibration.cameras[c].covariance[:3, :3]) < \
             np.trace(prior.calibration.cameras[c].covariance[:3, :3])
+
+
+def _spread(ratio, passed, axis_ratio=(1, 2, 3, 1, 5, 1), n=7):
+    from types import SimpleNamespace
+
+    dof = 6 * (n - 1)
+    return SimpleNamespace(n_images=n, spread={"ratio": ratio, "T": ratio**2 * dof, "dof": dof, "p_value": 1e-9,
+                                               "passed": passed, "axis_ratio": list(axis_ratio)},
+                           spread_lever_m=np.array([0.001, 0.002, 0.0031]),
+                           spread_opk_rad=np.radians([0.01, 0.02, 0.5]))
+
+
+def test_spread_and_sigma0_verdicts():
+    from mmsba.calibration.plausibility import ImplausibleCalibrationError, sigma0_verdict, spread_verdicts
+
+    ok = _spread(1.0, True)
+    warn = _spread(3.0, False)
+    assert spread_verdicts({"a": ok, "b": warn, "c": type("R", (), {"spread": {}})()}) == [
+        "b: the 7 per-image estimates disagree 3 times more than their sigmas say (chi-square 324 on 36 dof, "
+        "p = 1e-09; worst rotation y, 5×); per-image STD lever arm 0.001/0.002/0.003 m, boresight "
+        "0.010/0.020/0.500 deg"]
+    with pytest.raises(ImplausibleCalibrationError) as e:
+        spread_verdicts({"a": ok, "b": warn, "d": _spread(12.0, False, (1, 30, 1, 1, 1, 1))}, eop_file="my.csv")
+    msg = str(e.value)
+    assert msg.startswith("implausible calibration, nothing written: d: the 7 per-image estimates disagree 12 "
+                          "times") and "worst lever arm y, 30×" in msg
+    assert "b: " not in msg and "the EOPs (my.csv)" in msg and msg.endswith("(--max-spread-ratio sets the limit, "
+                                                                            "now 10)")
+    with pytest.raises(ImplausibleCalibrationError, match="b: .* now 2\\)$"):
+        spread_verdicts({"b": warn}, max_ratio=2.0)
+    assert spread_verdicts({"b": _spread(10.0, False)}) != []  # at the limit: a warning, not a refusal
+    sigma0_verdict(10.0, 50)
+    sigma0_verdict(0.9, 50, max_ratio=1.0)
+    with pytest.raises(ImplausibleCalibrationError, match=r"residuals are 10\.5 times their sigmas \(sigma0 on 50 "
+                                                          r"dof; limit 10\).*intrinsics \(c\.json\).*from \(e\.csv\)"):
+        sigma0_verdict(10.5, 50, cameras_file="c.json", eop_file="e.csv")
+    with pytest.raises(ImplausibleCalibrationError, match="residuals are nan times"):
+        sigma0_verdict(float("nan"), 50)

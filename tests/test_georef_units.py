@@ -460,3 +460,20 @@ def test_a_run_that_measured_nothing_is_refused_with_its_reasons(tmp_path):
                                            cameras="other.json"), tmp_path)
     with pytest.raises(NothingMeasuredError):
         refuse_if_nothing_measured(_result([""], xyz=np.full((1, 3), np.nan)), tmp_path)
+
+
+def test_best_pass_keeps_each_points_longest_pass():
+    from mmsba.georef.run import best_pass
+
+    pid = ["a", "a", "b", "a", "b", "a", "a", "c"]
+    t = np.array([0.0, 1.0, 5.0, 50.0, 5.5, 51.0, 52.0, 9.0])
+    keep, dropped = best_pass(pid, t, gap_s=10.0)
+    assert list(keep) == [False, False, True, True, True, True, True, True]
+    assert dropped == {"a": 2}
+    keep, dropped = best_pass(pid, t, gap_s=100.0)
+    assert keep.all() and dropped == {}
+    keep, dropped = best_pass(pid, t, gap_s=49.0)  # a jump of exactly 49 s is one pass
+    assert list(keep) == [True] * 8 and dropped == {}
+    keep, dropped = best_pass(["a", "a", "a", "a"], np.array([10.0, 0.0, 11.0, 1.0]), 5.0)  # unsorted times
+    assert list(keep) == [False, True, False, True]  # a tie: the earlier pass
+    assert dropped == {"a": 2}
