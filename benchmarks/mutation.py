@@ -117,7 +117,7 @@ def main() -> None:
     print(f"{len(everything)} mutants; running {len(full)} ({', '.join(a.all) or 'none'} in full) + "
           f"{len(sample)} sampled (seed {a.seed})", flush=True)
     # 2. run them, in chunks so that progress shows
-    chunk = 200
+    chunk = 1000  # each call re-runs the clean tests first
     for i in range(0, len(picked), chunk):
         mutmut(["run", "--max-children", str(a.max_children), *picked[i:i + chunk]], env)
         print(f"  {min(i + chunk, len(picked))}/{len(picked)} mutants run", flush=True)
