@@ -357,3 +357,91 @@ def test_spread_and_sigma0_verdicts():
         sigma0_verdict(10.5, 50, cameras_file="c.json", eop_file="e.csv")
     with pytest.raises(ImplausibleCalibrationError, match="residuals are nan times"):
         sigma0_verdict(float("nan"), 50)
+
+
+def test_report_tables_summary_and_per_image_file(tmp_path):
+    import csv
+    import json
+
+    from mmsba.calibration.one_step import OneStepOptions, one_step
+    from mmsba.calibration.report import (
+        GIMBAL_NOTE,
+        means_markdown,
+        side_by_side_markdown,
+        spread_dg_error,
+        write_report,
+    )
+
+    (cal, res), eop, traj, ims = run(31)
+    ims1, obs, control, traj1, start = one_step_problem(31)
+    one = one_step(RIG.cameras, ims1, obs, obs.sigma_px, control, traj1, start,
+                   OneStepOptions(self_calibration=(), tau_pos_s=TAU_POS, tau_att_s=TAU_ATT))
+    locked = [c for c in CAMS if cal.cameras[c].near_gimbal_lock]
+    assert locked  # the camera looking along the body x axis
+    t2 = table2_markdown(res)
+    lines = t2.splitlines()
+    assert lines[0].startswith("| STD | Lever-Arm X (m) | Y (m) | Z (m) | Boresight Omega (deg) |")
+    r = res[CAMS[1]]
+    want = (f"| {CAMS[1]}{' †' if CAMS[1] in locked else ''} | "
+            + " | ".join(f"{v:.3f}" for v in r.spread_lever_m) + " | "
+            + " | ".join(f"{v:.3f}" for v in np.degrees(r.spread_opk_rad)) + " | "
+            + " | ".join(f"{v:.4f}" for v in np.degrees(r.spread_rot_cam_rad)) + f" | {r.n_images} |")
+    assert want in lines
+    assert lines[-1] == GIMBAL_NOTE and f"| {locked[0]} † |" in t2
+    m = means_markdown({c: cal.cameras[c] for c in CAMS[1:2]}, 7.0).splitlines()
+    c = cal.cameras[CAMS[1]]
+    lever, opk = calibration_from_body_from_cam(c.body_from_cam)
+    assert "predicted DG error at 7 m (m)" in m[0]
+    assert m[2] == (f"| {CAMS[1]}{' †' if CAMS[1] in locked else ''} | "
+                    + ", ".join(f"{v:.4f} ± {e:.4f}" for v, e in zip(lever, c.sigma[:3], strict=True)) + " | "
+                    + ", ".join(f"{v:.4f} ± {e:.4f}" for v, e in zip(np.degrees(opk), np.degrees(c.sigma[3:]),
+                                                                      strict=True)) + " | "
+                    + ", ".join(f"{v:.4f}" for v in np.degrees(c.rotation_sigma_cam)) + f" | "
+                    f"{predicted_dg_error(c, 7.0):.4f} |")
+    assert spread_dg_error(r, 10.0) == pytest.approx(np.sqrt(np.sum(r.spread_lever_m**2)
+                                                             + 100.0 * np.sum(r.spread_rot_cam_rad[:2] ** 2)))
+    sbs = side_by_side_markdown(cal.cameras, one.calibration.cameras).splitlines()
+    assert len(sbs) == 2 + 2 * len(CAMS)
+    o = one.calibration.cameras[CAMS[1]]
+    dl = np.linalg.norm(o.lever_arm - c.lever_arm)
+    from mmsba.geometry.rotations import angle_between
+
+    da = np.degrees(angle_between(o.body_from_cam.R, c.body_from_cam.R))
+    assert sbs[5].startswith(f"| {CAMS[1]} | one-step | ") and sbs[5].endswith(f" | {dl:.4f}, {da:.4f} |")
+    assert sbs[4].startswith(f"| {CAMS[1]} | two-step | ") and sbs[4].endswith(" |  |")
+    s = write_report(tmp_path, res, 15.0, one_step=one, left_out={"cam9": "no images"}, warnings=["w1"],
+                     trajectory_errors=cal.meta["trajectory_errors"], eop_errors=cal.meta["eop_errors"])
+    md = (tmp_path / "report.md").read_text()
+    assert md.startswith("# Lever-arm and boresight calibration (one-step)\n\n**Warning: spread test failed: w1**")
+    assert "assumed Gauss–Markov correlation (tau 8.0 s position, 15.0 s attitude; no trajectory_cov.npz), " \
+           f"{len(TIMES)} exposures." in md
+    assert "EOP errors: per-image 6x6 (eop.csv covariance columns); correlated between images: no (treated as " \
+           "independent); principal-point term added: no." in md
+    assert f"Rig adjustment: sigma0 = {one.sigma0:.3f}, {one.iterations} iterations" in md
+    assert "## Cameras left out (not in calibration.json)\n\n- cam9: no images" in md
+    assert "## Outlier images (chi-square test, 6 dof; left out of the mean)\n\nnone" in md
+    assert "Per-image spread → DG error at the same distance (the paper's way of quoting it): " + ", ".join(
+        f"{q} {spread_dg_error(res[q], 15.0):.3f} m" for q in res) in md
+    assert "A-posteriori variance factors: " + ", ".join(f"{q} {res[q].variance_factor:.2f}" for q in res) in md
+    js = json.loads((tmp_path / "summary.json").read_text())
+    assert js == json.loads(json.dumps(s, default=lambda v: np.asarray(v).tolist()))
+    k = js["cameras"][CAMS[1]]
+    np.testing.assert_allclose(k["lever_arm_m"], c.lever_arm)
+    np.testing.assert_allclose(k["boresight_sigma_deg"], np.degrees(c.sigma[3:]))
+    np.testing.assert_allclose(k["table2_std_opk_deg"], np.degrees(r.spread_opk_rad))
+    assert k["images"] == r.n_images and k["predicted_dg_error_m"] == pytest.approx(predicted_dg_error(c, 15.0))
+    assert js["distance_m"] == 15.0 and js["cameras_left_out"] == {"cam9": "no images"} and js["warnings"] == ["w1"]
+    assert js["one_step"]["sigma0"] == pytest.approx(one.sigma0)
+    np.testing.assert_allclose(js["one_step"]["cameras"][CAMS[1]]["lever_arm_m"], o.lever_arm)
+    with open(tmp_path / "per_image.csv", newline="") as f:
+        rows = list(csv.DictReader(f))
+    assert len(rows) == sum(len(q.per_image) for q in res.values())
+    first = next(q for q in rows if q["image_id"] == r.per_image[0].image_id)
+    lv, ok = calibration_from_body_from_cam(r.per_image[0].body_from_cam)
+    assert first["camera_id"] == CAMS[1] and first["used"] == "yes"
+    np.testing.assert_allclose([float(first[f"lever_{a}"]) for a in "xyz"], lv, rtol=1e-9)
+    np.testing.assert_allclose([float(first[f"{a}_deg"]) for a in ("omega", "phi", "kappa")], np.degrees(ok),
+                               rtol=1e-9)
+    s2 = write_report(tmp_path / "two", res)
+    assert (tmp_path / "two" / "report.md").read_text().startswith("# Lever-arm and boresight calibration (two-step)")
+    assert "one_step" not in s2 and s2["distance_m"] == 20.0
