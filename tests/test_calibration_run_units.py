@@ -108,9 +108,16 @@ def test_cameras_left_out_and_the_principal_point_term(mission, tmp_path):
     grow = np.array(s["cameras"][cams[2]]["boresight_sigma_cam_deg"]) ** 2 - np.array(
         ref["cameras"][cams[2]]["boresight_sigma_cam_deg"]) ** 2
     np.testing.assert_allclose(np.radians(np.sqrt(np.maximum(grow, 0)))[:2] ** 2, np.diag(extra)[:2], rtol=0.05)
-    (tmp_path / "camera_precision.json").write_text(json.dumps({cams[2]: {"parameters": {"cx": {"sigma": -1}}}}))
+    pp = {"cx": {"sigma": 1.0}, "cy": {"sigma": 1.0}}
+    (tmp_path / "camera_precision.json").write_text(json.dumps({cams[2]: {"parameters": pp}}))
     with pytest.raises(InputError, match=f"camera '{cams[2]}': no readable cx, cy sigmas"):
         run_boresight(project_dir, tmp_path / "bad", eop_path=part)
+    pp = {"cx": {"sigma": -1.0}, "cy": {"sigma": 1.0}, "f": {"value": 1270.0}}
+    (tmp_path / "camera_precision.json").write_text(json.dumps({cams[2]: {"parameters": pp}}))
+    with pytest.raises(InputError, match=f"camera '{cams[2]}': cx/cy sigmas -1.0, 1.0, correlation 0.0 or focal "
+                                         "length 1270.0, 1270.0 out of range"):
+        run_boresight(project_dir, tmp_path / "bad", eop_path=part)
+    assert not (tmp_path / "bad").exists()
 
 
 def test_refusals(mission, tmp_path):
