@@ -16,8 +16,10 @@ Prints one row per module and per package, and the surviving mutants (`mutmut sh
 from __future__ import annotations
 
 import argparse
+import ast
 import json
 import os
+import re
 import subprocess
 import sys
 import tempfile
@@ -54,6 +56,30 @@ def results(root: Path) -> dict[str, str]:
     return out
 
 
+_DTYPE = re.compile(r",\s*(dtype=)?(float|None)(?=\))|\.astype\((float|None)\)")
+
+
+def dtype_only(root: Path, names: list[str]) -> set[str]:
+    """The mutants whose only change is a ``dtype=float`` / ``float`` argument of ``np.asarray`` or ``astype``
+    turned into None or dropped: equivalent wherever the input is numeric (numpy promotes it to float in the
+    next operation), so they survive every test; counted apart, not as killed."""
+    out, trees = set(), {}
+    for n in names:
+        mod, func = n.rsplit(".", 1)
+        path = root / "mutants" / Path(*mod.split(".")).with_suffix(".py")
+        if path not in trees:
+            trees[path] = {f.name: f for f in ast.walk(ast.parse(path.read_text())) if isinstance(f, ast.FunctionDef)}
+        funcs = trees[path]
+        orig = funcs.get(func.rsplit("__mutmut_", 1)[0] + "__mutmut_orig")
+        mut = funcs.get(func)
+        if orig is None or mut is None:
+            continue
+        a, b = ast.unparse(orig).split("\n", 1)[1], ast.unparse(mut).split("\n", 1)[1]
+        if a != b and _DTYPE.sub("", a) == _DTYPE.sub("", b):
+            out.add(n)
+    return out
+
+
 def module_of(name: str) -> str:
     return ".".join(name.split(".")[:3])
 
@@ -64,24 +90,26 @@ def interval(k: int, n: int) -> tuple[float, float]:
     return float(lo), float(hi)
 
 
-def table(status: dict[str, str], names: list[str], total: Counter) -> tuple[str, dict]:
+def table(status: dict[str, str], names: list[str], total: Counter, equivalent: set[str]) -> tuple[str, dict]:
     rows, summary = [], {}
     groups: dict[str, list[str]] = defaultdict(list)
     for n in names:
         groups[module_of(n)].append(n)
         groups[".".join(n.split(".")[:2])].append(n)
-    lines = ["| module | mutants | run | killed | survived | no tests | score | 95 % |",
-             "|---|---:|---:|---:|---:|---:|---:|---|"]
+    lines = ["| module | mutants | run | killed | survived | no tests | score | 95 % | dtype-only | score without |",
+             "|---|---:|---:|---:|---:|---:|---:|---|---:|---:|"]
     for g in sorted(groups, key=lambda s: (s.split(".")[1], s.count("."), s)):
         c = Counter(status[n] for n in groups[g])
         run = sum(c.values())
         k = sum(c[s] for s in DETECTED)
         lo, hi = interval(k, run)
         bold = "**" if g.count(".") == 1 else ""
+        eq = sum(1 for n in groups[g] if n in equivalent)
         lines.append(f"| {bold}{g}{bold} | {total[g]} | {run} | {k} | {c['survived'] + c['suspicious']} | "
-                     f"{c['no tests']} | {bold}{100 * k / run:.1f} %{bold} | [{100 * lo:.1f}, {100 * hi:.1f}] |")
+                     f"{c['no tests']} | {bold}{100 * k / run:.1f} %{bold} | [{100 * lo:.1f}, {100 * hi:.1f}] | "
+                     f"{eq} | {100 * k / max(run - eq, 1):.1f} % |")
         summary[g] = {"mutants": total[g], "run": run, "detected": k, "counts": dict(c), "score": k / run,
-                      "ci95": [lo, hi]}
+                      "ci95": [lo, hi], "dtype_only_survivors": eq, "score_without_dtype_only": k / max(run - eq, 1)}
     rows.append("\n".join(lines))
     return "\n".join(rows), summary
 
@@ -122,16 +150,19 @@ def main() -> None:
         mutmut(["run", "--max-children", str(a.max_children), *picked[i:i + chunk]], env)
         print(f"  {min(i + chunk, len(picked))}/{len(picked)} mutants run", flush=True)
     status = results(root)
-    text, summary = table(status, picked, total)
+    equivalent = dtype_only(root, [n for n in picked if status[n] not in DETECTED])
+    text, summary = table(status, picked, total, equivalent)
     print(f"\nmutation score (mutmut, {time.time() - t0:.0f} s; killed = killed, timeout or crash; "
           f"'no tests' counts as survived)\n")
     print(text)
     surv = [n for n in picked if status[n] not in DETECTED]
-    print(f"\n{len(surv)} not killed (mutmut show NAME); by function:")
+    print(f"\n{len(surv)} not killed ({len(equivalent)} of them dtype-only, see dtype_only()); mutmut show NAME "
+          "shows one; by function:")
     for f, k in Counter(n.rsplit("__mutmut_", 1)[0] for n in surv).most_common(25):
         print(f"  {k:4d}  {f}")
     if a.survivors:
-        a.survivors.write_text("".join(f"{n}\t{status[n]}\n" for n in surv))
+        tag = {n: "\tdtype-only" if n in equivalent else "" for n in surv}
+        a.survivors.write_text("".join(f"{n}\t{status[n]}{tag[n]}\n" for n in surv))
     if a.results:
         a.results.write_text(json.dumps({"seed": a.seed, "sample": a.sample, "all": a.all, "summary": summary,
                                          "status": {n: status[n] for n in picked}}, indent=1))

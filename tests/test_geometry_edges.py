@@ -188,6 +188,10 @@ def test_rotation_precision_helpers_edges():
         opk_rotvec_jacobian([0.0, 0.0, 0.0], "body")
     J = opk_rotvec_jacobian(OPK, "photo")
     assert J.shape == SHAPE + (3, 3)
+    np.testing.assert_array_equal(opk_rotvec_jacobian(OPK), opk_rotvec_jacobian(OPK, "cam"))  # the default
+    Cb = np.broadcast_to(np.diag([1e-6, 4e-6, 9e-6]), SHAPE + (3, 3))
+    back = rotvec_cov_to_opk_cov(OPK, opk_cov_to_rotvec_cov(OPK, Cb))  # batches of covariances
+    np.testing.assert_allclose(back, Cb, atol=1e-17)
     C = np.diag([1e-6, 4e-6, 9e-6])
     np.testing.assert_allclose(opk_cov_to_rotvec_cov(OPK[0, 0], C, "photo"), J[0, 0] @ C @ J[0, 0].T)
     cam = opk_cov_to_rotvec_cov(OPK[0, 0], C)  # the default frame is the camera's
