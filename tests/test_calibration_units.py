@@ -319,6 +319,13 @@ def test_one_step_refusals_name_the_cause():
     for c in CAMS:
         assert np.trace(res.calibration.cameras[c].covariance[:3, :3]) < \
             np.trace(prior.calibration.cameras[c].covariance[:3, :3])
+    # trigger jitter widens the pose priors through the trajectory's rate: larger sigmas, never smaller
+    jit = one_step(RIG.cameras, ims, obs, obs.sigma_px, control, traj, start,
+                   OneStepOptions(self_calibration=(), tau_pos_s=TAU_POS, tau_att_s=TAU_ATT,
+                                  exposure_time_sigma_s=0.02))
+    for c in CAMS:
+        assert np.trace(jit.calibration.cameras[c].covariance[:3, :3]) > \
+            1.02 * np.trace(prior.calibration.cameras[c].covariance[:3, :3])
 
 
 def _spread(ratio, passed, axis_ratio=(1, 2, 3, 1, 5, 1), n=7):

@@ -175,6 +175,12 @@ def test_trajectory_block_adds_the_trigger_jitter_to_each_exposure_only():
     np.testing.assert_allclose(S[:6, :6] - base[:6, :6], 1e-4 * np.outer(j0, j0), atol=1e-15)
     np.testing.assert_allclose(S[6:, 6:] - base[6:, 6:], 1e-4 * np.outer(j2, j2), atol=1e-15)
     np.testing.assert_allclose(S[:6, 6:], base[:6, 6:], atol=1e-15)
+    # the Gauss–Markov fallback with its own position and attitude correlation times
+    S = poses.trajectory_block(np.array([0, 2]), 3.0, 40.0)
+    base = trajectory_covariance(poses.exposure_time[[0, 2]], poses.traj_sigma[[0, 2]], 3.0, 40.0)
+    np.testing.assert_allclose(S[:6, 6:], base[:6, 6:], atol=1e-15)
+    assert S[0, 6] == pytest.approx(np.exp(-2.0 / 3.0) * SIG_ENU[0] ** 2)
+    assert S[5, 11] == pytest.approx(np.exp(-2.0 / 40.0) * SIG_RPY[2] ** 2)
     # with a joint covariance (as from the smoother's chain) the block is taken from it
     poses.traj_cov = np.arange(18 * 18, dtype=float).reshape(18, 18)
     poses.time_sigma_s = 0.0
@@ -241,6 +247,10 @@ def test_intersection_is_exact_on_perfect_rays_and_reports_its_geometry():
         assert res.chi2[k] < 1e-6 and res.method[k] == "intersection"
         assert np.all(np.isfinite(res.sigma[k])) and np.all(res.sigma[k] > 0)
     assert res.options["tau_pos_s"] == 30.0 and res.options["alpha"] == 0.001
+    # a point of two rays: one degree of freedom, its limit the 1-dof quantile
+    two = [i for i, q in enumerate(pid) if q == multi[0]][:2]
+    r2 = intersect_points(poses, proj, [img[i] for i in two], [pid[i] for i in two], xy[two], np.full(2, 0.5))
+    assert r2.dof[0] == 1 and r2.chi2_limit[0] == pytest.approx(chi2.ppf(0.999, 1))
     single = [p for p in res.point_ids if res.n_rays[idx[p]] == 1]
     for p in single:
         assert res.flag[idx[p]] == "single ray" and np.all(np.isnan(res.xyz[idx[p]]))
@@ -274,6 +284,7 @@ def test_intersection_covariance_matches_monte_carlo(traj, cal):
     Lt = np.linalg.cholesky(S_traj)
     rng = np.random.default_rng(17)
     nees, n = 0.0, 0
+    stat, dof = 0.0, 0
     draws = 40
     for _ in range(draws):
         e_traj = (Lt @ rng.normal(size=len(S_traj))).reshape(-1, 6) if traj else np.zeros((len(S_traj) // 6, 6))
@@ -288,8 +299,17 @@ def test_intersection_covariance_matches_monte_carlo(traj, cal):
             e = res.xyz[k] - pts[int(p[1:])]
             nees += e @ np.linalg.solve(res0.cov[k], e)
             n += 3
+            stat += res.chi2[k]
+            dof += res.dof[k]
     lo, hi = chi2.ppf([0.0005, 0.9995], n) / n
     assert lo < nees / n < hi, (nees / n, lo, hi)
+    # the points' chi-square statistics are always against the full stated model (image, trajectory and
+    # calibration errors): they follow their distribution when all three are drawn, fall short otherwise
+    lo, hi = chi2.ppf([0.0005, 0.9995], dof) / dof
+    if traj and cal:
+        assert lo < stat / dof < hi, (stat / dof, lo, hi)
+    else:
+        assert stat / dof < lo
     if traj or cal:
         assert np.all(np.linalg.eigvalsh(res0.cov[idx[keep[0]]] - res0.cov_image[idx[keep[0]]]) > -1e-12)
         assert np.trace(res0.cov[idx[keep[0]]]) > 1.5 * np.trace(res0.cov_image[idx[keep[0]]])
