@@ -227,8 +227,10 @@ def scene():
 def test_intersection_is_exact_on_perfect_rays_and_reports_its_geometry():
     ims, cal, poses, proj, pts = scene()
     img, pid, xy = observations(poses, pts, proj)
+    img, pid, xy = img + [img[0]], pid + ["lonely"], np.vstack([xy, xy[0] + 50.0])  # a point seen once
     res = intersect_points(poses, proj, img, pid, xy, np.full(len(xy), 0.5))
     idx = res.index()
+    assert res.flag[idx["lonely"]] == "single ray" and res.n_rays[idx["lonely"]] == 1
     multi = [p for p in res.point_ids if res.n_rays[idx[p]] >= 2]
     assert len(multi) >= 8
     for p in multi:
@@ -254,6 +256,30 @@ def test_intersection_is_exact_on_perfect_rays_and_reports_its_geometry():
     single = [p for p in res.point_ids if res.n_rays[idx[p]] == 1]
     for p in single:
         assert res.flag[idx[p]] == "single ray" and np.all(np.isnan(res.xyz[idx[p]]))
+        assert np.all(np.isnan(res.cov[idx[p]])) and res.angle_deg[idx[p]] == 0.0
+
+
+def test_rays_that_meet_behind_the_cameras_are_a_failure():
+    """One camera at two exposures along the track, the first ray tilted back, the second forward: they
+    diverge in front of the cameras and meet behind them."""
+    ims, cal, poses, proj, pts = scene()
+    cam = poses.camera_ids[1]
+    i1, i2 = [i for i in range(len(poses)) if poses.camera_ids[i] == cam][:2]
+    u = poses.center[i2] - poses.center[i1]
+    u /= np.linalg.norm(u)
+    n = poses.R[i1][:, 2]
+    xy = []
+    for i, tilt in ((i1, -0.3), (i2, 0.3)):
+        P = poses.center[i] + 8.0 * (n + tilt * u)
+        Xc = (P - poses.center[i]) @ poses.R[i]
+        xy.append(proj.project(np.array([cam], dtype=object), Xc[None])[0])
+    r = intersect_points(poses, proj, [poses.image_ids[i1], poses.image_ids[i2]], ["q", "q"], np.array(xy),
+                         np.full(2, 0.5))
+    assert r.flag[0] == "failed: no solution in front of the cameras" and np.all(np.isnan(r.xyz[0]))
+    r = intersect_points(poses, proj, [poses.image_ids[i1], poses.image_ids[i2]], ["q", "q"], np.array(xy),
+                         np.full(2, 0.5), IntersectOptions(min_angle_deg=90.0))
+    assert r.flag[0] == f"failed: no solution in front of the cameras; weak intersection angle {r.angle_deg[0]:.2f} " \
+                        "deg < 90"
 
 
 def _perturbed(poses, e_traj, e_cal, ex_of, cam_of):
@@ -366,6 +392,21 @@ def test_pose_parameter_covariance_layout():
     np.testing.assert_allclose(S[18:24, 12:18], 1e-9)
     assert S[24, 24] == pytest.approx(0.002**2) and np.all(S[24, :24] == 0)
     np.testing.assert_allclose(S[:12, :12], trajectory_covariance(poses.exposure_time, poses.traj_sigma))
+    # errors shared between the fed-back trajectory and the calibration (control-point feedback)
+    rng = np.random.default_rng(9)
+    poses.shared_rows = rng.normal(size=(2, 6, 20)) * 1e-3
+    poses.shared_cov = np.diag(rng.uniform(0.5, 2.0, 20))
+    poses.shared_cal_cols = {"cam2": 8}
+    _, _, _, S2 = pose_parameter_covariance(poses, ims, True, True, np.inf, np.inf)
+    X = poses.shared_rows.reshape(12, 20) @ poses.shared_cov[:, 8:14]
+    np.testing.assert_allclose(S2[:12, 18:24], X)
+    np.testing.assert_allclose(S2[18:24, :12], X.T)
+    assert np.all(S2[:12, 12:18] == 0)  # cam1 shares nothing
+    np.testing.assert_array_equal(np.delete(np.delete(S2, np.r_[18:24], 0), np.r_[18:24], 1),
+                                  np.delete(np.delete(S, np.r_[18:24], 0), np.r_[18:24], 1))
+    _, _, _, S3 = pose_parameter_covariance(poses, ims[2:], True, True, np.inf, np.inf)  # the second exposure
+    np.testing.assert_allclose(S3[:6, 12:18], poses.shared_rows[1] @ poses.shared_cov[:, 8:14])
+    poses.shared_rows = None
     tc, cc, oc, S = pose_parameter_covariance(poses, ims, False, True, np.inf, np.inf)
     assert list(tc) == [-1] * 4 and list(cc) == [0, 6, 0, 6] and oc == 12
     tc, cc, oc, S = pose_parameter_covariance(poses, ims, True, False, np.inf, np.inf)
