@@ -452,3 +452,24 @@ def test_report_tables_summary_and_per_image_file(tmp_path):
     s2 = write_report(tmp_path / "two", res)
     assert (tmp_path / "two" / "report.md").read_text().startswith("# Lever-arm and boresight calibration (two-step)")
     assert "one_step" not in s2 and s2["distance_m"] == 20.0
+
+
+def test_gauss_markov_whitening_is_the_inverse_of_the_prior_covariance():
+    """Assembled over its blocks, the whitening W of the exposures' pose-error chain gives WᵀW = the
+    inverse of the Gauss–Markov covariance (per component, sigmas varying between exposures)."""
+    from mmsba.calibration.one_step import OneStepOptions, _gauss_markov_whitening
+    from mmsba.georef.poses import trajectory_covariance
+
+    rng = np.random.default_rng(6)
+    t = np.cumsum(rng.uniform(0.5, 4.0, 7))
+    sig = rng.uniform(0.01, 0.05, (7, 6))
+    opts = OneStepOptions(tau_pos_s=6.0, tau_att_s=25.0)
+    rows = []
+    for W, idx in _gauss_markov_whitening(t, sig, opts):
+        full = np.zeros((6, 6 * len(t)))
+        for j, k in enumerate(idx):
+            full[:, 6 * k:6 * k + 6] = W[:, 6 * j:6 * j + 6]
+        rows.append(full)
+    W = np.vstack(rows)
+    C = trajectory_covariance(t, sig, 6.0, 25.0)
+    np.testing.assert_allclose(W.T @ W, np.linalg.inv(C), rtol=1e-8, atol=1e-6)
