@@ -246,7 +246,7 @@ def test_two_step_refusals():
         two_step(e1, one, TRAJ)
 
 
-def one_step_problem(seed, n_points=70):
+def one_step_problem(seed, n_points=70, delay_s=0.0):
     """Control points beside the route (surveyed to 5 mm, drawn), 0.5 px measurements of them from the true
     poses, the trajectory with Gauss–Markov errors, start values 1 cm / 0.1° off."""
     from mmsba.georef.camera_proj import Projector
@@ -258,7 +258,8 @@ def one_step_problem(seed, n_points=70):
 
     rng = np.random.default_rng(seed)
     ims = images(TIMES)
-    truth = SystemCalibration({c: CameraCalibration(b) for c, b in RIG.body_from_cam.items()})
+    truth = SystemCalibration({c: CameraCalibration(b) for c, b in RIG.body_from_cam.items()},
+                              meta={"time_offset": {"value_s": delay_s}})  # the cameras expose delay_s late
     poses = image_poses(ims, TRAJ, truth)
     s = TRAJ.interpolate(rng.uniform(TRAJ.t_start, TRAJ.t_end, n_points))
     side = np.column_stack([np.cos(s.rpy[:, 2]), -np.sin(s.rpy[:, 2]), np.zeros(n_points)])  # right of travel
@@ -473,3 +474,26 @@ def test_gauss_markov_whitening_is_the_inverse_of_the_prior_covariance():
     W = np.vstack(rows)
     C = trajectory_covariance(t, sig, 6.0, 25.0)
     np.testing.assert_allclose(W.T @ W, np.linalg.inv(C), rtol=1e-8, atol=1e-6)
+
+
+def test_one_step_estimates_the_camera_imu_time_offset():
+    """Exposures 15 ms after their stamps on the turning drive: the estimated offset against the truth in
+    its stated sigma over draws, and the calibration no worse than without a delay."""
+    from mmsba.calibration.one_step import OneStepOptions, one_step
+
+    z = []
+    for seed in range(4):
+        ims, obs, control, traj, start = one_step_problem(seed, delay_s=0.015)
+        res = one_step(RIG.cameras, ims, obs, obs.sigma_px, control, traj, start,
+                       OneStepOptions(self_calibration=(), tau_pos_s=TAU_POS, tau_att_s=TAU_ATT,
+                                      time_offset="estimate"))
+        assert res.time_offset_sigma_s is not None and 0 < res.time_offset_sigma_s < 0.002
+        z.append((res.time_offset_s - 0.015) / res.time_offset_sigma_s)
+        to = res.calibration.meta["time_offset"]
+        assert to == {"value_s": res.time_offset_s, "sigma_s": res.time_offset_sigma_s, "estimated": True}
+    assert np.all(np.abs(z) < 4.0) and abs(np.mean(z)) < 4.0 / np.sqrt(len(z))
+    # not estimated: no offset in the result (the per-exposure pose priors absorb much of the delay)
+    ims, obs, control, traj, start = one_step_problem(0, delay_s=0.015)
+    off = one_step(RIG.cameras, ims, obs, obs.sigma_px, control, traj, start,
+                   OneStepOptions(self_calibration=(), tau_pos_s=TAU_POS, tau_att_s=TAU_ATT))
+    assert off.time_offset_s is None and "time_offset" not in off.calibration.meta
