@@ -57,6 +57,8 @@ def test_two_step_run_folder(mission):
     assert np.abs(z).max() < 5.0
     run = json.loads((out / "run.json").read_text())
     assert run["command"] == "boresight" and run["options"]["method"] == "two-step"
+    assert run["options"]["project"] == str(project_dir) and run["options"]["pose"] == "prior"
+    assert run["options"]["time_offset"] == "off" and run["options"]["cameras"] == "None"
     assert run["options"]["distance_m"] == 12.0 and run["options"]["eop"] == str(path)
     assert s["eop_errors"]["source"] == "per-image sigmas (eop.csv, no correlations)"
     assert s["trajectory_errors"]["source"] in ("gauss-markov", "smoother chain")
@@ -79,6 +81,20 @@ def test_one_step_run_folder(mission):
     assert s["one_step"]["sigma0"] == pytest.approx(1.0, abs=0.2)
     assert np.abs(_errors_in_sigmas(sim, out / "calibration.json")).max() < 5.0
     assert json.loads((out / "run.json").read_text())["options"]["method"] == "one-step"
+    # intrinsics from another cameras.json that lacks one camera: it is left out of the rig adjustment, with why
+    from mmsba.io.cameras import read_cameras, write_cameras
+
+    cams = read_cameras(out / "cameras.json")
+    gone = sorted(cams)[0]
+    del cams[gone]
+    other = root / "other_cameras.json"
+    write_cameras(other, cams)
+    s2 = run_boresight(project_dir, root / "one_b", eop_path=path, method="one-step", cameras_path=other)
+    assert s2["cameras_left_out"] == {gone: "not in other_cameras.json: no intrinsics for the rig adjustment (its "
+                                            "two-step result is in calibration_two_step.json)"}
+    assert gone not in read_calibration(root / "one_b" / "calibration.json").cameras
+    assert gone in read_calibration(root / "one_b" / "calibration_two_step.json").cameras
+    assert json.loads((root / "one_b" / "run.json").read_text())["options"]["cameras"] == str(other)
 
 
 def test_cameras_left_out_and_the_principal_point_term(mission, tmp_path):
@@ -126,6 +142,16 @@ def test_refusals(mission, tmp_path):
         run_boresight(project_dir, tmp_path / "a", eop_path=path, method="three-step")
     with pytest.raises(ValueError, match="estimated by the one-step method only"):
         run_boresight(project_dir, tmp_path / "b", eop_path=path, time_offset="auto")
+    import shutil
+
+    bare = tmp_path / "bare"
+    shutil.copytree(project_dir, bare)
+    toml = (bare / "project.toml").read_text()
+    (bare / "project.toml").write_text("\n".join(line for line in toml.splitlines()
+                                                 if not line.startswith("trajectory")))
+    with pytest.raises(InputError, match="the project names no trajectory file") as e:
+        run_boresight(bare, tmp_path / "c", eop_path=path)
+    assert "project.toml" in str(e.value) and "files.trajectory" in str(e.value)
     stranger = EOPTable.from_poses(["nope"] + list(eop.image_ids[1:3]), [eop.world_from_cam(i) for i in range(3)])
     stranger.sigma = np.tile(SIG, (3, 1))
     write_eop(tmp_path / "s.csv", stranger)
@@ -135,5 +161,5 @@ def test_refusals(mission, tmp_path):
     write_eop(tmp_path / "one.csv", single)
     with pytest.raises(InputError, match="no camera has 2 images with EOPs: nothing to calibrate"):
         run_boresight(project_dir, tmp_path / "e", eop_path=tmp_path / "one.csv")
-    for d in "abde":
+    for d in "abcde":
         assert not (tmp_path / d).exists()  # nothing half-written

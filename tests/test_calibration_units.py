@@ -450,6 +450,36 @@ def test_report_tables_summary_and_per_image_file(tmp_path):
     np.testing.assert_allclose([float(first[f"lever_{a}"]) for a in "xyz"], lv, rtol=1e-9)
     np.testing.assert_allclose([float(first[f"{a}_deg"]) for a in ("omega", "phi", "kappa")], np.degrees(ok),
                                rtol=1e-9)
+    assert "Boresight angles are of body_from_photo = Rx(omega) Ry(phi) Rz(kappa); a camera looking along the " \
+           "body x axis sits at phi = ±90°" in md
+    for key in ("lever_arm_sigma_m", "spread_dg_error_m", "table2_std_rot_cam_deg", "boresight_sigma_cam_deg",
+                "near_gimbal_lock", "variance_factor", "spread_test", "outliers"):
+        assert key in k
+    assert k["spread_dg_error_m"] == pytest.approx(spread_dg_error(r, 15.0))
+    np.testing.assert_allclose(k["lever_arm_sigma_m"], c.sigma[:3])
+    np.testing.assert_allclose(k["table2_std_rot_cam_deg"], np.degrees(r.spread_rot_cam_rad))
+    o1 = js["one_step"]
+    assert o1["iterations"] == one.iterations and o1["counts"] == one.counts
+    oc = o1["cameras"][CAMS[1]]
+    np.testing.assert_allclose(oc["lever_arm_sigma_m"], o.sigma[:3])
+    assert oc["predicted_dg_error_m"] == pytest.approx(predicted_dg_error(o, 15.0))
+    # the smoother chain, the principal-point term and an estimated time offset, as the report words them
+    from dataclasses import replace
+
+    ims2, obs2, control2, traj2, start2 = one_step_problem(2, delay_s=0.01)
+    timed = one_step(RIG.cameras, ims2, obs2, obs2.sigma_px, control2, traj2, start2,
+                     OneStepOptions(self_calibration=(), tau_pos_s=TAU_POS, tau_att_s=TAU_ATT, time_offset="auto"))
+    to = timed.calibration.meta["time_offset"]
+    write_report(tmp_path / "chain", res, one_step=replace(timed),
+                 trajectory_errors={"source": "smoother chain", "chain": "trajectory_cov.npz", "exposures": 9},
+                 eop_errors={"source": "joint", "between_images": True, "principal_point_term": True})
+    md = (tmp_path / "chain" / "report.md").read_text()
+    assert "Trajectory errors between exposures: the navigation smoother's error chain (trajectory_cov.npz), " \
+           "9 exposures." in md
+    assert "correlated between images: yes; principal-point term added: yes." in md
+    assert f"Camera-IMU time offset: {to['value_s'] * 1e3:.3f} ± {to['sigma_s'] * 1e3:.3f} ms (exposure pose = " \
+           "trajectory at stamped time + offset)" in md
+    assert json.loads((tmp_path / "chain" / "summary.json").read_text())["one_step"]["time_offset"]["estimated"]
     s2 = write_report(tmp_path / "two", res)
     assert (tmp_path / "two" / "report.md").read_text().startswith("# Lever-arm and boresight calibration (two-step)")
     assert "one_step" not in s2 and s2["distance_m"] == 20.0

@@ -147,6 +147,31 @@ def test_run_folder_files_match_the_result(tiny):
     assert pred == pytest.approx(np.sqrt(np.mean(np.sum(sd**2, axis=1))), rel=1e-6)
     assert s["predicted_rms_3d_with_survey_m"] > pred
     assert s["object_distance_m"]["median"] == pytest.approx(np.median([pts.object_distance[idx[q]] for q in ids]))
+    assert n["check_points_flagged"] == sum(bool(pts.flag[idx[q]]) for q in ids)
+    assert s["trajectory_correlation"]["exposure_time_sigma_s"] == sim.project.exposure_time_sigma_s
+    assert s["error_model"]["image_sigma_px_median"] == pytest.approx(float(np.median(res.project.sigma_px())))
+    assert s["options"]["ground_sigma_m"] == 0.0 and s["options"]["ground_height_m"] is None
+    assert s["project"] == str(res.project.folder)
+    cp = CsvBack(out / "checkpoints.csv", "n_rays", "sigma_E", "sigma_N", "sigma_U", "object_distance_m", "flag")
+    np.testing.assert_array_equal(cp.number("n_rays"), [pts.n_rays[idx[q]] for q in ids])
+    for k, a in enumerate("ENU"):
+        np.testing.assert_allclose(cp.number(f"sigma_{a}"), [pts.sigma[idx[q], k] for q in ids], rtol=1e-6)
+    run = json.loads((out / "run.json").read_text())
+    assert run["command"] == "dg" and run["options"]["calibration"] == str(cal_path)
+    assert run["options"]["cameras"] is None and run["options"]["trajectory"] is None
+    # another trajectory file for the same project (e.g. the feedback's): used, and named
+    from mmsba.io.trajectory import write_trajectory
+
+    alt = root / "alt_trajectory.csv"
+    tab = sim.project.trajectory
+    shifted = type(tab)(tab.time, tab.lat_deg + 1e-6, tab.lon_deg, tab.h, tab.rpy, tab.sigma_enu, tab.sigma_rpy)
+    write_trajectory(alt, shifted)
+    r2 = run_dg(project_dir, cal_path, root / "dg_alt", trajectory_path=alt)
+    assert r2.summary["trajectory"] == str(alt)
+    assert json.loads((root / "dg_alt" / "run.json").read_text())["options"]["trajectory"] == str(alt)
+    dn = r2.points.xyz[ok, 1] - pts.xyz[ok, 1]
+    np.testing.assert_allclose(dn, np.median(dn), atol=2e-3)
+    assert 0.09 < np.median(dn) < 0.13  # 1e-6 degree of latitude: 0.11 m north
 
 
 def test_options_passes_ranges_and_ground(tiny):
@@ -158,6 +183,11 @@ def test_options_passes_ranges_and_ground(tiny):
     project = load_project(project_dir)
     base = georeference(project, cal)
     assert base.summary["calibration"] == "(in memory)" and base.summary["rays_in_other_passes"] == {}
+    mem = georeference(project, SystemCalibration({c: CameraCalibration(k.body_from_cam) for c, k in
+                                                   cal.cameras.items()}, "no sigmas"), dict(project.cameras))
+    assert mem.summary["cameras"] == "(in memory)"
+    assert all(v is None for v in mem.summary["calibration_sigma"].values())
+    assert mem.summary["error_model"]["calibration_covariances"] == []
     far = georeference(project, cal, options=DGOptions(IntersectOptions(), max_range_m=4.0))
     dropped = far.summary["rays_in_other_passes"]
     assert dropped and sum(dropped.values()) == len(base.project.observations) - len(far.project.observations)
