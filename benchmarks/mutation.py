@@ -110,6 +110,19 @@ def table(status: dict[str, str], names: list[str], total: Counter, equivalent: 
                      f"{eq} | {100 * k / max(run - eq, 1):.1f} % |")
         summary[g] = {"mutants": total[g], "run": run, "detected": k, "counts": dict(c), "score": k / run,
                       "ci95": [lo, hi], "dtype_only_survivors": eq, "score_without_dtype_only": k / max(run - eq, 1)}
+    # the three packages together: the stratified estimate (each package's score weighted by its mutant
+    # count; the sampling variance of the sampled ones, with the finite-population correction)
+    pk = [g for g in summary if g.count(".") == 1]
+    N = sum(summary[g]["mutants"] for g in pk)
+    est = sum(summary[g]["mutants"] * summary[g]["score"] for g in pk) / N
+    est_eq = sum(summary[g]["mutants"] * summary[g]["score_without_dtype_only"] for g in pk) / N
+    var = sum((summary[g]["mutants"] / N) ** 2 * summary[g]["score"] * (1 - summary[g]["score"])
+              / summary[g]["run"] * (1 - summary[g]["run"] / summary[g]["mutants"]) for g in pk)
+    half = 1.96 * np.sqrt(var)
+    lines.append(f"| **all three (stratified)** | {N} | {sum(summary[g]['run'] for g in pk)} | | | | "
+                 f"**{100 * est:.1f} %** | [{100 * (est - half):.1f}, {100 * (est + half):.1f}] | | "
+                 f"{100 * est_eq:.1f} % |")
+    summary["all"] = {"mutants": N, "score": est, "ci95": [est - half, est + half], "score_without_dtype_only": est_eq}
     rows.append("\n".join(lines))
     return "\n".join(rows), summary
 
@@ -123,7 +136,15 @@ def main() -> None:
     ap.add_argument("--results", type=Path, help="write the table's figures and every status as JSON")
     ap.add_argument("--survivors", type=Path, help="write the surviving mutants' names, one per line")
     ap.add_argument("--sim-cache", type=Path, help="simulation cache folder (default: a temporary one)")
+    ap.add_argument("--from-results", type=Path, help="print the table of an earlier --results file, run nothing")
     a = ap.parse_args()
+    if a.from_results:
+        saved = json.loads(a.from_results.read_text())
+        status = saved["status"]
+        total = Counter({g: v["mutants"] for g, v in saved["summary"].items() if g != "all"})
+        eq = {n for n, v in saved.get("dtype_only", {}).items() if v} or set(saved.get("dtype_only_names", []))
+        print(table(status, list(status), total, eq)[0])
+        return
     root = Path.cwd()
     if not (root / "pyproject.toml").is_file() or "[tool.mutmut]" not in (root / "pyproject.toml").read_text():
         raise SystemExit("run from the repository root (pyproject.toml with [tool.mutmut])")
@@ -165,7 +186,8 @@ def main() -> None:
         a.survivors.write_text("".join(f"{n}\t{status[n]}{tag[n]}\n" for n in surv))
     if a.results:
         a.results.write_text(json.dumps({"seed": a.seed, "sample": a.sample, "all": a.all, "summary": summary,
-                                         "status": {n: status[n] for n in picked}}, indent=1))
+                                         "status": {n: status[n] for n in picked},
+                                         "dtype_only_names": sorted(equivalent)}, indent=1))
 
 
 if __name__ == "__main__":
