@@ -464,13 +464,11 @@ def test_report_tables_summary_and_per_image_file(tmp_path):
     np.testing.assert_allclose(oc["lever_arm_sigma_m"], o.sigma[:3])
     assert oc["predicted_dg_error_m"] == pytest.approx(predicted_dg_error(o, 15.0))
     # the smoother chain, the principal-point term and an estimated time offset, as the report words them
-    from dataclasses import replace
-
     ims2, obs2, control2, traj2, start2 = one_step_problem(2, delay_s=0.01)
     timed = one_step(RIG.cameras, ims2, obs2, obs2.sigma_px, control2, traj2, start2,
                      OneStepOptions(self_calibration=(), tau_pos_s=TAU_POS, tau_att_s=TAU_ATT, time_offset="auto"))
     to = timed.calibration.meta["time_offset"]
-    write_report(tmp_path / "chain", res, one_step=replace(timed),
+    write_report(tmp_path / "chain", res, one_step=timed,
                  trajectory_errors={"source": "smoother chain", "chain": "trajectory_cov.npz", "exposures": 9},
                  eop_errors={"source": "joint", "between_images": True, "principal_point_term": True})
     md = (tmp_path / "chain" / "report.md").read_text()

@@ -340,8 +340,6 @@ def test_pose_jacobian_matches_the_forward_model(sims):
     of the lever-arm coupling or a transposed rotation is off by the size of the term, far beyond
     the difference error (< 1e-8). The cart is nearly level, so R_wb is nearly a half-turn (symmetric):
     a transposed R_wb shows only through roll and pitch (~2e-5 here), still 100x the tolerance."""
-    from mmsba.geometry.rigid import body_from_cam_from_calibration, calibration_from_body_from_cam
-    from mmsba.geometry.rotations import log_so3
 
     sim = sims[1]
     p = sim.project
@@ -357,24 +355,11 @@ def test_pose_jacobian_matches_the_forward_model(sims):
     sample = traj.interpolate(poses.exposure_time)
     assert len({c for c in images.camera_ids}) >= 4  # several boresights and lever arms
 
-    def camera(k, cid, d):
-        Rwb = traj.world_from_body_at(sample.position[k] + d[:3], sample.rpy[k] + d[3:6])
-        lever, opk = calibration_from_body_from_cam(cal.cameras[cid].body_from_cam)
-        bfc = body_from_cam_from_calibration(lever + d[6:9], *(opk + d[9:12]))
-        return Rwb @ bfc.R, sample.position[k] + d[:3] + Rwb @ bfc.t
+    from tests.test_georef_units import forward_pose_jacobian
 
-    steps = np.r_[np.full(3, 1e-3), np.full(3, 1e-6), np.full(3, 1e-4), np.full(3, 1e-6)]
     for i, cid in enumerate(images.camera_ids):
         k = poses.exposure[i]
-        R0, C0 = camera(k, cid, np.zeros(12))
+        R0, C0, J = forward_pose_jacobian(traj, cal, sample.position[k], sample.rpy[k], cid)
         np.testing.assert_allclose(R0, poses.R[i], atol=1e-12)
         np.testing.assert_allclose(C0, poses.center[i], atol=1e-9)
-        J = np.zeros((6, 12))
-        for j, h in enumerate(steps):
-            d = np.zeros(12)
-            d[j] = h
-            Ra, Ca = camera(k, cid, d)
-            Rb, Cb = camera(k, cid, -d)
-            J[:3, j] = log_so3(Ra @ Rb.T) / (2 * h)
-            J[3:, j] = (Ca - Cb) / (2 * h)
         np.testing.assert_allclose(poses.G[i], J, atol=2e-7, rtol=0, err_msg=f"image {images.ids[i]}")

@@ -125,30 +125,38 @@ def test_image_poses_refuse_a_camera_without_calibration():
         image_poses(images([T0 + 1.0]), TRAJ, cal)
 
 
+def forward_pose_jacobian(traj, cal, position, rpy, cid):
+    """The forward model of an image pose (R = R_wb R_bc, C = p + R_wb t_bc at a body position (m) and
+    roll/pitch/heading (rad)) and, by central differences, its 6x12 Jacobian (world rotation vector rad,
+    centre m; per E, N, U, roll, pitch, heading, lever x, y, z, omega, phi, kappa): (R0, C0, J)."""
+
+    def camera(d):
+        Rwb = traj.world_from_body_at(position + d[:3], rpy + d[3:6])
+        lever, opk = calibration_from_body_from_cam(cal.cameras[cid].body_from_cam)
+        bfc = body_from_cam_from_calibration(lever + d[6:9], *(opk + d[9:12]))
+        return Rwb @ bfc.R, position + d[:3] + Rwb @ bfc.t
+
+    steps = np.r_[np.full(3, 1e-3), np.full(3, 1e-6), np.full(3, 1e-4), np.full(3, 1e-6)]
+    J = np.zeros((6, 12))
+    for j, h in enumerate(steps):
+        d = np.zeros(12)
+        d[j] = h
+        Ra, Ca = camera(d)
+        Rb, Cb = camera(-d)
+        J[:3, j] = log_so3(Ra @ Rb.T) / (2 * h)
+        J[3:, j] = (Ca - Cb) / (2 * h)
+    return (*camera(np.zeros(12)), J)
+
+
 def test_pose_jacobian_matches_the_forward_model_on_a_rolling_turning_drive():
     cal = calibration()
     times = T0 + np.array([2.0, 9.0, 17.0])
     ims = images(times)
     poses = image_poses(ims, TRAJ, cal)
     sample = TRAJ.interpolate(poses.exposure_time)
-
-    def camera(k, cid, d):
-        Rwb = TRAJ.world_from_body_at(sample.position[k] + d[:3], sample.rpy[k] + d[3:6])
-        lever, opk = calibration_from_body_from_cam(cal.cameras[cid].body_from_cam)
-        bfc = body_from_cam_from_calibration(lever + d[6:9], *(opk + d[9:12]))
-        return Rwb @ bfc.R, sample.position[k] + d[:3] + Rwb @ bfc.t
-
-    steps = np.r_[np.full(3, 1e-3), np.full(3, 1e-6), np.full(3, 1e-4), np.full(3, 1e-6)]
     for i, cid in enumerate(ims.camera_ids):
         k = poses.exposure[i]
-        J = np.zeros((6, 12))
-        for j, h in enumerate(steps):
-            d = np.zeros(12)
-            d[j] = h
-            Ra, Ca = camera(k, cid, d)
-            Rb, Cb = camera(k, cid, -d)
-            J[:3, j] = log_so3(Ra @ Rb.T) / (2 * h)
-            J[3:, j] = (Ca - Cb) / (2 * h)
+        _, _, J = forward_pose_jacobian(TRAJ, cal, sample.position[k], sample.rpy[k], cid)
         np.testing.assert_allclose(poses.G[i], J, atol=2e-8)
 
 
@@ -360,19 +368,12 @@ def test_chi_square_flags_a_blunder_weak_angle_and_a_point_behind():
     k = idx[p]
     assert res.flag[k] == f"weak intersection angle {res.angle_deg[k]:.2f} deg < 170"
     assert 0 < res.angle_deg[k] < 170
-    # a point on the wrong side of two cameras: the rays meet behind them
+    # a ray pair made to diverge (rays that meet behind the cameras: the test below)
     one = [i for i, q in enumerate(pid) if q == p][:2]
     bp = [pid[i] for i in one]
     bim = [img[i] for i in one]
-    centre = np.mean(poses.center[[poses.index()[b] for b in bim]], axis=0)
-    behind = 2 * centre - pts[int(p[1:])]
-    bxy = []
-    for b in bim:
-        i = poses.index()[b]
-        Xc = (pts[int(p[1:])] - poses.center[i]) @ poses.R[i]
-        bxy.append(proj.project(np.array([poses.camera_ids[i]], dtype=object), Xc[None])[0])
-    del behind
-    # a ray pair made to diverge: mirror the second pixel about the principal point
+    bxy = [xy[i].copy() for i in one]
+    # mirror the second pixel about the image centre
     m = RIG.cameras[poses.camera_ids[poses.index()[bim[1]]]]
     bxy[1] = np.array([m.width, m.height]) - bxy[1]
     r = intersect_points(poses, proj, bim, bp, np.array(bxy), np.full(2, 0.5))
