@@ -51,12 +51,24 @@ def test_measurements_are_visible_and_inside(calib):
     p = load_project(proj)
     cams = read_cameras(truth / "cameras.json")
     size = np.array([cams["cam1"].width, cams["cam1"].height])
-    assert ((p.observations.xy > -15) & (p.observations.xy < size + 15)).all()
+    assert ((p.observations.xy >= 0) & (p.observations.xy <= size)).all()
     per_image = np.unique(p.observations.image_ids, return_counts=True)[1]
     assert np.median(per_image) >= 15  # a calibration image sees many targets
     # every camera, the up-looking one included, has measurements
     cam_of = dict(zip(p.images.ids, p.images.camera_ids, strict=True))
     assert {cam_of[i] for i in p.observations.image_ids} == {f"cam{k}" for k in range(1, 7)}
+
+
+def test_blunders_stay_inside_their_images():
+    # seed 2 put a 3–20 px blunder of a target near the border off the image (its project was then refused)
+    sim = run_simulation(SimOptions(scenario="calibration", seed=2, blunder_fraction=0.01))
+    obs, images, cams = sim.project.observations, sim.project.images, sim.project.cameras
+    cam_of = dict(zip(images.ids, images.camera_ids, strict=True))
+    size = np.array([[cams[cam_of[i]].width, cams[cam_of[i]].height] for i in obs.image_ids], dtype=float)
+    bl = np.any(sim.blunder != 0, axis=1)
+    assert bl.sum() == round(0.01 * len(bl))
+    assert ((obs.xy >= 0) & (obs.xy <= size)).all()
+    assert np.linalg.norm(sim.blunder[bl], axis=1).min() >= 3.0
 
 
 def test_field_shipped_matches_generator_and_spec():

@@ -78,5 +78,11 @@ def measure(scene: Scene, cameras: list[CameraModel], cam_from_world: list[Rigid
         sel = rng.choice(len(image), n_bl, replace=False)
         mag = rng.uniform(*opts.blunder_px, n_bl)
         ang = rng.uniform(0, 2 * np.pi, n_bl)
-        blunder[sel] = np.column_stack([mag * np.cos(ang), mag * np.sin(ang)])
+        d = np.column_stack([mag * np.cos(ang), mag * np.sin(ang)])
+        # A blunder stays inside its image (a measurement off the image is refused as bad input, not a blunder):
+        # an offset that would leave it points the other way on that axis.
+        size = np.array([[cameras[i].width, cameras[i].height] for i in image[sel]], dtype=float)
+        out = (noisy[sel] + d < 0.0) | (noisy[sel] + d > size)
+        d[out] = -d[out]
+        blunder[sel] = d
     return Measurements(image, point, noisy + blunder, xy_true, blunder)
