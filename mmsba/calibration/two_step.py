@@ -25,7 +25,6 @@ from dataclasses import dataclass, field
 from pathlib import Path
 
 import numpy as np
-from scipy.stats import chi2
 
 from mmsba.geometry.rigid import Rigid3, calibration_from_body_from_cam
 from mmsba.geometry.rotations import CAM_FROM_PHOTO, exp_so3, log_so3, mean_rotation, opk_to_matrix
@@ -35,6 +34,7 @@ from mmsba.io.eop import EOPTable
 from mmsba.io.eop_cov import EOPJointCovariance
 from mmsba.io.images import Images
 from mmsba.io.trajectory_cov import TrajectoryCovariance
+from mmsba.stats import chi2_quantile, chi2_sf
 from mmsba.trajectory import Trajectory
 
 
@@ -255,7 +255,7 @@ def calibrate_camera(items: list[ImageCalibration], opts: TwoStepOptions,
             ri = r[6 * i:6 * i + 6]
             stats[i] = ri @ np.linalg.solve(Qi, ri)
         worst = int(np.argmax(stats))
-        if stats[worst] > chi2.ppf(opts.outlier_probability, 6) and n > 3:
+        if stats[worst] > chi2_quantile(opts.outlier_probability, 6) and n > 3:
             idx = np.flatnonzero(used)[worst]
             outliers.append((items[idx].image_id, float(stats[worst])))
             used[idx] = False
@@ -292,8 +292,8 @@ def spread_test(r: np.ndarray, C: np.ndarray, dof: int, alpha: float) -> dict:
     ``axis_ratio``: the same per component (lever x, y, z, rotation x, y, z, each against its own variance)."""
     T = float(r @ np.linalg.solve(C, r))
     per = (r.reshape(-1, 6) ** 2 / np.diag(C).reshape(-1, 6)).mean(axis=0)
-    return {"T": T, "dof": int(dof), "p_value": float(chi2.sf(T, dof)), "alpha": alpha,
-            "passed": bool(chi2.sf(T, dof) >= alpha), "ratio": float(np.sqrt(T / dof)),
+    return {"T": T, "dof": int(dof), "p_value": float(chi2_sf(T, dof)), "alpha": alpha,
+            "passed": bool(chi2_sf(T, dof) >= alpha), "ratio": float(np.sqrt(T / dof)),
             "axis_ratio": np.sqrt(per).tolist(), "axes": ["lever_x", "lever_y", "lever_z", "rot_x", "rot_y", "rot_z"]}
 
 

@@ -29,11 +29,11 @@ from __future__ import annotations
 from dataclasses import dataclass, field
 
 import numpy as np
-from scipy.stats import chi2
 
 from mmsba.geometry.rotations import skew
 from mmsba.georef.camera_proj import Projector
 from mmsba.georef.poses import ImagePoses
+from mmsba.stats import chi2_quantiles
 
 
 @dataclass
@@ -168,7 +168,7 @@ def _intersect_points(poses: ImagePoses, projector: Projector, image_ids: list[s
     min_rng = np.full(P, np.nan)
     stat = np.full(P, np.nan)
     dof = 2 * n_rays - 3
-    limit = np.where(dof > 0, chi2.ppf(1 - opt.alpha, np.maximum(dof, 1)), np.nan)
+    limit = np.where(dof > 0, chi2_quantiles(1 - opt.alpha, np.maximum(dof, 1)), np.nan)
     flags = [""] * P
     order = np.argsort(pt, kind="stable")
     bounds = np.searchsorted(pt[order], np.arange(P + 1))
