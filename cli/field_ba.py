@@ -22,9 +22,11 @@ def register(app: typer.Typer) -> None:
             "", help="comma list of intrinsic groups held fixed: focal,principal_point,radial,decentering"
         ),
         no_snooping: bool = typer.Option(False, help="no blunder detection"),
+        no_robust_start: bool = typer.Option(
+            False, help="snooping without the robust start (Cauchy loss) that removes gross blunders at once"),
         alpha: float = typer.Option(0.001, help="significance level of the w-test (3.29 for 0.001)"),
         pixel_size_mm: float = typer.Option(0.00345, help="pixel size for the Australis parameters (mm)"),
-        threads: int = typer.Option(1, help="Ceres threads"),
+        threads: int = typer.Option(None, help="Ceres threads (default: pycolmap's choice, every core)"),
         australis: Path = typer.Option(
             None,
             help="start intrinsics from Australis parameters (JSON as written "
@@ -42,7 +44,8 @@ def register(app: typer.Typer) -> None:
             with console.status("field bundle adjustment") as status:
                 summary = field_ba_job(
                     project, out, {g.strip() for g in fix.split(",") if g.strip()}, datum=datum,
-                    snooping=not no_snooping, alpha=alpha, australis=australis, pixel_size_mm=pixel_size_mm,
+                    snooping=not no_snooping, robust_start=not no_robust_start, alpha=alpha, australis=australis,
+                    pixel_size_mm=pixel_size_mm,
                     threads=threads, progress=lambda msg: status.update(f"field bundle adjustment: {msg}"),
                     log=console.print)
             c = summary["counts"]

@@ -75,3 +75,65 @@ def test_control_point_blunder_is_demoted():
     f = [f for f in sn.flagged if f.kind == "control"][0]
     assert f.w > critical_value(0.001) and abs(f.residual[2]) > 0.01
     assert bad.point_id in res.points and bad.point_id not in res.control_ids  # kept as a tie point
+
+
+def _snoop(data, robust):
+    rep = resect_images(data)
+    pts, _ = start_points(data, rep.cam_from_world)
+    return data_snooping(data, rep.cam_from_world, pts, robust=robust)
+
+
+def test_robust_start_removes_only_blunders_and_saves_rounds():
+    sc = make_scene(seed=2, blunder_fraction=0.03)
+    res, _, sn = _snoop(sc.data, robust=True)
+    res0, _, sn0 = _snoop(sc.data, robust=False)
+    gross = [f.obs_index for f in sn.flagged if f.round == 0]
+    assert sn.robust_start and not sn0.robust_start
+    # Bonferroni over 2 × (measurements) coordinates at α = 0.001; σ̂ from the median |e| (≈ 1 when σ is right)
+    g_all = critical_value(0.001 / (2 * len(sc.data.observations)))  # check points' rays are not in it
+    assert g_all - 0.2 < sn.gross_threshold <= g_all
+    assert 0.8 < sn.robust_sigma < 1.1
+    assert len(gross) > 0.5 * sc.blunder_mask.sum()
+    assert sc.blunder_mask[gross].all()  # no good measurement among them (with plain least squares there would be)
+    assert all(np.isnan(f.redundancy).all() and f.w > sn.gross_threshold for f in sn.flagged if f.round == 0)
+    assert sn.rounds < sn0.rounds
+    assert not sn.readmitted
+    # A good measurement wrongly removed at the start is taken back at the least-squares solution; a blunder is not.
+    from mmsba.ba.snooping import Flagged, SnoopingReport, readmit
+
+    good = int(res.obs_index[np.argmin(np.abs(res.w).max(axis=1))])
+    fake = SnoopingReport(0.001, critical_value(0.001), 0)
+    fake.flagged = [Flagged("image", 0, good, 0, 0, 9.0, (9.0, 0.0), (np.nan, np.nan), (4.5, 0.0))] + [
+        f for f in sn.flagged if f.round == 0]
+    assert readmit(sc.data, res, fake, critical_value(0.001)) == [good]
+    assert [f.obs_index for f in fake.readmitted] == [good] and len(fake.flagged) == len(gross)
+    # the same blunders found, and the same adjustment where the same measurements are left
+    found = {f.obs_index for f in sn.flagged if f.kind == "image"}
+    found0 = {f.obs_index for f in sn0.flagged if f.kind == "image"}
+    bl = set(np.flatnonzero(sc.blunder_mask & (sc.blunder_size > 3.0)).tolist())
+    assert len(found & bl) >= len(found0 & bl) - 1
+    assert len(found ^ found0) <= 0.05 * len(found0)
+    assert abs(res.sigma0 - res0.sigma0) < 0.01
+
+
+def test_robust_start_is_a_no_op_without_blunders_and_follows_a_wrong_sigma():
+    sc = make_scene(seed=3)
+    res, _, sn = _snoop(sc.data, robust=True)
+    res0, _, sn0 = _snoop(sc.data, robust=False)
+    assert not [f for f in sn.flagged if f.round == 0]
+    assert [(f.obs_index, f.round) for f in sn.flagged] == [(f.obs_index, f.round) for f in sn0.flagged]
+    assert abs(res.sigma0 - res0.sigma0) < 1e-6
+    for iid in res0.eop:
+        assert np.all(np.abs(res.eop[iid] - res0.eop[iid]) < 1e-4 * np.sqrt(np.diag(res0.eop_cov[iid])))
+    # σ stated 3× too large: σ̂ follows it and the blunders are still removed at the start
+    bad = make_scene(seed=2, blunder_fraction=0.03)
+    obs = bad.data.observations
+    from dataclasses import replace
+
+    wrong = replace(bad.data, observations=replace(obs, sigma=obs.sigma * 3.0))
+    _, _, snw = _snoop(wrong, robust=True)
+    _, _, snr = _snoop(bad.data, robust=True)
+    assert abs(snw.robust_sigma * 3.0 / snr.robust_sigma - 1) < 0.05
+    gw = {f.obs_index for f in snw.flagged if f.round == 0}
+    gr = {f.obs_index for f in snr.flagged if f.round == 0}
+    assert len(gw ^ gr) <= 0.05 * len(gr)

@@ -71,27 +71,32 @@ def w_tests(e: np.ndarray, h: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
 
 def block_stats(problem: pyceres.Problem, blocks: list[Block], residual_blocks: list, eliminate: str = "auto",
                 chunk: int = 4096, label: Callable[[str, int], str] | None = None,
-                component: Callable[[str, int, int], str] | None = None, what: str = "adjustment") -> BlockStats:
+                component: Callable[[str, int, int], str] | None = None, what: str = "adjustment",
+                threads: int = 1) -> BlockStats:
     """Statistics of the variable ``blocks`` over ``residual_blocks``, eliminating the points or the poses
     ("auto": the cheaper of those allowed: a kind is allowed when no residual row touches two of its blocks).
 
     Singular or numerically singular normal equations are refused
     (:class:`mmsba.adjust.degenerate.DegenerateAdjustmentError`), naming the blocks by ``label(kind, id)`` and
     the columns by ``component(kind, id, offset)``; ``what`` names the adjustment. BLAS runs on one thread
-    (mid-sized products: on a shared 2-core machine a second thread spins more CPU than it saves)."""
+    (mid-sized products: on a shared 2-core machine a second thread spins more CPU than it saves). ``threads``:
+    Ceres threads evaluating the Jacobian, only for problems without Python cost functions (a Python cost
+    evaluated on a Ceres thread waits for the GIL that the calling thread holds: a deadlock)."""
     from threadpoolctl import threadpool_limits
 
     with threadpool_limits(limits=1, user_api="blas"):
-        return _block_stats(problem, blocks, residual_blocks, eliminate, chunk, label, component, what)
+        return _block_stats(problem, blocks, residual_blocks, eliminate, chunk, label, component, what, threads)
 
 
-def _block_stats(problem, blocks, residual_blocks, eliminate, chunk, label, component, what) -> BlockStats:
+def _block_stats(problem, blocks, residual_blocks, eliminate, chunk, label, component, what, threads) -> BlockStats:
     label = label or (lambda kind, key: f"{kind} {key}")
     component = component or (lambda kind, key, off: f"{label(kind, key)} ({off})")
     sizes = [problem.parameter_block_tangent_size(b) for _, _, b in blocks]
     starts = np.concatenate([[0], np.cumsum(sizes)]).astype(np.int64)
     n_cols = int(starts[-1])
     eo = pyceres.EvaluateOptions()
+    eo.num_threads = threads
+    eo.apply_loss_function = False
     eo.set_parameter_blocks([b for _, _, b in blocks])
     eo.set_residual_blocks(residual_blocks)
     crs = problem.evaluate_jacobian(eo)

@@ -11,6 +11,7 @@ complement step (:func:`mmsba.adjust.stats.block_stats`).
 
 from __future__ import annotations
 
+import os
 import time
 from collections.abc import Callable
 from dataclasses import dataclass, field
@@ -119,8 +120,12 @@ class BAProblem:
         return self.obs_blocks + self.control_blocks
 
     def whitened_residuals(self) -> np.ndarray:
-        """Whitened residuals (unit-less), reprojection rows first (2 each) then control (3 each)."""
-        return np.asarray(self.problem.evaluate_residuals(self.residual_blocks()), dtype=float)
+        """Whitened residuals (unit-less), reprojection rows first (2 each) then control (3 each); a robust
+        loss is not applied."""
+        eo = pyceres.EvaluateOptions()
+        eo.set_residual_blocks(self.residual_blocks())
+        eo.apply_loss_function = False
+        return np.asarray(self.problem.evaluate_residuals(eo), dtype=float)
 
     def cam_from_world(self, image_id: int) -> Rigid3:
         return Rigid3.from_pycolmap(self.reconstruction.frames[image_id].rig_from_world)
@@ -132,11 +137,13 @@ def build_problem(
     point_xyz: dict[int, np.ndarray],
     options: AdjustOptions,
     obs_mask: np.ndarray | None = None,
+    loss: pyceres.LossFunction | None = None,
 ) -> BAProblem:
     """Build the weighted problem for the images in ``cam_from_world`` and points in ``point_xyz``.
 
     Observations of check points, of images or points without start values and those masked out
     (``obs_mask`` False) are left out. Start values: cam_from_world, points in the mapping frame (m).
+    ``loss``: a robust loss on the image measurements (a robust start).
     """
     obs = data.observations
     pmap = data.point_map()
@@ -215,7 +222,7 @@ def build_problem(
         strict=True,
     ):
         obs_blocks.append(residuals.reprojection(problem, model_of[iid], xy, s, pt_view[pid], pose_view[iid],
-                                                 cam_view[iid]))
+                                                 cam_view[iid], loss))
 
     control_ids, control_blocks = [], []
     n_fixed_control = 0
@@ -269,22 +276,13 @@ def build_problem(
     return result
 
 
-def remove_measurements(ba: BAProblem, data: FieldData, obs_indices, demoted: list[int], datum: str) -> bool:
-    """Take measurements (indices into ``data.observations``) and the priors of ``demoted`` control points out
-    of a built problem in place, so that the next adjustment starts from the current solution without a
-    rebuild. Done only where a rebuild (:func:`build_problem` with the same mask, ``data`` with the points
-    demoted) would give the same problem: datum ``control``, some control prior left, every tie point still
-    seen twice and every image still measured three times; otherwise nothing is changed and False returned.
-    Only the Ceres problem and the bookkeeping change (the pycolmap reconstruction holds no tracks: it only owns
-    the parameter blocks)."""
-    if datum != "control":
+def _removable(ba: BAProblem, data: FieldData, drop: np.ndarray, gone: set[int], datum: str) -> bool:
+    """Whether leaving the reprojection blocks ``drop`` (bool per block) and the priors of the control points
+    ``gone`` out of a built problem gives the problem a rebuild would: datum ``control``, some control prior
+    left, every tie point still seen twice and every image still measured three times."""
+    if datum != "control" or not any(pid not in gone for pid in ba.control_ids):
         return False
     obs = data.observations
-    drop = np.isin(ba.obs_index, np.asarray(list(obs_indices), dtype=np.int64))
-    gone = set(demoted)
-    keep_ctrl = [k for k, pid in enumerate(ba.control_ids) if pid not in gone]
-    if not keep_ctrl:
-        return False
     kept = ba.obs_index[~drop]
     pid_k, iid_k = obs.point_id[kept], obs.image_id[kept]
     priors = {p.point_id for p in data.points if p.role == ROLE_CONTROL}
@@ -293,8 +291,22 @@ def remove_measurements(ba: BAProblem, data: FieldData, obs_indices, demoted: li
     if any(n_of.get(p, 0) < (1 if p in priors else 2) for p in ba.point_ids):
         return False
     ids_i, n_i = np.unique(iid_k, return_counts=True)
-    if len(ids_i) != len(ba.image_ids) or n_i.min() < 3:
+    return len(ids_i) == len(ba.image_ids) and n_i.min() >= 3
+
+
+def remove_measurements(ba: BAProblem, data: FieldData, obs_indices, demoted: list[int], datum: str) -> bool:
+    """Take measurements (indices into ``data.observations``) and the priors of ``demoted`` control points out
+    of a built problem in place, so that the next adjustment starts from the current solution without a
+    rebuild. Done only where a rebuild (:func:`build_problem` with the same mask, ``data`` with the points
+    demoted) would give the same problem (:func:`_removable`); otherwise nothing is changed and False returned.
+    Only the Ceres problem and the bookkeeping change (the pycolmap reconstruction holds no tracks: it only owns
+    the parameter blocks)."""
+    drop = np.isin(ba.obs_index, np.asarray(list(obs_indices), dtype=np.int64))
+    gone = set(demoted)
+    if not _removable(ba, data, drop, gone, datum):
         return False
+    keep_ctrl = [k for k, pid in enumerate(ba.control_ids) if pid not in gone]
+    kept = ba.obs_index[~drop]
     for j in np.flatnonzero(drop):
         ba.problem.remove_residual_block(ba.obs_blocks[j])
     for k, pid in enumerate(ba.control_ids):
@@ -324,7 +336,8 @@ def block_stats(ba: BAProblem, eliminate: str = "auto", chunk: int = 4096,
     and free intrinsics, eliminating points or poses ("auto": the cheaper)."""
     label = label or (lambda kind, key: f"{kind} {key}")
     return core_block_stats(ba.problem, ba.stat_blocks(), ba.residual_blocks(), eliminate, chunk, label,
-                            lambda kind, key, off: _component(ba, kind, key, off, label), "field adjustment")
+                            lambda kind, key, off: _component(ba, kind, key, off, label), "field adjustment",
+                            threads=os.cpu_count() or 1)  # C++ costs only: pycolmap's reprojection, NormalPrior
 
 
 # ---------------------------------------------------------------------------------------------

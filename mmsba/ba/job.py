@@ -22,17 +22,19 @@ GROUPS = ("focal", "principal_point", "radial", "decentering")
 def field_ba_job(project_dir: str | Path, out: str | Path, fixed_groups: set[str] | None = None,
                  datum: str = "control", snooping: bool = True, alpha: float = 0.001,
                  australis: str | Path | None = None, pixel_size_mm: float = 0.00345, threads: int | None = None,
-                 progress: Callable[[str], None] | None = None, log: Callable[[str], None] | None = None) -> dict:
+                 progress: Callable[[str], None] | None = None, log: Callable[[str], None] | None = None,
+                 robust_start: bool = True) -> dict:
     """Adjust a project's calibration field and write eop.csv, cameras.json, reports and summary into the
     run folder ``out`` (whole or not at all, checked before the adjustment: :mod:`mmsba.io.run_folder`);
-    returns the summary. ``fixed_groups``: self-calibration groups held at their values."""
+    returns the summary. ``fixed_groups``: self-calibration groups held at their values; ``robust_start``: the
+    snooping starts with a robust adjustment that removes gross blunders at once (:mod:`mmsba.ba.snooping`)."""
     with staged_run_folder(out, inputs=[project_dir, australis]) as tmp:
         return _field_ba(project_dir, tmp, fixed_groups, datum, snooping, alpha, australis, pixel_size_mm,
-                         threads, progress, log)
+                         threads, progress, log, robust_start)
 
 
 def _field_ba(project_dir, out: Path, fixed_groups, datum, snooping, alpha, australis, pixel_size_mm, threads,
-              progress, log) -> dict:
+              progress, log, robust_start) -> dict:
     fixed = set(fixed_groups or ())
     bad = fixed - set(GROUPS)
     if bad:
@@ -51,7 +53,7 @@ def _field_ba(project_dir, out: Path, fixed_groups, datum, snooping, alpha, aust
             if log:
                 log(f"{name}: Australis → FULL_OPENCV, largest fit residual {fit:.3f} px")
     opts = FieldBAOptions(adjust=AdjustOptions(intrinsics=groups, datum=datum, num_threads=threads, progress=progress),
-                          snooping=snooping, alpha=alpha)
+                          snooping=snooping, robust_start=robust_start, alpha=alpha)
     fb = run_field_ba(data, opts, start_poses=start)
     files = data.meta.get("files", {})
     blind = cameras_without_images(data, set(fb.result.eop), fb.resection.failed)
@@ -73,5 +75,6 @@ def _field_ba(project_dir, out: Path, fixed_groups, datum, snooping, alpha, aust
             "not: summary.json, resection_failed and counts)")
     summary = write_field_ba(out, data, fb, ids, pixel_size_mm=pixel_size_mm)
     record_run(out, "field-ba", {"project": str(project_dir), "datum": datum, "fix": sorted(fixed),
-                                 "snooping": snooping, "alpha": alpha, "australis": str(australis)})
+                                 "snooping": snooping, "robust_start": robust_start, "alpha": alpha,
+                                 "australis": str(australis)})
     return summary

@@ -27,6 +27,8 @@ from mmsba.geometry.rigid import Rigid3
 class FieldBAOptions:
     adjust: AdjustOptions = field(default_factory=AdjustOptions)
     snooping: bool = True
+    #: a robust start before the snooping rounds (:func:`mmsba.ba.snooping.robust_start`)
+    robust_start: bool = True
     alpha: float = 0.001
     max_rounds: int = 30
     resection_max_error_px: float = 12.0
@@ -130,7 +132,8 @@ def _run_field_ba(data: FieldData, options: FieldBAOptions, start_poses: dict[in
     pts, no_start = start_points(data, poses)
     if options.snooping:
         res, ba, sn = data_snooping(
-            data, poses, pts, options.adjust, alpha=options.alpha, max_rounds=options.max_rounds
+            data, poses, pts, options.adjust, alpha=options.alpha, max_rounds=options.max_rounds,
+            robust=options.robust_start,
         )
     else:
         res, ba = adjust(data, poses, pts, options.adjust)

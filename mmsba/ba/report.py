@@ -196,6 +196,7 @@ def write_field_ba(
         "unknowns": res.n_unknowns,
         "iterations_last_adjustment": res.iterations,
         "snooping_rounds": fb.snooping.rounds if fb.snooping else 0,
+        "robust_start": _robust_summary(fb),
         "termination": res.termination,
         "time_s": fb.time_s,
         "datum": res.datum,
@@ -216,6 +217,16 @@ def write_field_ba(
     return summary
 
 
+def _robust_summary(fb: FieldBAResult) -> dict | str:
+    """The robust start's figures (round 0 of flagged.csv), or why there was none."""
+    sn = fb.snooping
+    if sn is None or not sn.robust_start:
+        return "none"
+    return {"sigma_hat": sn.robust_sigma, "threshold_abs_e_over_sigma_hat": sn.gross_threshold,
+            "removed": sum(f.round == 0 and f.kind == "image" for f in sn.flagged),
+            "taken_back": len(sn.readmitted)}
+
+
 def _write_joint(path: Path, fb: FieldBAResult, iids: list[int], names: list[str]) -> str:
     """Write the EOPs' joint covariance between images (eop_cov.npz, :mod:`mmsba.io.eop_cov`); returns
     the file name, or why there is none (the inner datum)."""
@@ -223,6 +234,14 @@ def _write_joint(path: Path, fb: FieldBAResult, iids: list[int], names: list[str
         return f"none: not available for the {fb.result.datum} datum"
     write_eop_cov(path, joint_eop_covariance(fb.problem, fb.result, iids, names))
     return path.name
+
+
+def _robust_line(r: dict | str) -> str:
+    if not isinstance(r, dict):
+        return "- robust start: none"
+    return (f"- robust start (Cauchy loss): {r['removed']} measurements removed at |e|/σ̂ > "
+            f"{r['threshold_abs_e_over_sigma_hat']:.2f} (σ̂ {r['sigma_hat']:.3f}; round 0 of flagged.csv), "
+            f"{r.get('taken_back', 0)} more taken back at the least-squares solution")
 
 
 def summary_markdown(s: dict, prec: dict) -> str:
@@ -234,6 +253,7 @@ def summary_markdown(s: dict, prec: dict) -> str:
         f"{s['unknowns']} unknowns, datum: {s['datum']})",
         f"- iterations (last adjustment): {s['iterations_last_adjustment']}, snooping rounds: "
         f"{s['snooping_rounds']}, time {s['time_s']:.2f} s, termination {s['termination']}",
+        _robust_line(s.get("robust_start", "none")),
         "- covariances and sigmas are scaled by sigma0²",
         "",
         "## Counts",

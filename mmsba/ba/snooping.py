@@ -7,6 +7,15 @@ An image point is flagged when either coordinate's |w| exceeds the two-sided cri
 Per round a flagged measurement is removed only if its statistic is the largest flagged one of its
 object point and of its image (a blunder leaks into the other rays of its point and the other
 measurements of its image), then the adjustment is repeated from the current estimates.
+
+A robust start (round 0) comes first: the adjustment with a Cauchy loss on the image measurements (scale
+:data:`ROBUST_SCALE` σ), whose solution a blunder does not pull, so that its residual keeps the blunder's
+size and leaks into no other. There, measurements whose normalised residual |e|/σ̂ (σ̂ = 1.4826 · the
+median |e|, robust to a wrong a-priori σ) exceeds the two-sided critical value of α / (number of residual
+coordinates) are removed at once: Bonferroni's bound keeps the chance that a good measurement of the whole
+field is among them below α. The rounds of least squares and w-tests then go on from that solution; they
+see only the blunders the robust start left and take as many rounds as those need (with 1 % blunders of
+3–20 px on the default field: 3 rounds instead of 8).
 """
 
 from __future__ import annotations
@@ -15,7 +24,7 @@ import time
 from dataclasses import dataclass, field, replace
 
 import numpy as np
-from scipy.stats import norm
+import pyceres
 
 from mmsba.ba.adjust import (
     AdjustmentResult,
@@ -23,12 +32,14 @@ from mmsba.ba.adjust import (
     BAProblem,
     add_covariances,
     adjust,
+    build_problem,
     collect_result,
     remove_measurements,
     solve,
 )
-from mmsba.ba.problem import ROLE_TIE, FieldData, PointSpec
+from mmsba.ba.problem import ROLE_TIE, FieldData, PointSpec, copy_camera
 from mmsba.geometry.rigid import Rigid3
+from mmsba.stats import normal_isf
 
 
 @dataclass
@@ -36,7 +47,7 @@ class Flagged:
     """One measurement removed as a blunder, with its statistic at the round it was removed."""
 
     kind: str  # "image" (an image measurement) or "control" (a control point's coordinates)
-    round: int
+    round: int  # 0: removed at the robust start (w: |e|/σ̂ there, redundancy NaN)
     obs_index: int  # index into FieldData.observations (-1 for control)
     image_id: int
     point_id: int
@@ -54,11 +65,99 @@ class SnoopingReport:
     flagged: list[Flagged] = field(default_factory=list)
     obs_mask: np.ndarray | None = None  # (N,) False for removed image measurements
     demoted_control: list[int] = field(default_factory=list)  # control points turned into tie points
+    robust_start: bool = False
+    robust_sigma: float = float("nan")  # σ̂ of the whitened residuals at the robust solution
+    gross_threshold: float = float("nan")  # the robust start's critical value of |e|/σ̂
+    #: removed at the robust start but taken back: at the least-squares solution within the w-test's critical value
+    readmitted: list[Flagged] = field(default_factory=list)
+
+
+#: Cauchy loss scale of the robust start, in σ of the whitened image measurements
+ROBUST_SCALE = 3.0
+#: Ceres' function/gradient/parameter tolerances of the robust start: it only has to separate the blunders, and
+#: the least-squares rounds converge from it (on the default field 4 iterations instead of 15 to the same flags)
+ROBUST_TOLERANCES = (1e-3, 1e-10, 1e-8)
 
 
 def critical_value(alpha: float) -> float:
     """Two-sided standard-normal critical value of the w-test."""
-    return float(norm.ppf(1.0 - alpha / 2.0))
+    return normal_isf(alpha / 2.0)
+
+
+def robust_start(
+    data: FieldData,
+    cam_from_world: dict[int, Rigid3],
+    point_xyz: dict[int, np.ndarray],
+    options: AdjustOptions,
+    alpha: float,
+    mask: np.ndarray,
+    report: SnoopingReport,
+) -> BAProblem:
+    """Round 0: solve with a Cauchy loss, remove the measurements with |e|/σ̂ above the Bonferroni critical value
+    (``mask`` and ``report`` updated) and return the least-squares problem built from that solution, not yet
+    solved (a rebuild: re-adding the blocks without the loss to the same problem made every later Ceres solve
+    ~1.7× slower)."""
+    ba = build_problem(data, cam_from_world, point_xyz, options, obs_mask=mask,
+                       loss=pyceres.CauchyLoss(ROBUST_SCALE))
+    summary = solve(ba, replace(options, tolerance=ROBUST_TOLERANCES))
+    M = len(ba.obs_blocks)
+    e = ba.whitened_residuals()[: 2 * M].reshape(M, 2)
+    s = 1.4826 * float(np.median(np.abs(e))) if M else 1.0
+    g = critical_value(alpha / max(1, 2 * M))
+    z = e / s
+    zmax = np.abs(z).max(axis=1) if M else np.zeros(0)
+    gross = np.flatnonzero(zmax > g)
+    report.robust_start, report.robust_sigma, report.gross_threshold = True, s, g
+    if options.progress is not None:
+        options.progress(f"robust start: {summary.num_successful_steps + summary.num_unsuccessful_steps} "
+                         f"iterations, sigma {s:.3f}, {len(gross)} measurements above |e|/sigma {g:.2f}")
+    obs = data.observations
+    sig = obs.sigma[ba.obs_index]
+    for j in gross:
+        oi = int(ba.obs_index[j])
+        mask[oi] = False
+        report.flagged.append(Flagged("image", 0, oi, int(obs.image_id[oi]), int(obs.point_id[oi]), float(zmax[j]),
+                                      tuple(map(float, z[j])), (float("nan"), float("nan")),
+                                      tuple(map(float, e[j] * sig[j]))))
+    cur, cfw, pts = current_values(ba, data, point_xyz)
+    return build_problem(cur, cfw, pts, options, obs_mask=mask)
+
+
+def readmit(data: FieldData, res: AdjustmentResult, report: SnoopingReport, k: float) -> list[int]:
+    """The measurements removed at the robust start whose residuals at the least-squares solution ``res`` are
+    within the w-test's critical value ``k`` in both coordinates, in units of their σ times σ0 (the robust start
+    scaled by σ̂ too; the solution's uncertainty would only widen the bound); they move from ``report.flagged``
+    to ``report.readmitted``. Where a robust solution
+    is wrong for an image (seen once: two good rays of a border image off by 12–15 σ while least squares,
+    without them, fits them within 2 σ), its good measurements come back here."""
+    obs = data.observations
+    imap = data.image_map()
+    back, keep = [], []
+    for f in report.flagged:
+        j = f.obs_index
+        iid, pid = int(obs.image_id[j]) if f.round == 0 else -1, int(obs.point_id[j])
+        if f.round != 0 or f.kind != "image" or iid not in res.cam_from_world or pid not in res.points:
+            keep.append(f)
+            continue
+        cam = res.cameras[imap[iid].camera_id]
+        xy = cam.img_from_cam(res.cam_from_world[iid].apply(res.points[pid]).reshape(1, 3))[0]
+        if np.all(np.isfinite(xy)) and np.all(np.abs(xy - obs.xy[j]) < k * res.sigma0 * obs.sigma[j]):
+            back.append(j)
+            report.readmitted.append(f)
+        else:
+            keep.append(f)
+    report.flagged[:] = keep
+    return back
+
+
+def current_values(ba: BAProblem, data: FieldData, point_xyz: dict[int, np.ndarray]
+                   ) -> tuple[FieldData, dict[int, Rigid3], dict[int, np.ndarray]]:
+    """The current estimates of a problem as start values: ``data`` with its cameras, poses, points (those of
+    ``point_xyz`` that are not in the problem kept)."""
+    cams = {cid: copy_camera(ba.reconstruction.cameras[cid]) for cid in ba.camera_ids}
+    cfw = {iid: ba.cam_from_world(iid) for iid in ba.image_ids}
+    pts = {**point_xyz, **{pid: np.array(ba.point_block(pid)) for pid in ba.point_ids}}
+    return replace(data, cameras={**data.cameras, **cams}), cfw, pts
 
 
 def select_blunders(wmax: np.ndarray, point_of: np.ndarray, image_of: np.ndarray, k: float) -> list[int]:
@@ -84,8 +183,10 @@ def data_snooping(
     alpha: float = 0.001,
     max_rounds: int = 30,
     test_control: bool = True,
+    robust: bool = True,
 ) -> tuple[AdjustmentResult, BAProblem, SnoopingReport]:
-    """Adjust, flag by the w-test, remove, repeat until nothing is flagged (or ``max_rounds``)."""
+    """A robust start (``robust``; :func:`robust_start`), then adjust, flag by the w-test, remove, repeat until
+    nothing is flagged (or ``max_rounds``)."""
     options = options or AdjustOptions()
     k = critical_value(alpha)
     mask = np.ones(len(data.observations), dtype=bool)
@@ -93,8 +194,12 @@ def data_snooping(
     cur = data
     cfw, pts = dict(cam_from_world), dict(point_xyz)
     ba: BAProblem | None = None
+    if robust:
+        ba = robust_start(data, cfw, pts, options, alpha, mask, report)
+        cur, cfw, pts = current_values(ba, data, pts)
     removed: list[int] = []
     demoted: list[int] = []
+    readmit_checked = not robust
     for rnd in range(1, max_rounds + 1):
         # Covariances are added once, at the end. A later round removes the flagged measurements from the
         # problem and goes on from the current solution where that equals a rebuild, else rebuilds.
@@ -159,6 +264,15 @@ def data_snooping(
                     points=[PointSpec(p.point_id, ROLE_TIE) if p.point_id == pid else p for p in cur.points],
                 )
                 new_flags += 1
+        if new_flags == 0 and not readmit_checked:
+            readmit_checked = True
+            back = readmit(cur, res, report, k)
+            if back:
+                mask[back] = True
+                ba = None  # measurements added: rebuilt from the current solution
+                new_flags = len(back)
+                if options.progress is not None:
+                    options.progress(f"{len(back)} measurements of the robust start taken back")
         if new_flags == 0:
             return add_covariances(res, ba), ba, report
         cfw = dict(res.cam_from_world)
