@@ -3,6 +3,8 @@ table of where its CPU time goes; and BAL Ladybug 49-7776 beside a plain pycolma
 same problem (target ≤ 1.2×).
 
 Run: PYTHONPATH=. python benchmarks/field_ba.py [--repeats 3] [--seed 0] [--blunders 0.0] [--no-bal]
+The stage table gives wall seconds of one run without a profiler (the stages wrapped in timers) beside CPU
+seconds of one run under cProfile.
 The field is `mmsba simulate --scenario calibration --seed SEED [--blunders F]`. The machine is shared: the
 figures that count are CPU seconds (time.process_time, medians); the stage table comes from one extra run
 under cProfile with a CPU-time clock (its overhead inflates the Python-heavy stages a little). BAL times are
@@ -13,7 +15,10 @@ solver options against plain pycolmap with Ceres' default tolerances, median of 
 from __future__ import annotations
 
 import argparse
+import contextlib
 import cProfile
+import functools
+import importlib
 import pstats
 import statistics
 import tempfile
@@ -33,6 +38,55 @@ STAGES = {
     "check points": [("mmsba/ba/checkpoints.py", "evaluate_check_points")],
     "write reports": [("mmsba/ba/report.py", "write_field_ba")],
 }
+
+
+#: the same stages timed on the wall clock without a profiler: label → (module, function, modules that imported it
+#: by name); none of them runs inside another
+WALL_STAGES = {
+    "read project": ("mmsba.io.project", "load_project", ["mmsba.ba.job"]),
+    "resection (start poses)": ("mmsba.ba.resection", "resect_images", ["mmsba.ba.pipeline"]),
+    "build Ceres problem": ("mmsba.ba.adjust", "build_problem", ["mmsba.ba.snooping"]),
+    "Ceres solve": ("mmsba.adjust.solve", "solve", []),
+    "statistics (hat diagonal, Schur inverse)": ("mmsba.ba.adjust", "block_stats", []),
+    "covariances (EOP, points, cameras)": ("mmsba.ba.adjust", "add_covariances", ["mmsba.ba.snooping"]),
+    "check points": ("mmsba.ba.checkpoints", "evaluate_check_points", ["mmsba.ba.pipeline"]),
+    "write reports": ("mmsba.ba.report", "write_field_ba", ["mmsba.ba.job"]),
+}
+
+
+@contextlib.contextmanager
+def wall_clock_stages():
+    """Time WALL_STAGES (time.perf_counter) while inside; yields label → [calls, seconds]."""
+    times = {label: [0, 0.0] for label in WALL_STAGES}
+    undo = []
+
+    def timed(label, f):
+        @functools.wraps(f)
+        def g(*a, **k):
+            t0 = time.perf_counter()
+            try:
+                return f(*a, **k)
+            finally:
+                times[label][0] += 1
+                times[label][1] += time.perf_counter() - t0
+        return g
+
+    for label, (mod, name, users) in WALL_STAGES.items():
+        m = importlib.import_module(mod)
+        f = getattr(m, name)
+        g = timed(label, f)
+        targets = [m, *map(importlib.import_module, users)]
+        if mod == "mmsba.adjust.solve":  # the field BA calls it as mmsba.ba.adjust.core_solve
+            targets.append(importlib.import_module("mmsba.ba.adjust"))
+        for t in targets:
+            attr = "core_solve" if t.__name__ == "mmsba.ba.adjust" and mod == "mmsba.adjust.solve" else name
+            undo.append((t, attr, getattr(t, attr)))
+            setattr(t, attr, g)
+    try:
+        yield times
+    finally:
+        for t, attr, f in reversed(undo):
+            setattr(t, attr, f)
 
 
 def stage_table(prof: cProfile.Profile) -> list[tuple[str, int, float]]:
@@ -63,6 +117,10 @@ def field_benchmark(seed: int, blunders: float, repeats: int) -> None:
             summary = field_ba_job(project, Path(tmp) / f"out{k}")
             cpu.append(time.process_time() - c0)
             wall.append(time.perf_counter() - w0)
+        with wall_clock_stages() as wall_stages:
+            w0 = time.perf_counter()
+            field_ba_job(project, Path(tmp) / "out-timed")
+            wall_total = time.perf_counter() - w0
         prof = cProfile.Profile(time.process_time)
         prof.enable()
         field_ba_job(project, Path(tmp) / "out-profiled")
@@ -74,12 +132,17 @@ def field_benchmark(seed: int, blunders: float, repeats: int) -> None:
     print(f"field_ba_job: CPU {statistics.median(cpu):.2f} s, wall {statistics.median(wall):.2f} s "
           f"(medians of {repeats}; wall depends on the machine's load)\n")
     rows = stage_table(prof)
-    print("| stage (one run under cProfile, CPU clock) | calls | CPU s |")
-    print("|---|---:|---:|")
+    print("| stage | calls | wall s (one run, no profiler) | CPU s (one run under cProfile) |")
+    print("|---|---:|---:|---:|")
+    wall_of = {k: v[1] for k, v in wall_stages.items()}
+    wall_of["other"] = wall_total - sum(wall_of.values())
+    wall_of["total"] = wall_total
     for label, calls, ct in rows:
-        print(f"| {label} | {calls or ''} | {ct:.2f} |")
+        print(f"| {label} | {calls or ''} | {wall_of[label]:.2f} | {ct:.2f} |")
     solve = next(ct for label, _, ct in rows if label == "Ceres solve")
-    print(f"\ntotal / Ceres solve: {rows[-1][2] / solve:.1f}× (issue 10's target: ≤ 2×)\n")
+    wsolve = wall_stages["Ceres solve"][1]
+    print(f"\ntotal / Ceres solve: wall {wall_total / wsolve:.1f}×, CPU under cProfile {rows[-1][2] / solve:.1f}× "
+          "(issue 10's target: ≤ 2×; the profiler inflates the Python stages)\n")
 
 
 def main() -> None:
