@@ -40,17 +40,19 @@ STAGES = {
 }
 
 
-#: the same stages timed on the wall clock without a profiler: label → (module, function, modules that imported it
-#: by name); none of them runs inside another
+#: the same stages timed on the wall clock without a profiler: label → the (module, name) bindings through which
+#: the field BA calls the function (its own module first); none of them runs inside another
 WALL_STAGES = {
-    "read project": ("mmsba.io.project", "load_project", ["mmsba.ba.job"]),
-    "resection (start poses)": ("mmsba.ba.resection", "resect_images", ["mmsba.ba.pipeline"]),
-    "build Ceres problem": ("mmsba.ba.adjust", "build_problem", ["mmsba.ba.snooping"]),
-    "Ceres solve": ("mmsba.adjust.solve", "solve", []),
-    "statistics (hat diagonal, Schur inverse)": ("mmsba.ba.adjust", "block_stats", []),
-    "covariances (EOP, points, cameras)": ("mmsba.ba.adjust", "add_covariances", ["mmsba.ba.snooping"]),
-    "check points": ("mmsba.ba.checkpoints", "evaluate_check_points", ["mmsba.ba.pipeline"]),
-    "write reports": ("mmsba.ba.report", "write_field_ba", ["mmsba.ba.job"]),
+    "read project": [("mmsba.io.project", "load_project"), ("mmsba.ba.job", "load_project")],
+    "resection (start poses)": [("mmsba.ba.resection", "resect_images"), ("mmsba.ba.pipeline", "resect_images")],
+    "build Ceres problem": [("mmsba.ba.adjust", "build_problem"), ("mmsba.ba.snooping", "build_problem")],
+    "Ceres solve": [("mmsba.adjust.solve", "solve"), ("mmsba.ba.adjust", "core_solve")],
+    "statistics (hat diagonal, Schur inverse)": [("mmsba.ba.adjust", "block_stats")],
+    "covariances (EOP, points, cameras)": [("mmsba.ba.adjust", "add_covariances"),
+                                           ("mmsba.ba.snooping", "add_covariances")],
+    "check points": [("mmsba.ba.checkpoints", "evaluate_check_points"),
+                     ("mmsba.ba.pipeline", "evaluate_check_points")],
+    "write reports": [("mmsba.ba.report", "write_field_ba"), ("mmsba.ba.job", "write_field_ba")],
 }
 
 
@@ -71,15 +73,11 @@ def wall_clock_stages():
                 times[label][1] += time.perf_counter() - t0
         return g
 
-    for label, (mod, name, users) in WALL_STAGES.items():
-        m = importlib.import_module(mod)
-        f = getattr(m, name)
-        g = timed(label, f)
-        targets = [m, *map(importlib.import_module, users)]
-        if mod == "mmsba.adjust.solve":  # the field BA calls it as mmsba.ba.adjust.core_solve
-            targets.append(importlib.import_module("mmsba.ba.adjust"))
-        for t in targets:
-            attr = "core_solve" if t.__name__ == "mmsba.ba.adjust" and mod == "mmsba.adjust.solve" else name
+    for label, bindings in WALL_STAGES.items():
+        mod, name = bindings[0]
+        g = timed(label, getattr(importlib.import_module(mod), name))
+        for mod, attr in bindings:
+            t = importlib.import_module(mod)
             undo.append((t, attr, getattr(t, attr)))
             setattr(t, attr, g)
     try:

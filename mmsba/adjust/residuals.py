@@ -46,17 +46,13 @@ class ResidualGroup:
         self.keys = [k for k, d in zip(self.keys, drop, strict=True) if not d]
 
 
-def reprojection_cost(model, xy: np.ndarray, sigma_px: float):
-    """pycolmap's C++ cost of an image measurement ``xy`` (px) of σ ``sigma_px`` (point, cam_from_world,
-    intrinsics)."""
-    reproj = pycolmap.cost_functions.ReprojErrorCost
-    return reproj(model, xy) if sigma_px == 1.0 else reproj(model, _EYE2 * (sigma_px * sigma_px), xy)
-
-
 def reprojection(problem: pyceres.Problem, model, xy: np.ndarray, sigma_px: float, point: np.ndarray,
                  cam_from_world: np.ndarray, camera: np.ndarray, loss: pyceres.LossFunction | None = None):
-    """An image measurement ``xy`` (px) of σ ``sigma_px``; returns the residual block."""
-    return problem.add_residual_block(reprojection_cost(model, xy, sigma_px), loss, [point, cam_from_world, camera])
+    """An image measurement ``xy`` (px) of σ ``sigma_px``, optionally under a robust ``loss``; returns the residual
+    block."""
+    reproj = pycolmap.cost_functions.ReprojErrorCost
+    cost = reproj(model, xy) if sigma_px == 1.0 else reproj(model, _EYE2 * (sigma_px * sigma_px), xy)
+    return problem.add_residual_block(cost, loss, [point, cam_from_world, camera])
 
 
 def rig_reprojection(problem: pyceres.Problem, model, xy: np.ndarray, sigma_px: float, point: np.ndarray,

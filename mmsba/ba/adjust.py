@@ -276,13 +276,22 @@ def build_problem(
     return result
 
 
-def _removable(ba: BAProblem, data: FieldData, drop: np.ndarray, gone: set[int], datum: str) -> bool:
-    """Whether leaving the reprojection blocks ``drop`` (bool per block) and the priors of the control points
-    ``gone`` out of a built problem gives the problem a rebuild would: datum ``control``, some control prior
-    left, every tie point still seen twice and every image still measured three times."""
-    if datum != "control" or not any(pid not in gone for pid in ba.control_ids):
+def remove_measurements(ba: BAProblem, data: FieldData, obs_indices, demoted: list[int], datum: str) -> bool:
+    """Take measurements (indices into ``data.observations``) and the priors of ``demoted`` control points out
+    of a built problem in place, so that the next adjustment starts from the current solution without a
+    rebuild. Done only where a rebuild (:func:`build_problem` with the same mask, ``data`` with the points
+    demoted) would give the same problem: datum ``control``, some control prior left, every tie point still
+    seen twice and every image still measured three times; otherwise nothing is changed and False returned.
+    Only the Ceres problem and the bookkeeping change (the pycolmap reconstruction holds no tracks: it only owns
+    the parameter blocks)."""
+    if datum != "control":
         return False
     obs = data.observations
+    drop = np.isin(ba.obs_index, np.asarray(list(obs_indices), dtype=np.int64))
+    gone = set(demoted)
+    keep_ctrl = [k for k, pid in enumerate(ba.control_ids) if pid not in gone]
+    if not keep_ctrl:
+        return False
     kept = ba.obs_index[~drop]
     pid_k, iid_k = obs.point_id[kept], obs.image_id[kept]
     priors = {p.point_id for p in data.points if p.role == ROLE_CONTROL}
@@ -291,22 +300,8 @@ def _removable(ba: BAProblem, data: FieldData, drop: np.ndarray, gone: set[int],
     if any(n_of.get(p, 0) < (1 if p in priors else 2) for p in ba.point_ids):
         return False
     ids_i, n_i = np.unique(iid_k, return_counts=True)
-    return len(ids_i) == len(ba.image_ids) and n_i.min() >= 3
-
-
-def remove_measurements(ba: BAProblem, data: FieldData, obs_indices, demoted: list[int], datum: str) -> bool:
-    """Take measurements (indices into ``data.observations``) and the priors of ``demoted`` control points out
-    of a built problem in place, so that the next adjustment starts from the current solution without a
-    rebuild. Done only where a rebuild (:func:`build_problem` with the same mask, ``data`` with the points
-    demoted) would give the same problem (:func:`_removable`); otherwise nothing is changed and False returned.
-    Only the Ceres problem and the bookkeeping change (the pycolmap reconstruction holds no tracks: it only owns
-    the parameter blocks)."""
-    drop = np.isin(ba.obs_index, np.asarray(list(obs_indices), dtype=np.int64))
-    gone = set(demoted)
-    if not _removable(ba, data, drop, gone, datum):
+    if len(ids_i) != len(ba.image_ids) or n_i.min() < 3:
         return False
-    keep_ctrl = [k for k, pid in enumerate(ba.control_ids) if pid not in gone]
-    kept = ba.obs_index[~drop]
     for j in np.flatnonzero(drop):
         ba.problem.remove_residual_block(ba.obs_blocks[j])
     for k, pid in enumerate(ba.control_ids):

@@ -241,7 +241,7 @@ def _robust_line(r: dict | str) -> str:
         return "- robust start: none"
     return (f"- robust start (Cauchy loss): {r['removed']} measurements removed at |e|/σ̂ > "
             f"{r['threshold_abs_e_over_sigma_hat']:.2f} (σ̂ {r['sigma_hat']:.3f}; round 0 of flagged.csv), "
-            f"{r.get('taken_back', 0)} more taken back at the least-squares solution")
+            f"{r['taken_back']} more taken back at the least-squares solution")
 
 
 def summary_markdown(s: dict, prec: dict) -> str:

@@ -12,10 +12,11 @@ A robust start (round 0) comes first: the adjustment with a Cauchy loss on the i
 :data:`ROBUST_SCALE` σ), whose solution a blunder does not pull, so that its residual keeps the blunder's
 size and leaks into no other. There, measurements whose normalised residual |e|/σ̂ (σ̂ = 1.4826 · the
 median |e|, robust to a wrong a-priori σ) exceeds the two-sided critical value of α / (number of residual
-coordinates) are removed at once: Bonferroni's bound keeps the chance that a good measurement of the whole
-field is among them below α. The rounds of least squares and w-tests then go on from that solution; they
-see only the blunders the robust start left and take as many rounds as those need (with 1 % blunders of
-3–20 px on the default field: 3 rounds instead of 8).
+coordinates) are removed at once (Bonferroni's bound for residuals that scatter as their σ). The rounds of
+least squares and w-tests then go on from that solution; they see only the blunders the robust start left
+and take as many rounds as those need (with 1 % blunders of 3–20 px on the default field: 4–5 rounds
+instead of 8–9). When they find nothing more, measurements removed at the start that the least-squares
+solution fits are taken back once (:func:`readmit`).
 """
 
 from __future__ import annotations
@@ -92,11 +93,11 @@ def robust_start(
     alpha: float,
     mask: np.ndarray,
     report: SnoopingReport,
-) -> BAProblem:
+) -> tuple[BAProblem, FieldData, dict[int, Rigid3], dict[int, np.ndarray]]:
     """Round 0: solve with a Cauchy loss, remove the measurements with |e|/σ̂ above the Bonferroni critical value
     (``mask`` and ``report`` updated) and return the least-squares problem built from that solution, not yet
-    solved (a rebuild: re-adding the blocks without the loss to the same problem made every later Ceres solve
-    ~1.7× slower)."""
+    solved, with that solution as start values (:func:`current_values`). A rebuild: re-adding the blocks without
+    the loss to the same problem made every later Ceres solve ~1.7× slower."""
     ba = build_problem(data, cam_from_world, point_xyz, options, obs_mask=mask,
                        loss=pyceres.CauchyLoss(ROBUST_SCALE))
     summary = solve(ba, replace(options, tolerance=ROBUST_TOLERANCES))
@@ -120,23 +121,26 @@ def robust_start(
                                       tuple(map(float, z[j])), (float("nan"), float("nan")),
                                       tuple(map(float, e[j] * sig[j]))))
     cur, cfw, pts = current_values(ba, data, point_xyz)
-    return build_problem(cur, cfw, pts, options, obs_mask=mask)
+    return build_problem(cur, cfw, pts, options, obs_mask=mask), cur, cfw, pts
 
 
 def readmit(data: FieldData, res: AdjustmentResult, report: SnoopingReport, k: float) -> list[int]:
     """The measurements removed at the robust start whose residuals at the least-squares solution ``res`` are
     within the w-test's critical value ``k`` in both coordinates, in units of their σ times σ0 (the robust start
     scaled by σ̂ too; the solution's uncertainty would only widen the bound); they move from ``report.flagged``
-    to ``report.readmitted``. Where a robust solution
-    is wrong for an image (seen once: two good rays of a border image off by 12–15 σ while least squares,
-    without them, fits them within 2 σ), its good measurements come back here."""
+    to ``report.readmitted``. Where a robust solution is wrong for an image (seen once: two good rays of a
+    border image off by 12–15 σ while least squares, without them, fits them within 2 σ), its good measurements
+    come back here."""
     obs = data.observations
     imap = data.image_map()
     back, keep = [], []
     for f in report.flagged:
+        if f.round != 0 or f.kind != "image":
+            keep.append(f)
+            continue
         j = f.obs_index
-        iid, pid = int(obs.image_id[j]) if f.round == 0 else -1, int(obs.point_id[j])
-        if f.round != 0 or f.kind != "image" or iid not in res.cam_from_world or pid not in res.points:
+        iid, pid = int(obs.image_id[j]), int(obs.point_id[j])
+        if iid not in res.cam_from_world or pid not in res.points:
             keep.append(f)
             continue
         cam = res.cameras[imap[iid].camera_id]
@@ -195,8 +199,7 @@ def data_snooping(
     cfw, pts = dict(cam_from_world), dict(point_xyz)
     ba: BAProblem | None = None
     if robust:
-        ba = robust_start(data, cfw, pts, options, alpha, mask, report)
-        cur, cfw, pts = current_values(ba, data, pts)
+        ba, cur, cfw, pts = robust_start(data, cfw, pts, options, alpha, mask, report)
     removed: list[int] = []
     demoted: list[int] = []
     readmit_checked = not robust
