@@ -264,3 +264,21 @@ def test_calibration_json_round_trip_with_cross_covariances(tmp_path):
     np.testing.assert_allclose(back.cross_covariance("b", "a"), cross[("a", "b")].T)
     np.testing.assert_allclose(back.cameras["b"].covariance, cov)
     np.testing.assert_allclose(back.cameras["b"].boresight_opk, [0.1, -0.2, 1.0], atol=1e-12)
+
+
+def test_plain_csv_split_equals_the_csv_module(tmp_path):
+    """The bulk split of unquoted tables gives the csv module's records, line numbers and errors."""
+    from mmsba.io.csvtable import _split_csv, _split_plain
+    from mmsba.io.errors import InputError
+
+    rng = np.random.default_rng(3)
+    alphabet = ["a", "1", ".5", " ", "\t", ",", "\n", "-2e3", "x_y"]
+    for k in range(300):
+        text = "".join(rng.choice(alphabet, size=rng.integers(0, 60)))
+        outs = []
+        for split in (_split_plain, _split_csv):
+            try:
+                outs.append(split(tmp_path / "t.csv", text))
+            except InputError as e:
+                outs.append(("error", str(e)))
+        assert outs[0] == outs[1], (k, repr(text), outs)
