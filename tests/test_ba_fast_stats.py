@@ -180,3 +180,29 @@ def test_row_quadratic_forms_grouped_and_gathered(repeat):
     Q = G @ G.T
     ref = np.einsum("ij,jk,ik->i", J.toarray(), Q, J.toarray())
     np.testing.assert_allclose(_row_quadratic_forms(J, Q, chunk=64), ref, rtol=1e-12)
+
+
+@pytest.mark.parametrize("eliminate", ["points", "poses"])
+def test_downdated_hat_equals_statistics_without_the_rows(small_problem, eliminate):
+    """Woodbury downdate of the hat diagonal (measurements and a control prior taken out) against a statistics
+    step over the remaining residual blocks at the same linearisation."""
+    from mmsba.adjust.stats import block_stats as core_block_stats
+    from mmsba.adjust.stats import downdated_hat
+
+    ba = small_problem
+    full = core_block_stats(ba.problem, ba.stat_blocks(), ba.residual_blocks(), eliminate)
+    rng = np.random.default_rng(4)
+    n_obs, n_ctrl = len(ba.obs_blocks), len(ba.control_blocks)
+    drop_obs = rng.choice(n_obs, 12, replace=False)
+    drop_ctrl = [1]
+    keep_obs = np.ones(n_obs, bool)
+    keep_obs[drop_obs] = False
+    keep_ctrl = np.ones(n_ctrl, bool)
+    keep_ctrl[drop_ctrl] = False
+    blocks = [b for b, k in zip(ba.obs_blocks, keep_obs, strict=True) if k]
+    blocks += [b for b, k in zip(ba.control_blocks, keep_ctrl, strict=True) if k]
+    ref = core_block_stats(ba.problem, ba.stat_blocks(), blocks, eliminate).h
+    keep = np.r_[np.repeat(keep_obs, 2), np.repeat(keep_ctrl, 3)]
+    h = downdated_hat(full, keep)
+    assert np.abs(full.h[keep] - ref).max() > 1e-4  # the removal changes the hat diagonal measurably
+    np.testing.assert_allclose(h, ref, atol=1e-10)

@@ -22,12 +22,14 @@ WARM_TRUST_REGION_RADIUS = 1e12
 class SolveOptions:
     """max_iterations; tolerance: Ceres' function, gradient and parameter tolerance (one value for the three,
     a (function, gradient, parameter) triple, or None for pycolmap's defaults); num_threads (None: pycolmap's
-    choice); initial_trust_region_radius (None: Ceres' default)."""
+    choice); initial_trust_region_radius (None: Ceres' default); sparse_solver: a Ceres linear solver type
+    (e.g. "SPARSE_NORMAL_CHOLESKY") used where pycolmap would choose SPARSE_SCHUR (None: keep it)."""
 
     max_iterations: int = 100
     tolerance: float | tuple[float, float, float] | None = CERES_TOLERANCES
     num_threads: int | None = 1
     initial_trust_region_radius: float | None = None
+    sparse_solver: str | None = None
 
 
 def solver_options(pp: PoseProblem, options: SolveOptions) -> pyceres.SolverOptions:
@@ -43,6 +45,8 @@ def solver_options(pp: PoseProblem, options: SolveOptions) -> pyceres.SolverOpti
         so.num_threads = options.num_threads
     if options.initial_trust_region_radius is not None:
         so.initial_trust_region_radius = options.initial_trust_region_radius
+    if options.sparse_solver is not None and so.linear_solver_type == pyceres.LinearSolverType.SPARSE_SCHUR:
+        so.linear_solver_type = getattr(pyceres.LinearSolverType, options.sparse_solver)
     so.minimizer_progress_to_stdout = False
     return so
 

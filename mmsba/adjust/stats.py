@@ -40,6 +40,11 @@ class BlockStats:
     Ainv: np.ndarray
     P: np.ndarray
     Y: np.ndarray
+    #: the whitened Jacobian split as in the elimination: per row its eliminated block (-1: none) and that block's
+    #: (padded) values, and the kept columns (sparse); for :func:`downdated_hat`
+    row_e: np.ndarray | None = None
+    JE: np.ndarray | None = None
+    JK: sp.csr_matrix | None = None
 
     def cov(self, kind: str, key: int) -> np.ndarray | None:
         """Covariance of block (kind, id); None for blocks not in the statistics (held constant)."""
@@ -225,7 +230,53 @@ def _block_stats(problem, blocks, residual_blocks, eliminate, chunk, label, comp
         else:
             k0 = int(k_of_col[starts[b]])
             kept[(kind, key)] = slice(k0, k0 + size)
-    return BlockStats(h, n_cols, "points" if ekind == "point" else "poses", Qkk, kept, elim, elim_size, Ainv, P, Y)
+    return BlockStats(h, n_cols, "points" if ekind == "point" else "poses", Qkk, kept, elim, elim_size, Ainv, P, Y,
+                      row_e, JE, JK)
+
+
+def downdated_hat(stats: BlockStats, keep: np.ndarray, chunk: int = 4096) -> np.ndarray:
+    """Hat-matrix diagonal of the rows ``keep`` (bool over the rows of ``stats``) once the other rows are taken out
+    of the problem, at the linearisation of ``stats`` (a snooping round that removed a few measurements and
+    re-solved moves the solution by a fraction of σ, the Jacobian by far less). Sherman–Morrison–Woodbury with
+    the removed rows D: N'⁻¹ = N⁻¹ + X M⁻¹ Xᵀ, X = N⁻¹ Dᵀ, M = I − D X, so h'_r = h_r + u_r M⁻¹ u_rᵀ with
+    u_r = J_r X; N⁻¹ applied through the Schur blocks (x_K = Qkk (d_K − Σ_e Y_eᵀ d_e), x_e = A_e⁻¹ d_e − Y_e x_K).
+    Cost: a few products with the q removed rows instead of the whole statistics step."""
+    if stats.JK is None:
+        raise ValueError("these statistics keep no Jacobian: downdated_hat needs block_stats' output")
+    keep = np.asarray(keep, dtype=bool)
+    drop = np.flatnonzero(~keep)
+    if len(drop) == 0:
+        return stats.h.copy()
+    from threadpoolctl import threadpool_limits
+
+    with threadpool_limits(limits=1, user_api="blas"):
+        return _downdated_hat(stats, keep, drop, chunk)
+
+
+def _downdated_hat(stats: BlockStats, keep: np.ndarray, drop: np.ndarray, chunk: int) -> np.ndarray:
+    row_e, JE, JK, Y = stats.row_e, stats.JE, stats.JK, stats.Y  # Y: (nE, kmax, nK)
+    nE, kmax = stats.Ainv.shape[:2]
+    q = len(drop)
+    dE = np.zeros((nE, kmax, q))
+    de = row_e[drop]
+    has = de >= 0
+    dE[de[has], :, np.flatnonzero(has)] = JE[drop[has]]
+    dK = JK[drop].T.toarray()  # (nK, q)
+    nK = stats.Qkk.shape[0]
+    Yf = Y.reshape(nE * kmax, nK)
+    XK = stats.Qkk @ (dK - Yf.T @ dE.reshape(nE * kmax, q))
+    XE = stats.Ainv @ dE - (Yf @ XK).reshape(nE, kmax, q)
+
+    # J X = J_E X_E + J_K X_K with J_E as a sparse matrix over the eliminated blocks' (padded) columns
+    r_e = np.flatnonzero(row_e >= 0)
+    c_e = (row_e[r_e, None] * kmax + np.arange(kmax)).ravel()
+    JEs = sp.csr_matrix((JE[r_e].ravel(), (np.repeat(r_e, kmax), c_e)), shape=(len(row_e), nE * kmax))
+    rows = np.flatnonzero(keep)
+    X = np.vstack([XE.reshape(nE * kmax, q), XK])
+    J = sp.hstack([JEs, JK], format="csr")
+    U = J[rows] @ X
+    M = np.eye(q) - J[drop] @ X  # I − D X
+    return stats.h[rows] + np.einsum("rq,rq->r", U @ np.linalg.inv(M), U)
 
 
 #: odd 64-bit multipliers hashing a row's column indices (grouping rows by their columns)

@@ -31,7 +31,7 @@ from mmsba.adjust.blocks import (
 from mmsba.adjust.datum import minimal_datum, to_inner_constraints
 from mmsba.adjust.solve import CERES_TOLERANCES, WARM_TRUST_REGION_RADIUS, SolveOptions, solver_options
 from mmsba.adjust.solve import solve as core_solve
-from mmsba.adjust.stats import BlockStats, w_tests
+from mmsba.adjust.stats import BlockStats, downdated_hat, w_tests
 from mmsba.adjust.stats import block_stats as core_block_stats
 from mmsba.adjust.stats import sigma0 as sigma0_of
 from mmsba.adjust.tangent import eop_jacobian, eop_of_pose_params, eops_of_pose_params  # noqa: F401 (re-exported)
@@ -58,11 +58,16 @@ class AdjustOptions:
     tolerance: float | tuple[float, float, float] | None = CERES_TOLERANCES
     num_threads: int | None = 1  # None: pycolmap's choice
     progress: Callable[[str], None] | None = None
+    #: Ceres linear solver where pycolmap chooses SPARSE_SCHUR (100–1000 images; None: SPARSE_SCHUR). On the
+    #: default calibration field Ceres' automatic Schur ordering mixes points and poses (409 of 875 blocks
+    #: eliminated), and the sparse Cholesky of the whole normal equations solves ~1.4× faster to the same cost
+    #: (benchmarks/field_ba.py).
+    sparse_solver: str | None = "SPARSE_NORMAL_CHOLESKY"
 
     def solve_options(self, warm: bool = False) -> SolveOptions:
         """``warm``: the start is the solution of the same problem with a few measurements removed."""
         return SolveOptions(self.max_iterations, self.tolerance, self.num_threads,
-                            WARM_TRUST_REGION_RADIUS if warm else None)
+                            WARM_TRUST_REGION_RADIUS if warm else None, self.sparse_solver)
 
     def groups(self, camera_id: int) -> IntrinsicsGroups:
         if isinstance(self.intrinsics, dict):
@@ -442,6 +447,7 @@ def collect_result(
     datum: str,
     start_xyz: dict[int, np.ndarray] | None = None,
     covariances: bool = True,
+    hat_from: tuple[BlockStats, np.ndarray] | None = None,
 ) -> AdjustmentResult:
     """σ0, covariances (scaled by σ0²), residuals and w-tests of a solved problem.
 
@@ -450,20 +456,33 @@ def collect_result(
     ``covariances=False`` (not for the inner datum, whose solution needs them) leaves ``eop_cov``,
     ``camera_cov`` and ``point_cov`` empty (w-tests and redundancy numbers only, e.g. a snooping round that
     flags); :func:`add_covariances` fills them later from the statistics kept on ``ba``.
+    ``hat_from=(stats, keep)``: the redundancy numbers come from the statistics of this problem before some rows
+    were removed (``keep``: bool over that problem's rows) by :func:`mmsba.adjust.stats.downdated_hat`, at that
+    linearisation, instead of a new statistics step (a snooping round that flags; no covariances then).
     """
     from threadpoolctl import threadpool_limits
 
+    if hat_from is not None and (covariances or datum == "inner"):
+        raise ValueError("collect_result: covariances need a statistics step, not a downdate")
     with threadpool_limits(limits=1, user_api="blas"):  # mid-sized products: threads cost more than they give
-        return _collect_result(ba, summary, data, time_s, datum, start_xyz, covariances or datum == "inner")
+        return _collect_result(ba, summary, data, time_s, datum, start_xyz, covariances or datum == "inner",
+                               hat_from)
 
 
-def _collect_result(ba, summary, data, time_s, datum, start_xyz, covariances) -> AdjustmentResult:
-    stats = block_stats(ba, label=_labeller(data))
-    ba.stats = stats
+def _collect_result(ba, summary, data, time_s, datum, start_xyz, covariances, hat_from) -> AdjustmentResult:
+    if hat_from is None:
+        stats = block_stats(ba, label=_labeller(data))
+        ba.stats = stats
+        h, n_unknowns = stats.h, stats.n_unknowns
+    else:
+        h, n_unknowns = downdated_hat(*hat_from), hat_from[0].n_unknowns
+        ba.stats = None
     e = ba.whitened_residuals()
     n_rows = len(e)
-    sigma0, redundancy_total = sigma0_of(e, stats.n_unknowns)  # control or minimal datum: full rank
-    w, r = w_tests(e, stats.h)
+    if len(h) != n_rows:
+        raise ValueError(f"collect_result: {len(h)} redundancy numbers for {n_rows} residual rows")
+    sigma0, redundancy_total = sigma0_of(e, n_unknowns)  # control or minimal datum: full rank
+    w, r = w_tests(e, h)
     M = len(ba.obs_blocks)
     sig = data.observations.sigma[ba.obs_index]
     res_px = e[: 2 * M].reshape(M, 2) * sig[:, None]
@@ -486,7 +505,7 @@ def _collect_result(ba, summary, data, time_s, datum, start_xyz, covariances) ->
         sigma0=sigma0,
         redundancy_total=float(redundancy_total),
         n_obs_rows=n_rows,
-        n_unknowns=stats.n_unknowns,
+        n_unknowns=n_unknowns,
         iterations=summary.num_successful_steps + summary.num_unsuccessful_steps,
         time_s=time_s,
         final_cost=summary.final_cost,

@@ -203,21 +203,11 @@ def data_snooping(
     removed: list[int] = []
     demoted: list[int] = []
     readmit_checked = not robust
-    for rnd in range(1, max_rounds + 1):
-        # Covariances are added once, at the end. A later round removes the flagged measurements from the
-        # problem and goes on from the current solution where that equals a rebuild, else rebuilds.
-        if ba is not None and remove_measurements(ba, cur, removed, demoted, options.datum):
-            t0 = time.perf_counter()
-            summary = solve(ba, options, warm=True)
-            res = collect_result(ba, summary, cur, time.perf_counter() - t0, options.datum, pts, covariances=False)
-        else:
-            res, ba = adjust(cur, cfw, pts, options, obs_mask=mask, covariances=False)
-        removed, demoted = [], []
-        report.rounds = rnd
-        if options.progress is not None:
-            options.progress(
-                f"snooping round {rnd}: sigma0 {res.sigma0:.3f}, max |w| {np.abs(res.w).max() if res.w.size else 0:.2f}"
-            )
+    base = None  # (statistics, obs_index, control ids) of the last full statistics step of ``ba``
+
+    def test_round(res: AdjustmentResult, rnd: int) -> int:
+        """w-tests of one round: flag, mark for removal (``removed``, ``demoted``), return the count."""
+        nonlocal cur
         wmax = np.abs(res.w).max(axis=1) if len(res.w) else np.zeros(0)
         new_flags = 0
         pid_of = cur.observations.point_id[res.obs_index]
@@ -227,19 +217,9 @@ def data_snooping(
             oi = int(res.obs_index[j])
             mask[oi] = False
             removed.append(oi)
-            report.flagged.append(
-                Flagged(
-                    "image",
-                    rnd,
-                    oi,
-                    int(cur.observations.image_id[oi]),
-                    p,
-                    float(wmax[j]),
-                    tuple(map(float, res.w[j])),
-                    tuple(map(float, res.redundancy[j])),
-                    tuple(map(float, res.residuals_px[j])),
-                )
-            )
+            report.flagged.append(Flagged("image", rnd, oi, int(cur.observations.image_id[oi]), p, float(wmax[j]),
+                                          tuple(map(float, res.w[j])), tuple(map(float, res.redundancy[j])),
+                                          tuple(map(float, res.residuals_px[j]))))
             new_flags += 1
         if test_control and len(res.control_ids):
             cw = np.abs(res.control_w).max(axis=1)
@@ -247,26 +227,48 @@ def data_snooping(
             if demote:
                 i = max(demote, key=lambda i: cw[i])  # one control point per round
                 pid = res.control_ids[i]
-                report.flagged.append(
-                    Flagged(
-                        "control",
-                        rnd,
-                        -1,
-                        -1,
-                        pid,
-                        float(cw[i]),
-                        tuple(map(float, res.control_w[i])),
-                        (),
-                        tuple(map(float, res.control_residuals[i])),
-                    )
-                )
+                report.flagged.append(Flagged("control", rnd, -1, -1, pid, float(cw[i]),
+                                              tuple(map(float, res.control_w[i])), (),
+                                              tuple(map(float, res.control_residuals[i]))))
                 report.demoted_control.append(pid)
                 demoted.append(pid)
-                cur = replace(
-                    cur,
-                    points=[PointSpec(p.point_id, ROLE_TIE) if p.point_id == pid else p for p in cur.points],
-                )
+                cur = replace(cur, points=[PointSpec(p.point_id, ROLE_TIE) if p.point_id == pid else p
+                                           for p in cur.points])
                 new_flags += 1
+        return new_flags
+
+    for rnd in range(1, max_rounds + 1):
+        # Covariances are added once, at the end. A later round removes the flagged measurements from the
+        # problem and goes on from the current solution where that equals a rebuild, else rebuilds; its
+        # redundancy numbers then come from the last full statistics step by a downdate, and a round that
+        # flags nothing there is tested again on a full statistics step before the snooping ends.
+        downdated = False
+        if ba is not None and remove_measurements(ba, cur, removed, demoted, options.datum):
+            t0 = time.perf_counter()
+            hat_from = None
+            if base is not None:
+                ctrl = set(ba.control_ids)
+                keep = np.r_[np.repeat(np.isin(base[1], ba.obs_index), 2),
+                             np.repeat([pid in ctrl for pid in base[2]], 3)].astype(bool)
+                hat_from, downdated = (base[0], keep), True
+            summary = solve(ba, options, warm=True)
+            res = collect_result(ba, summary, cur, time.perf_counter() - t0, options.datum, pts, covariances=False,
+                                 hat_from=hat_from)
+        else:
+            res, ba = adjust(cur, cfw, pts, options, obs_mask=mask, covariances=False)
+        if not downdated:
+            base = (ba.stats, ba.obs_index.copy(), list(ba.control_ids))
+        removed, demoted = [], []
+        report.rounds = rnd
+        if options.progress is not None:
+            options.progress(
+                f"snooping round {rnd}: sigma0 {res.sigma0:.3f}, max |w| {np.abs(res.w).max() if res.w.size else 0:.2f}"
+            )
+        new_flags = test_round(res, rnd)
+        if new_flags == 0 and downdated:
+            res = collect_result(ba, summary, cur, res.time_s, options.datum, pts, covariances=False)
+            base = (ba.stats, ba.obs_index.copy(), list(ba.control_ids))
+            new_flags = test_round(res, rnd)
         if new_flags == 0 and not readmit_checked:
             readmit_checked = True
             back = readmit(cur, res, report, k)
@@ -281,4 +283,6 @@ def data_snooping(
         cfw = dict(res.cam_from_world)
         pts = {**pts, **res.points}
         cur = replace(cur, cameras={**cur.cameras, **res.cameras})
+    if ba.stats is None:  # max_rounds reached on a downdated round: the covariances need a statistics step
+        res = collect_result(ba, summary, cur, res.time_s, options.datum, pts, covariances=False)
     return add_covariances(res, ba), ba, report
