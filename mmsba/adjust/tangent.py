@@ -84,15 +84,23 @@ def eop_jacobian(params: np.ndarray) -> np.ndarray:
     C = −Rᵀt moves by −2Rᵀ[t]× δ − Rᵀ δt; world_from_photo M = Rᵀ F (F = CAM_FROM_PHOTO) becomes
     M exp(−2Fδ), and a right rotation θ of M = Rx(ω) Ry(φ) Rz(κ) changes the angles by H⁻¹θ with
     H = [Rz(κ)ᵀ Ry(φ)ᵀ x̂, Rz(κ)ᵀ ŷ, ẑ] (singular at φ = ±90°, as the angles are)."""
-    params = np.asarray(params, dtype=float)
-    R = quat_matrix(params[:4])
-    _, phi, kappa = eop_of_pose_params(params)[3:]
-    Rz_t = rot_z(kappa).T
-    H = np.column_stack([Rz_t @ rot_y(phi).T[:, 0], Rz_t[:, 1], [0.0, 0.0, 1.0]])
-    J = np.zeros((6, 6))
-    J[:3, :3] = -2.0 * R.T @ skew(params[4:])
-    J[:3, 3:] = -R.T
-    J[3:, :3] = np.linalg.solve(H, -2.0 * CAM_FROM_PHOTO)
+    return eop_jacobians(np.asarray(params, dtype=float).reshape(1, 7))[0]
+
+
+def eop_jacobians(params: np.ndarray) -> np.ndarray:
+    """:func:`eop_jacobian` of many pose blocks (n, 7) at once: (n, 6, 6)."""
+    P = np.asarray(params, dtype=float).reshape(-1, 7)
+    eops, R = eops_of_pose_params(P)
+    Rt = np.swapaxes(R, 1, 2)
+    Rz_t = np.swapaxes(rot_z(eops[:, 5]), 1, 2)
+    H = np.zeros((len(P), 3, 3))
+    H[:, :, 0] = np.einsum("nij,nj->ni", Rz_t, rot_y(eops[:, 4])[:, 0, :])  # Rz(κ)ᵀ Ry(φ)ᵀ x̂: Ry(φ)'s first row
+    H[:, :, 1] = Rz_t[:, :, 1]
+    H[:, 2, 2] = 1.0
+    J = np.zeros((len(P), 6, 6))
+    J[:, :3, :3] = -2.0 * Rt @ skew(P[:, 4:])
+    J[:, :3, 3:] = -Rt
+    J[:, 3:, :3] = np.linalg.solve(H, np.broadcast_to(-2.0 * CAM_FROM_PHOTO, (len(P), 3, 3)))
     return J
 
 

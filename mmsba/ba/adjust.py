@@ -34,7 +34,12 @@ from mmsba.adjust.solve import solve as core_solve
 from mmsba.adjust.stats import BlockStats, downdated_hat, w_tests
 from mmsba.adjust.stats import block_stats as core_block_stats
 from mmsba.adjust.stats import sigma0 as sigma0_of
-from mmsba.adjust.tangent import eop_jacobian, eop_of_pose_params, eops_of_pose_params  # noqa: F401 (re-exported)
+from mmsba.adjust.tangent import (  # noqa: F401 (re-exported)
+    eop_jacobian,
+    eop_jacobians,
+    eop_of_pose_params,
+    eops_of_pose_params,
+)
 from mmsba.ba.problem import ROLE_CHECK, ROLE_CONTROL, FieldData, copy_camera
 from mmsba.geometry.rigid import Rigid3
 
@@ -555,12 +560,12 @@ def _fill_covariances(res: AdjustmentResult, ba: BAProblem, stats: BlockStats, p
     if point_tcov is None:
         point_tcov = {pid: _point_cov_xyz(ba, stats, pid) for pid in ba.point_ids}
     s2 = res.sigma0**2
-    for iid in ba.image_ids:
-        if iid in pose_tcov:
-            Je = eop_jacobian(pose_params[iid])
-            res.eop_cov[iid] = s2 * Je @ pose_tcov[iid] @ Je.T
-        else:
-            res.eop_cov[iid] = np.zeros((6, 6))
+    ids = [iid for iid in ba.image_ids if iid in pose_tcov]
+    if ids:
+        Je = eop_jacobians(np.array([pose_params[iid] for iid in ids]))
+        C = s2 * Je @ np.array([pose_tcov[iid] for iid in ids]) @ np.swapaxes(Je, 1, 2)
+        res.eop_cov.update(zip(ids, C, strict=True))
+    res.eop_cov.update({iid: np.zeros((6, 6)) for iid in ba.image_ids if iid not in pose_tcov})
     for cid in ba.camera_ids:
         c = stats.cov("camera", cid)
         res.camera_cov[cid] = (ba.free_camera_idx[cid], s2 * c) if c is not None else ([], np.zeros((0, 0)))

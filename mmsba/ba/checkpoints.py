@@ -11,7 +11,6 @@ from dataclasses import dataclass, field
 
 import numpy as np
 import pycolmap
-from scipy.optimize import least_squares
 
 from mmsba.ba.adjust import AdjustmentResult
 from mmsba.ba.problem import ROLE_CHECK, FieldData
@@ -90,8 +89,10 @@ def _ray_covariances(cams: list[pycolmap.Camera], perturbed: list[tuple[np.ndarr
     return out
 
 
-def _intersect(cams, Ts, covs, xy, X0):
-    """Weighted (full 2×2 per ray) intersection; returns X, its covariance, whitened residuals, Jacobian."""
+def _intersect(cams, Ts, covs, xy, X0, max_iterations: int = 30):
+    """Weighted (full 2×2 per ray) intersection by Gauss–Newton from ``X0`` (the linear intersection); the
+    Jacobian by central differences (±1e-6 of the range, the 7 points of all rays projected in one call per
+    camera). Returns X, its covariance, whitened residuals and the Jacobian at X."""
     Linv = np.linalg.inv(np.linalg.cholesky(np.asarray(covs)))
     R = np.array([T.R for T in Ts])
     t = np.array([T.t for T in Ts])
@@ -100,17 +101,28 @@ def _intersect(cams, Ts, covs, xy, X0):
     for k, c in enumerate(cams):
         groups.setdefault(id(c), []).append(k)
     by_cam = [(cams[ks[0]], np.array(ks)) for ks in groups.values()]
+    n = len(cams)
 
-    def f(X):
-        Xc = R @ X + t
-        uv = np.empty((len(cams), 2))
+    def f_and_jac(X):
+        h = 1e-6 * max(1.0, float(np.median(np.linalg.norm(R @ X + t, axis=1))))
+        P = X + np.vstack([np.zeros(3), h * np.eye(3), -h * np.eye(3)])  # (7, 3)
+        Xc = np.einsum("nij,pj->npi", R, P) + t[:, None, :]  # (n, 7, 3)
+        uv = np.empty((n, 7, 2))
         for c, ks in by_cam:
-            uv[ks] = np.asarray(c.img_from_cam(Xc[ks]))
-        return np.einsum("nij,nj->ni", Linv, uv - xy).ravel()
+            uv[ks] = np.asarray(c.img_from_cam(Xc[ks].reshape(-1, 3))).reshape(len(ks), 7, 2)
+        r = np.einsum("nij,npj->npi", Linv, uv - xy[:, None, :])  # (n, 7, 2) whitened
+        J = np.transpose((r[:, 1:4] - r[:, 4:7]) / (2 * h), (0, 2, 1)).reshape(2 * n, 3)
+        return r[:, 0].ravel(), J
 
-    sol = least_squares(f, X0, method="lm", xtol=1e-14, ftol=1e-14)
-    J = sol.jac
-    return sol.x, np.linalg.inv(J.T @ J), sol.fun, J
+    X = np.asarray(X0, dtype=float).copy()
+    for _ in range(max_iterations):
+        e, J = f_and_jac(X)
+        dx = np.linalg.lstsq(J, -e, rcond=None)[0]
+        X = X + dx
+        if np.linalg.norm(dx) <= 1e-12 * max(1.0, np.linalg.norm(X)):
+            break
+    e, J = f_and_jac(X)
+    return X, np.linalg.inv(J.T @ J), e, J
 
 
 def evaluate_check_points(

@@ -22,7 +22,7 @@ from __future__ import annotations
 import numpy as np
 import scipy.sparse as sp
 
-from mmsba.adjust.tangent import eop_jacobian
+from mmsba.adjust.tangent import eop_jacobians
 from mmsba.ba.adjust import AdjustmentResult, BAProblem
 from mmsba.io.eop_cov import EOPJointCovariance
 
@@ -40,18 +40,18 @@ def joint_eop_covariance(ba: BAProblem, res: AdjustmentResult, image_ids: list[i
     names = names if names is not None else [str(i) for i in image_ids]
     n = len(image_ids)
     s0 = float(res.sigma0)
-    Je = {i: eop_jacobian(np.array(ba.pose_block(i))) for i in image_ids}
+    Je = dict(zip(image_ids, eop_jacobians(np.array([ba.pose_block(i) for i in image_ids]).reshape(-1, 7)),
+                  strict=True))
     D = np.zeros((n, 6, 6))
     if st.eliminated == "poses":
-        rows = []
-        for k, i in enumerate(image_ids):
-            if ("pose", i) in st.elim:
-                e = st.elim[("pose", i)]
-                D[k] = s0**2 * Je[i] @ st.Ainv[e][:6, :6] @ Je[i].T
-                rows.append(sp.csr_matrix(s0 * Je[i] @ st.Y[e][:6]))  # Y_e = A_e⁻¹ B_e, kept by the statistics
-            else:
-                rows.append(sp.csr_matrix((6, st.Qkk.shape[0])))
-        G = sp.vstack(rows, format="csr") if rows else sp.csr_matrix((0, st.Qkk.shape[0]))
+        nK = st.Qkk.shape[0]
+        ks = [k for k, i in enumerate(image_ids) if ("pose", i) in st.elim]
+        es = np.array([st.elim[("pose", image_ids[k])] for k in ks], dtype=np.int64)
+        Jk = np.array([Je[image_ids[k]] for k in ks]).reshape(-1, 6, 6)
+        D[ks] = s0**2 * Jk @ st.Ainv[es][:, :6, :6] @ np.swapaxes(Jk, 1, 2)
+        Gd = np.zeros((n, 6, nK))
+        Gd[ks] = s0 * Jk @ st.Y[es][:, :6]  # Y_e = A_e⁻¹ B_e, kept by the statistics
+        G = sp.csr_matrix(Gd.reshape(6 * n, nK))
         M = st.Qkk
     else:
         cols = [st.kept.get(("pose", i)) for i in image_ids]
