@@ -539,3 +539,90 @@ def test_best_pass_keeps_each_points_longest_pass():
     keep, dropped = best_pass(["a", "a", "a", "a"], np.array([10.0, 0.0, 11.0, 1.0]), 5.0)  # unsorted times
     assert list(keep) == [False, True, False, True]  # a tie: the earlier pass
     assert dropped == {"a": 2}
+
+
+def _chain(traj: Trajectory, seed: int = 5, n: int = 15, shared_q: int = 0, cal: SystemCalibration | None = None):
+    """A smoother-like error chain on ``traj`` (epochs every 1 s, random SPD covariances and gains), optionally
+    with a shared part of ``shared_q`` parameters whose first six are camera cam0's calibration errors."""
+    from mmsba.io.poses_shared import CAL_PARAMS
+    from mmsba.io.trajectory_cov import SharedPart, TrajectoryCovariance
+
+    rng = np.random.default_rng(seed)
+    t = np.arange(traj.t_start, traj.t_end + 1e-9, 1.0)
+    M = len(t)
+    G = rng.normal(size=(M, n, n)) * 0.05
+    P = G @ np.swapaxes(G, 1, 2) + 1e-4 * np.eye(n)
+    B = 0.9 * np.eye(n) + 0.02 * rng.normal(size=(M - 1, n, n))
+    r = FRAME.ecef_from_enu(traj.interpolate(t).position)
+    shared = None
+    if shared_q:
+        cam = next(iter(cal.cameras))
+        lever, opk = calibration_from_body_from_cam(cal.cameras[cam].body_from_cam)
+        names = [f"cal:{cam}:{p}" for p in CAL_PARAMS] + [f"x{k}" for k in range(shared_q - 6)]
+        A = rng.normal(size=(shared_q, shared_q))
+        shared = SharedPart(0.01 * rng.normal(size=(M, 6, shared_q)), A @ A.T * 1e-4, names,
+                            {cam: np.concatenate([lever, opk]), "not-a-camera": np.zeros(6)})
+    return TrajectoryCovariance(t, P, B, r, shared=shared)
+
+
+def test_parameter_transform_inverts_the_pose_error_of_a_parameter_change():
+    """[δp, ε] of a small change of (E, N, U, roll, pitch, heading), ε the world-frame rotation vector of
+    world_from_body (the chain's convention), mapped back by the transform gives the change."""
+    from mmsba.georef.poses import _parameter_transform
+
+    rng = np.random.default_rng(2)
+    s = TRAJ.interpolate(T0 + np.array([1.3, 7.9, 15.2, 22.0]))
+    T = _parameter_transform(TRAJ, s.position, s.rpy)
+    for _ in range(5):
+        # metres of position: the local level turns with it (~1.6e-7 rad/m), which the transform must undo
+        d = rng.normal(size=(len(s.position), 6)) * np.r_[np.full(3, 10.0), np.full(3, 1e-5)]
+        R0 = TRAJ.world_from_body_at(s.position, s.rpy)
+        R1 = TRAJ.world_from_body_at(s.position + d[:, :3], s.rpy + d[:, 3:])
+        pose_err = np.hstack([d[:, :3], log_so3(R1 @ np.swapaxes(R0, 1, 2))])
+        back = np.einsum("kij,kj->ki", T, pose_err)  # second-order terms: < 1e-9 rad here
+        np.testing.assert_allclose(back[:, :3], d[:, :3], rtol=0, atol=1e-9)
+        np.testing.assert_allclose(back[:, 3:], d[:, 3:], rtol=0, atol=1e-8)
+
+
+def test_chain_parameter_covariance_is_the_transformed_pose_covariance_and_refuses_a_foreign_chain():
+    from mmsba.georef.poses import _parameter_transform, chain_parameter_covariance
+
+    chain = _chain(TRAJ)
+    times = T0 + np.array([2.25, 2.75, 11.0, 19.6])
+    s = TRAJ.interpolate(times)
+    out = chain_parameter_covariance(chain, TRAJ, times, s.position, s.rpy)
+    C = chain.pose_covariance(times, FRAME.ecef_from_world.T)
+    T = _parameter_transform(TRAJ, s.position, s.rpy)
+    K = len(times)
+    ref = np.zeros((6 * K, 6 * K))
+    for i in range(K):
+        for j in range(K):
+            ref[6 * i:6 * i + 6, 6 * j:6 * j + 6] = T[i] @ C[6 * i:6 * i + 6, 6 * j:6 * j + 6] @ T[j].T
+    np.testing.assert_allclose(out, ref, rtol=1e-10, atol=1e-14)
+    assert np.abs(ref[:6, 6:12]).max() > 0.1 * np.abs(ref[:6, :6]).max()  # epochs correlated: a real test
+    foreign = replace(chain, r_ecef=chain.r_ecef + np.array([0.0, 0.0, 0.01]))
+    with pytest.raises(ValueError, match="does not belong"):
+        chain_parameter_covariance(foreign, TRAJ, times, s.position, s.rpy)
+    near = replace(chain, r_ecef=chain.r_ecef + np.array([0.0, 0.0, 2e-4]))  # within the 1 mm tolerance
+    np.testing.assert_allclose(chain_parameter_covariance(near, TRAJ, times, s.position, s.rpy), out)
+
+
+def test_chain_shared_rows_map_the_shared_errors_to_trajectory_parameters():
+    from mmsba.georef.poses import _parameter_transform, chain_shared_rows
+
+    cal = calibration()
+    times = T0 + np.array([3.1, 9.0, 17.4])
+    s = TRAJ.interpolate(times)
+    assert chain_shared_rows(_chain(TRAJ), TRAJ, cal, times, s.position, s.rpy) is None
+    chain = _chain(TRAJ, shared_q=9, cal=cal)
+    rows, cov, cols = chain_shared_rows(chain, TRAJ, cal, times, s.position, s.rpy)
+    F = chain.shared_factor(times, FRAME.ecef_from_world.T).reshape(len(times), 6, 9)
+    T = _parameter_transform(TRAJ, s.position, s.rpy)
+    np.testing.assert_allclose(rows, np.einsum("kij,kjq->kiq", T, F), rtol=1e-12, atol=1e-16)
+    assert rows.shape == (3, 6, 9) and np.abs(rows).max() > 0
+    np.testing.assert_array_equal(cov, chain.shared.cov)
+    cam = next(iter(cal.cameras))
+    assert cols == {cam: 0}  # the camera's first calibration column; a camera not in the calibration left out
+    wrong = replace(chain, shared=replace(chain.shared, calibration={cam: chain.shared.calibration[cam] + 1e-6}))
+    with pytest.raises(ValueError, match="other lever-arm/boresight values"):
+        chain_shared_rows(wrong, TRAJ, cal, times, s.position, s.rpy)

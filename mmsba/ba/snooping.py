@@ -17,6 +17,12 @@ least squares and w-tests then go on from that solution; they see only the blund
 and take as many rounds as those need (with 1 % blunders of 3–20 px on the default field: 4–5 rounds
 instead of 8–9). When they find nothing more, measurements removed at the start that the least-squares
 solution fits are taken back once (:func:`readmit`).
+
+A round after the first removes its measurements from the built problem and re-solves from the current
+solution; its redundancy numbers come from the last full statistics step by a Woodbury downdate
+(:func:`mmsba.adjust.stats.downdated_hat`: exact at that step's linearisation, a few products with the
+removed rows instead of a new Schur inverse). A round that flags nothing there is tested again on a full
+statistics step, which also gives the covariances, before the snooping ends.
 """
 
 from __future__ import annotations
