@@ -242,3 +242,24 @@ def test_projected_crs_name_batches_and_refusal():
     assert e[0] == pytest.approx(250000.0, abs=1e-3)  # TM2 zone 121: false easting 250 km on the meridian
     with pytest.raises(ValueError, match="EPSG:4326 is not a projected CRS"):
         ProjectedCRS(4326)
+
+
+def test_quaternions_equal_scipy_in_every_branch_batched_and_one_by_one():
+    """Shepperd's four branches (trace, then each diagonal element largest) against scipy's Rotation, for a
+    batch, for single matrices, and for the half-turns about each axis where three branches meet."""
+    from scipy.spatial.transform import Rotation
+
+    Rs = np.concatenate([Rotation.random(400, random_state=4).as_matrix(),
+                         np.stack([np.eye(3), np.diag([1.0, -1, -1]), np.diag([-1.0, 1, -1]), np.diag([-1.0, -1, 1])]),
+                         exp_so3(np.array([[np.pi - 1e-6, 0, 0], [0, np.pi - 1e-6, 0], [0, 0, np.pi - 1e-6],
+                                           [1e-9, -2e-9, 3e-9]]))])
+    branch = np.argmax(np.stack([np.trace(Rs, axis1=1, axis2=2), Rs[:, 0, 0], Rs[:, 1, 1], Rs[:, 2, 2]], 1), 1)
+    assert set(branch.tolist()) == {0, 1, 2, 3}
+    ref = Rotation.from_matrix(Rs).as_quat()
+    ref = np.where(ref[:, 3:4] < 0, -ref, ref)
+    for q in (matrix_to_quat_xyzw(Rs), np.array([matrix_to_quat_xyzw(R) for R in Rs])):
+        d = np.minimum(np.abs(q - ref).max(axis=1), np.abs(q + ref).max(axis=1))  # q ~ −q at qw = 0
+        assert d.max() < 1e-12 and np.all(q[:, 3] >= 0)
+        np.testing.assert_allclose(np.linalg.norm(q, axis=1), 1.0, atol=1e-15)
+    np.testing.assert_allclose(quat_xyzw_to_matrix(ref), Rotation.from_quat(ref).as_matrix(), atol=1e-15)
+    np.testing.assert_allclose(quat_xyzw_to_matrix(3.0 * ref[:5]), Rs[:5], atol=1e-12)  # normalised first

@@ -7,6 +7,8 @@ Functions accept scalars or arrays of shape (N,) and return (3, 3) or (N, 3, 3).
 
 from __future__ import annotations
 
+import math
+
 import numpy as np
 from scipy.spatial.transform import Rotation
 
@@ -79,14 +81,68 @@ def matrix_to_rpy(R) -> np.ndarray:
 
 
 def matrix_to_quat_xyzw(R) -> np.ndarray:
-    """Rotation matrix to unit quaternion [qx, qy, qz, qw] (COLMAP/Eigen order), qw >= 0."""
-    q = Rotation.from_matrix(np.asarray(R, dtype=float)).as_quat()
-    return np.where(q[..., 3:4] < 0, -q, q)
+    """Rotation matrix (..., 3, 3) to unit quaternion [qx, qy, qz, qw] (COLMAP/Eigen order), qw >= 0.
+
+    Shepperd's method in numpy: of the four ways to recover the quaternion the one with the largest divisor
+    (trace or a diagonal element), so every rotation is as accurate as the others; ~50× faster than scipy's
+    Rotation for one matrix (these conversions run per image)."""
+    R = np.asarray(R, dtype=float)
+    if R.shape == (3, 3):
+        return _matrix_to_quat_one(R.tolist())
+    m = R.reshape(-1, 3, 3)
+    d0, d1, d2 = m[:, 0, 0], m[:, 1, 1], m[:, 2, 2]
+    choice = np.argmax(np.stack([d0 + d1 + d2, d0, d1, d2], axis=1), axis=1)
+    q = np.empty((len(m), 4))
+    a21, a12, a02, a20, a10, a01 = m[:, 2, 1], m[:, 1, 2], m[:, 0, 2], m[:, 2, 0], m[:, 1, 0], m[:, 0, 1]
+    for c, (big, rest) in enumerate([
+        (1.0 + d0 + d1 + d2, (a21 - a12, a02 - a20, a10 - a01)),  # w largest: (x, y, z)
+        (1.0 + d0 - d1 - d2, (a21 - a12, a01 + a10, a02 + a20)),  # x largest: (w, y, z)
+        (1.0 - d0 + d1 - d2, (a02 - a20, a01 + a10, a12 + a21)),  # y largest: (w, x, z)
+        (1.0 - d0 - d1 + d2, (a10 - a01, a02 + a20, a12 + a21)),  # z largest: (w, x, y)
+    ]):
+        k = choice == c
+        if not k.any():
+            continue
+        r = 2.0 * np.sqrt(np.maximum(big[k], 1e-300))  # 4 × the largest component
+        big_q, o = 0.25 * r, [x[k] / r for x in rest]
+        slots = {0: (3, 0, 1, 2), 1: (0, 3, 1, 2), 2: (1, 3, 0, 2), 3: (2, 3, 0, 1)}[c]
+        q[k, slots[0]] = big_q
+        q[k, slots[1]], q[k, slots[2]], q[k, slots[3]] = o
+    q /= np.linalg.norm(q, axis=1, keepdims=True)
+    q = np.where(q[:, 3:4] < 0, -q, q)
+    return q.reshape(R.shape[:-2] + (4,))
+
+
+def _matrix_to_quat_one(m: list) -> np.ndarray:
+    """:func:`matrix_to_quat_xyzw` of one matrix (nested lists) in plain floats: the same branches."""
+    (a00, a01, a02), (a10, a11, a12), (a20, a21, a22) = m
+    cands = (a00 + a11 + a22, a00, a11, a22)
+    c = cands.index(max(cands))
+    if c == 0:
+        r = 2.0 * math.sqrt(max(1.0 + a00 + a11 + a22, 1e-300))
+        x, y, z, w = (a21 - a12) / r, (a02 - a20) / r, (a10 - a01) / r, 0.25 * r
+    elif c == 1:
+        r = 2.0 * math.sqrt(max(1.0 + a00 - a11 - a22, 1e-300))
+        x, y, z, w = 0.25 * r, (a01 + a10) / r, (a02 + a20) / r, (a21 - a12) / r
+    elif c == 2:
+        r = 2.0 * math.sqrt(max(1.0 - a00 + a11 - a22, 1e-300))
+        x, y, z, w = (a01 + a10) / r, 0.25 * r, (a12 + a21) / r, (a02 - a20) / r
+    else:
+        r = 2.0 * math.sqrt(max(1.0 - a00 - a11 + a22, 1e-300))
+        x, y, z, w = (a02 + a20) / r, (a12 + a21) / r, 0.25 * r, (a10 - a01) / r
+    n = math.sqrt(x * x + y * y + z * z + w * w) * (-1.0 if w < 0 else 1.0)
+    return np.array([x / n, y / n, z / n, w / n])
 
 
 def quat_xyzw_to_matrix(q) -> np.ndarray:
-    """Unit quaternion [qx, qy, qz, qw] to rotation matrix (normalised first)."""
-    return Rotation.from_quat(np.asarray(q, dtype=float)).as_matrix()
+    """Unit quaternion [qx, qy, qz, qw] (..., 4) to rotation matrix (normalised first)."""
+    q = np.asarray(q, dtype=float)
+    x, y, z, w = np.moveaxis(q / np.linalg.norm(q, axis=-1, keepdims=True), -1, 0)
+    R = np.empty(q.shape[:-1] + (3, 3))
+    R[..., 0, 0], R[..., 0, 1], R[..., 0, 2] = 1 - 2 * (y * y + z * z), 2 * (x * y - z * w), 2 * (x * z + y * w)
+    R[..., 1, 0], R[..., 1, 1], R[..., 1, 2] = 2 * (x * y + z * w), 1 - 2 * (x * x + z * z), 2 * (y * z - x * w)
+    R[..., 2, 0], R[..., 2, 1], R[..., 2, 2] = 2 * (x * z - y * w), 2 * (y * z + x * w), 1 - 2 * (x * x + y * y)
+    return R
 
 
 def exp_so3(rotvec) -> np.ndarray:
