@@ -106,26 +106,15 @@ def write_field_ba(
     r = res.residuals_px
     wabs = np.abs(res.w).max(axis=1) if len(res.w) else np.zeros(0)
     img_of, pt_of = obs.image_id[oi], obs.point_id[oi]
-    rows_i = {k: [] for k in ("image_id", "camera_id", "n", "rms_x_px", "rms_y_px", "rms_px", "max_abs_w")}
-    for i in iids:
-        m = img_of == i
-        rows_i["image_id"].append(inv_img[i])
-        rows_i["camera_id"].append(inv_cam[imap[i].camera_id])
-        rows_i["n"].append(int(m.sum()))
-        rows_i["rms_x_px"].append(float(np.sqrt(np.mean(r[m, 0] ** 2))) if m.any() else float("nan"))
-        rows_i["rms_y_px"].append(float(np.sqrt(np.mean(r[m, 1] ** 2))) if m.any() else float("nan"))
-        rows_i["rms_px"].append(float(np.sqrt(np.mean(np.sum(r[m] ** 2, axis=1)))) if m.any() else float("nan"))
-        rows_i["max_abs_w"].append(float(wabs[m].max()) if m.any() else float("nan"))
-    write_csv(out / "residuals_images.csv", rows_i)
-    rows_p = {k: [] for k in ("point_id", "role", "n", "rms_px", "max_abs_w")}
-    for p in pids:
-        m = pt_of == p
-        rows_p["point_id"].append(inv_pt[p])
-        rows_p["role"].append(pmap[p].role if p in pmap else "tie")
-        rows_p["n"].append(int(m.sum()))
-        rows_p["rms_px"].append(float(np.sqrt(np.mean(np.sum(r[m] ** 2, axis=1)))) if m.any() else float("nan"))
-        rows_p["max_abs_w"].append(float(wabs[m].max()) if m.any() else float("nan"))
-    write_csv(out / "residuals_points.csv", rows_p)
+    n_i, sq_i, w_i = _grouped(img_of, iids, r, wabs)
+    write_csv(out / "residuals_images.csv", {
+        "image_id": [inv_img[i] for i in iids], "camera_id": [inv_cam[imap[i].camera_id] for i in iids], "n": n_i,
+        "rms_x_px": _rms(sq_i[:, 0], n_i), "rms_y_px": _rms(sq_i[:, 1], n_i), "rms_px": _rms(sq_i.sum(axis=1), n_i),
+        "max_abs_w": w_i})
+    n_p, sq_p, w_p = _grouped(pt_of, pids, r, wabs)
+    write_csv(out / "residuals_points.csv", {
+        "point_id": [inv_pt[p] for p in pids], "role": [pmap[p].role if p in pmap else "tie" for p in pids],
+        "n": n_p, "rms_px": _rms(sq_p.sum(axis=1), n_p), "max_abs_w": w_p})
 
     # flagged blunders (adjustment and check-point intersections)
     fl = {
@@ -284,3 +273,24 @@ def summary_markdown(s: dict, prec: dict) -> str:
                 + " |"
             )
     return "\n".join(lines) + "\n"
+
+
+def _grouped(keys: np.ndarray, ids, r: np.ndarray, wabs: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """Per id of ``ids``: the number of residual rows whose key it is, the sums of their squared x and y
+    residuals (n, 2), and their largest |w| (NaN where none)."""
+    ids = np.asarray(list(ids))
+    order = np.argsort(ids, kind="stable")
+    pos = np.searchsorted(ids[order], keys)
+    pos = np.minimum(pos, max(len(ids) - 1, 0))
+    hit = (ids[order][pos] == keys) if len(ids) else np.zeros(len(keys), bool)
+    g = order[pos[hit]]
+    n = np.bincount(g, minlength=len(ids))
+    sq = np.stack([np.bincount(g, weights=r[hit, k] ** 2, minlength=len(ids)) for k in (0, 1)], axis=1)
+    wmax = np.full(len(ids), -np.inf)
+    np.maximum.at(wmax, g, wabs[hit])
+    return n, sq, np.where(n > 0, wmax, np.nan)
+
+
+def _rms(sum_sq: np.ndarray, n: np.ndarray) -> np.ndarray:
+    with np.errstate(invalid="ignore", divide="ignore"):
+        return np.where(n > 0, np.sqrt(sum_sq / np.maximum(n, 1)), np.nan)
