@@ -151,7 +151,8 @@ def evaluate_check_points(
             cams = [_cam(result, data, imap[i].camera_id) for i in iids]
             Ts = [result.cam_from_world[i] for i in iids]
             X0, _ = intersect_point(cams, Ts, obs.xy[sel], obs.sigma[sel], refine=False)
-            if not np.isfinite(X0).all() or any(T.apply(X0)[2] <= 0 for T in Ts):
+            depth = np.array([T.R[2] for T in Ts]) @ X0 + np.array([T.t[2] for T in Ts])
+            if not np.isfinite(X0).all() or np.any(depth <= 0):
                 rep.not_intersected[pid] = "degenerate intersection (rays parallel or from one position)"
                 break
             for i in iids:

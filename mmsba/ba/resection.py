@@ -166,7 +166,8 @@ def intersect_point(
         groups.setdefault(id(cam), []).append(k)
     for ks in groups.values():
         ray[ks] = _rays(cameras[ks[0]], xy[ks])
-    P = np.array([np.hstack([T.R, T.t[:, None]]) for T in cam_from_world])  # (n, 3, 4)
+    P = np.concatenate([np.array([T.R for T in cam_from_world]),
+                        np.array([T.t for T in cam_from_world])[:, :, None]], axis=2)  # (n, 3, 4)
     rows = np.empty((2 * n, 4))
     rows[0::2] = ray[:, 0:1] * P[:, 2] - P[:, 0]
     rows[1::2] = ray[:, 1:2] * P[:, 2] - P[:, 1]
