@@ -170,3 +170,56 @@ def test_noise_free_simulation_is_the_truth_with_the_stated_sigmas():
     xyz = sim.truth_points.xyz[at[o.point_ids[k]]]
     uv = cam[p.images.camera_ids[img[o.image_ids[k]]]].to_pycolmap(1).img_from_cam(cfw.apply(xyz))
     np.testing.assert_allclose(o.xy[k], uv, atol=1e-6)
+
+
+def test_dg_point_covariance_is_the_forward_models(tmp_path):
+    """Eq. (1) with the distance known, X = p + R_wb (lever + D R_bc r), perturbed by draws of each error
+    source (POS position, roll/pitch/heading of a level vehicle, lever arm + boresight OPK, pixel noise on an
+    off-axis ray) against mmsba.plan.search.dg_point_covariance of that source: the sample variance along
+    each principal axis of the predicted covariance, (n-1) s²/σ² ~ χ²(n-1), inside its 99.9 % interval
+    (Bonferroni over every part and axis) — about ±8 % in σ² for 4000 draws, against a 20 % change when the
+    lever arm is left out of the attitude part at 2 m."""
+    from scipy.stats import chi2
+
+    from mmsba.geometry.rigid import body_from_cam_from_calibration
+    from mmsba.geometry.rotations import ENU_FROM_NED, rpy_to_matrix
+    from mmsba.io.calibration import CameraCalibration
+    from mmsba.plan.search import dg_point_covariance
+
+    rng = np.random.default_rng(5)
+    lever, opk = np.array([0.33, 0.06, -0.95]), np.radians([88.0, 2.0, -91.0])
+    L = np.diag([1e-3, 1.5e-3, 2e-3, *np.radians([0.01, 0.02, 0.015])]) @ (np.eye(6) + 0.3 * rng.normal(size=(6, 6)))
+    cal_cov = L @ L.T
+    cam = CameraCalibration(body_from_cam_from_calibration(lever, *opk), cal_cov)
+    rpy0 = np.array([0.0, 0.0, np.radians(30.0)])
+    att_sigma = np.radians([0.02, 0.025, 0.03])
+    A = rng.normal(size=(3, 3)) * 4e-3
+    pos_cov = A @ A.T + np.diag([1e-5, 1e-5, 2e-5])
+    xy0, pix, D = np.array([0.3, -0.2]), 0.5 / 1200.0, 2.0
+
+    def point(dp=np.zeros(3), drpy=np.zeros(3), dcal=np.zeros(6), dxy=np.zeros(2)):
+        Rwb = ENU_FROM_NED @ rpy_to_matrix(*(rpy0 + drpy))
+        bfc = body_from_cam_from_calibration(lever + dcal[:3], *(opk + dcal[3:]))
+        r = np.array([*(xy0 + dxy), 1.0])
+        return dp + Rwb @ (bfc.t + D * bfc.R @ (r / np.linalg.norm(r)))
+
+    Rwb0 = ENU_FROM_NED @ rpy_to_matrix(*rpy0)
+    P = dg_point_covariance(cam, D, [*xy0, 1.0], pos_cov, np.diag(att_sigma**2), pix, Rwb0)
+    X0, n = point(), 4000
+    draws = {"pos_position": lambda: point(dp=rng.multivariate_normal(np.zeros(3), pos_cov)),
+             "pos_attitude": lambda: point(drpy=rng.normal(0, att_sigma)),
+             "calibration": lambda: point(dcal=rng.multivariate_normal(np.zeros(6), cal_cov)),
+             "image": lambda: point(dxy=rng.normal(0, pix, 2))}
+    checks = []
+    for part, draw in draws.items():
+        E = np.array([draw() - X0 for _ in range(n)])
+        w, V = np.linalg.eigh(P[part])
+        for lam, v in zip(w, V.T, strict=True):
+            if lam > 1e-6 * w.max():
+                checks.append((part, float(np.var(E @ v, ddof=1) / lam)))
+            else:  # a direction the source does not move the point along (rank 2: the image noise)
+                assert np.std(E @ v) < 1e-3 * np.sqrt(w.max()), part
+    lo, hi = chi2.ppf([0.0005 / len(checks), 1 - 0.0005 / len(checks)], n - 1) / (n - 1)
+    bad = [(p, round(r, 3)) for p, r in checks if not lo <= r <= hi]
+    assert not bad, f"sample / predicted variance outside [{lo:.3f}, {hi:.3f}]: {bad}"
+    np.testing.assert_allclose(P["total"], sum(P[k] for k in draws), rtol=1e-12)

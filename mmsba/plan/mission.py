@@ -21,8 +21,11 @@ control survey sigma and the object distances of the survey that will use the ca
     sigma_m = 0.02                  # optional: replaces the field's surveyed sigmas (m, every axis)
     [survey]
     distances_m = [3, 5, 7, 10, 15, 20]
+    pos_from = "survey"             # the survey's POS: "survey" the navigation filter's median sigma at the
+                                    # GNSS-fixed exposures of the default survey (mmsba simulate --scenario
+                                    # survey, this IMU) | "mission" the calibration mission's median
     pos_sigma_m = [0.02, 0.02, 0.04]       # optional: the survey's POS sigmas E, N, U (m) and
-    att_sigma_deg = [0.005, 0.005, 0.02]   # roll, pitch, heading (deg); default: the mission's median
+    att_sigma_deg = [0.005, 0.005, 0.02]   # roll, pitch, heading (deg), over pos_from
 
 Every key is optional; unknown keys, wrong types and out-of-range values are InputErrors naming the
 file, line and key. Units: metres, seconds, pixels; degrees only here (radians inside).
@@ -44,6 +47,8 @@ POS_SOURCES = ("nav", "error-model")
 #: the heading error the filter makes), "imu" the chain of the filter run at the IMU's own ARW (the
 #: optimal filter's: the suboptimal filter's heading error is 1.35x it) — docs/plan.md
 POS_MODELS = ("filter", "imu")
+#: where the DG prediction takes the survey's POS sigmas from (mmsba.plan.search.survey_pos)
+SURVEY_POS_FROM = ("survey", "mission")
 DEFAULT_STATIONS = ((-12, -7), (0, -8), (12, -7), (13, 0), (12, 7), (0, 8), (-12, 7), (-13, 0))
 
 
@@ -70,6 +75,7 @@ class MissionSpec:
     noise_px: float = 0.5
     control_sigma_m: float | None = None
     distances_m: tuple[float, ...] = (3.0, 5.0, 7.0, 10.0, 15.0, 20.0)
+    survey_pos_from: str = "survey"
     survey_pos_sigma_m: np.ndarray | None = None
     survey_att_sigma_rad: np.ndarray | None = None
     source: str = ""
@@ -93,7 +99,7 @@ class MissionSpec:
                 "seed": self.seed, "pos_source": self.pos_source, "imu_grade": self.imu_grade,
                 "imu_rate_hz": self.imu_rate_hz, "pos_model": self.pos_model, "noise_px": self.noise_px,
                 "control_sigma_m": self.control_sigma_m,
-                "distances_m": list(self.distances_m),
+                "distances_m": list(self.distances_m), "survey_pos_from": self.survey_pos_from,
                 "survey_pos_sigma_m": None if self.survey_pos_sigma_m is None else self.survey_pos_sigma_m.tolist(),
                 "survey_att_sigma_deg": None if self.survey_att_sigma_rad is None
                 else np.degrees(self.survey_att_sigma_rad).tolist(), "source": self.source}
@@ -104,7 +110,7 @@ _KEYS = {
     "pos": {"source", "imu_grade", "imu_rate_hz", "model"},
     "images": {"noise_px"},
     "control": {"sigma_m"},
-    "survey": {"distances_m", "pos_sigma_m", "att_sigma_deg"},
+    "survey": {"distances_m", "pos_from", "pos_sigma_m", "att_sigma_deg"},
 }
 
 
@@ -185,6 +191,8 @@ def read_mission(path: str | Path) -> MissionSpec:
     d = numbers("survey", "distances_m", None, positive=True)
     if d is not None:
         spec.distances_m = tuple(float(x) for x in d)
+    spec.survey_pos_from = get("survey", "pos_from", str, spec.survey_pos_from, lambda v: v in SURVEY_POS_FROM,
+                               " | ".join(SURVEY_POS_FROM))
     spec.survey_pos_sigma_m = numbers("survey", "pos_sigma_m", 3, positive=True)
     a = numbers("survey", "att_sigma_deg", 3, positive=True)
     spec.survey_att_sigma_rad = None if a is None else np.radians(a)
