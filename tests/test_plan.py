@@ -107,16 +107,31 @@ def test_plan_pos_model_runs_the_filter_at_the_imus_own_noise():
 
 
 def test_dg_prediction_parts(small_prediction):
-    from mmsba.plan.search import dg_sigma, focal_lengths
+    from mmsba.plan.search import dg_sigma, focal_lengths, survey_pos_sigma
+    from mmsba.report.accuracy import predicted_calibration_sigma
 
     pred = small_prediction
-    g = dg_sigma(pred, "two-step", [1.0, 1000.0, 2000.0], focal_lengths(pred))
-    for rows in g["per_camera"].values():
+    f = focal_lengths(pred)
+    d = [1.0, 1000.0, 2000.0]
+    g = dg_sigma(pred, "two-step", d, f)
+    calib = predicted_calibration_sigma(pred.methods["two-step"], d)["per_camera"]
+    # the survey's POS: the default survey's filter at its GNSS-fixed exposures (1 m/s, 2 ms trigger jitter)
+    sp = survey_pos_sigma(pred.spec)
+    assert "default survey" in g["pos_from"] and sp["exposures"] > 20
+    np.testing.assert_allclose(g["pos_sigma_m"], sp["sigma"][:3])
+    assert g["along_track_jitter_m"] == pytest.approx(sp["speed_mps"] * sp["time_sigma_s"])
+    for cid, rows in g["per_camera"].items():
         tot = [r["total"] for r in rows]
         assert tot[0] < tot[1] < tot[2]
-        for r in rows:
+        for k, r in enumerate(rows):
             parts = np.array([r["calibration"], r["pos_position"], r["pos_attitude"], r["image"]])
             assert r["total"] == pytest.approx(np.sqrt(np.sum(parts**2)))
+            # on the optical axis: the calibration part is predicted_calibration_sigma's, the image part
+            # D σ_px / f on each of the two axes across the ray
+            assert r["calibration"] == pytest.approx(calib[cid][k], rel=1e-9)
+            assert r["image"] == pytest.approx(np.sqrt(2.0) * d[k] * pred.spec.noise_px / f[cid], rel=1e-9)
+            assert r["pos_position"] == pytest.approx(np.sqrt(np.sum(sp["sigma"][:3] ** 2)
+                                                              + g["along_track_jitter_m"] ** 2), rel=1e-9)
         # far beyond the 1 m lever arm (also for the up camera, whose ray heading does not turn) the
         # attitude, boresight and image terms grow linearly with distance
         for part in ("pos_attitude", "calibration", "image"):

@@ -155,12 +155,13 @@ def write_plan(out: str | Path, pred: Prediction, search: dict | None = None, sw
                                                                        "image")]
         d_rows.append(row)
     g0 = dg[methods[0]]
-    md += ["## DG point at object distances (3D σ across the line of sight, worst camera)", "",
+    md += ["## DG point at object distances (a point at that known distance on the optical axis, one ray: "
+           "3D σ, worst camera)", "",
            hp.markdown_table(["distance (m)", *[f"{m} total (m)" for m in methods],
                       f"{methods[0]}: calibration", "POS position", "POS attitude", "image"], d_rows),
            f"POS of the survey: {', '.join(f'{v * 1e3:.1f}' for v in g0['pos_sigma_m'])} mm, "
-           f"{', '.join(f'{v:.4f}' for v in g0['att_sigma_deg'])}° ({g0['pos_from']}). The range along the ray "
-           "comes from intersecting several rays and is not in these sigmas.", "", "![DG sigma](dg_sigma.png)", ""]
+           f"{', '.join(f'{v:.4f}' for v in g0['att_sigma_deg'])}° ({g0['pos_from']}). An error of the distance "
+           "itself (what intersecting several rays finds) is not in these sigmas.", "", "![DG sigma](dg_sigma.png)", ""]
     plots = {"dg_sigma.png": dg_plot(dg, search["targets"]["dg_m"] if search else None,
                                      search["targets"]["dg_distance_m"] if search else None)}
     curve, over = (search["curve"], search["over"]) if search else (sweep, "rounds") if sweep else (None, None)
