@@ -2,7 +2,7 @@
 whose trajectory is what the navigation filter made of raw IMU + GNSS (not the planner's error model).
 
     PYTHONPATH=$PWD python benchmarks/plan_dg.py --work /tmp/pdg --seeds 0-23 --results /tmp/pdg/results.jsonl \
-        [--plan PLAN] [--drop]
+        [--plan PLAN] [--drop] [--mission-pos]
 
 The quantity (mmsba.plan.search.dg_point_covariance): the DG point of one ray at a known distance D,
 Eq. (1) with the scale known, ``X = p + R_wb (lever + D R_bc r)``; its 3D error. The plan states it as
@@ -147,14 +147,18 @@ def ratio_interval(sum_err2: float, sum_trace: float, dof: float, level: float =
     return [float(r * np.sqrt(dof / chi2.ppf(1 - a, dof))), float(r * np.sqrt(dof / chi2.ppf(a, dof)))]
 
 
-def evaluate(plan: Path, method: str, records: list[dict]) -> dict:
-    """Per camera and pooled: NEES and RMS ratio of the rays of ``records`` against the plan (module docstring)."""
+def evaluate(plan: Path, method: str, records: list[dict], mission_pos: bool = False) -> dict:
+    """Per camera and pooled: NEES and RMS ratio of the rays of ``records`` against the plan (module
+    docstring); ``mission_pos``: with the calibration mission's median POS sigma instead of the survey's
+    (``[survey] pos_from = "mission"``, no trigger jitter), from the same plan.json."""
     js = json.loads((plan / "plan.json").read_text())
     dg = js["dg"][method]
     pred = read_calibration(plan / f"calibration_predicted_{method}.json")
     pos, att = np.array(dg["pos_sigma_m"]), np.radians(dg["att_sigma_deg"])
     along = float(dg.get("along_track_jitter_m", 0.0))
-    k7 = int(np.argmin(np.abs(np.array(dg["distance_m"]) - DISTANCE_M)))
+    if mission_pos:
+        pos, att, along = np.array(js["pos_sigma_median"]["enu_m"]), np.radians(js["pos_sigma_median"]["rpy_deg"]), 0.0
+        dg = dg | {"pos_from": "the calibration mission's median POS sigma (pos_from = mission)"}
     n = len(records)
     lo3, hi3 = (chi2.ppf([0.005, 0.995], 3 * n) / (3 * n)).tolist()
     out = {"seeds": n, "pos_from": dg["pos_from"], "interval_99_per_camera": [round(lo3, 3), round(hi3, 3)],
@@ -198,7 +202,9 @@ def evaluate(plan: Path, method: str, records: list[dict]) -> dict:
             "ratio_dof": round(dof, 1), "within_30": None,
             "pos_share_ratio": round(float(np.sqrt(pe2 / ptr)), 3),
             "calibration_image_share_ratio": round(float(np.sqrt(ce2 / ctr)), 3),
-            "plan_sigma_7m_axis_m": float(dg["per_camera"][c][k7]["total"])}
+            "plan_sigma_7m_axis_m": float(np.sqrt(np.trace(dg_point_covariance(
+                pred.cameras[c], DISTANCE_M, (0.0, 0.0, 1.0), np.diag(pos**2) + np.diag([along**2, 0.0, 0.0]),
+                np.diag(att**2), pixel)["total"])))}
         lo_r, hi_r = out["per_camera"][c]["ratio_interval_99"]
         out["per_camera"][c]["within_30"] = bool(hi_r >= 1 / 1.3 and lo_r <= 1.3)
     N = len(pooled["nees"])
@@ -237,6 +243,8 @@ def main() -> None:
                     "again, new ones are appended (resumable)")
     ap.add_argument("--drop", action="store_true", help="with --results: delete WORK/sN once its line is written")
     ap.add_argument("--ready-only", action="store_true", help="evaluate the seeds in --results only")
+    ap.add_argument("--mission-pos", action="store_true", help="also against the plan with the calibration "
+                    "mission's median POS sigma for the survey ([survey] pos_from = \"mission\")")
     args = ap.parse_args()
     plan = args.plan or args.work / "plan"
     if not (plan / "plan.json").is_file():
@@ -275,6 +283,8 @@ def main() -> None:
                 shutil.rmtree(d)
         print(f"seed {s} ready", flush=True)
     res = {m: evaluate(plan, m, records) for m in FILES}
+    if args.mission_pos:
+        res |= {f"{m}, calibration mission's POS": evaluate(plan, m, records, True) for m in FILES}
     for m, r in res.items():
         print_table(m, r)
     args.work.mkdir(parents=True, exist_ok=True)
