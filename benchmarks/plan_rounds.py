@@ -16,7 +16,11 @@ through mmsba nav: POS errors from the navigation filter) → ``field-ba`` → `
 Printed and written to WORK/plan_rounds.json, per mission and method: per camera and axis the RMS actual
 boresight error over the seeds with its 99 % chi-square interval (n·RMS²/σ² ~ χ²(n)) against the target,
 "reached" when the interval lies below it, "not reached" when above, "undecided" when it holds it; and
-the pipeline's stated σ (RMS over the seeds). Seeds in ``--results`` (one JSON line per seed and
+the pipeline's stated σ (RMS over the seeds). Pooled: the axes that decide the target (stated σ at least
+half of it: the rotation about camera y of cams 1-5, the POS heading, and cam6's about its optical axis),
+their RMS error over axes and seeds with its 99 % interval taken with every error independent and with
+only the seeds independent (the widest: the heading axes share the POS heading error of a seed); and
+RMS error / stated σ over all 18 axes and seeds. Seeds in ``--results`` (one JSON line per seed and
 mission) are not run again (resumable); ``--drop`` deletes a seed's folder once its line is written. The
 seeds run interleaved over the missions (seed 0 of each, then seed 1, …) so that a run stopped early
 has as many seeds of each.
@@ -83,12 +87,33 @@ def evaluate(records: list[dict], method: str, target_rad: float) -> dict:
     allr = [x for rows in out["per_camera"].values() for x in rows]
     out["worst_rms_deg"] = max(x["rms_deg"] for x in allr)
     out["worst_stated_deg"] = max(x["stated_sigma_deg"] for x in allr)
-    out["axes_above_target_point"] = sum(x["rms_deg"] > np.degrees(target_rad) for x in allr)
-    out["verdicts"] = {v: sum(x["verdict"] == v for x in allr) for v in ("reached", "undecided", "not reached")}
-    # pooled over all cameras and axes: RMS error / stated sigma (18 × n errors, taken independent)
+    out["axes_above_target_point"] = int(sum(x["rms_deg"] > np.degrees(target_rad) for x in allr))
+    out["verdicts"] = {v: int(sum(x["verdict"] == v for x in allr)) for v in ("reached", "undecided", "not reached")}
+    # pooled over all cameras and axes: (RMS error / stated sigma)² over 18 × n errors; its 99 % interval
+    # with the 18 n errors independent, and with the n seeds as the only independent draws (the widest: the
+    # heading axes of cams 1-5 share the POS heading error). Times the worst stated sigma: the worst axis's
+    # actual sigma if every axis's error is the same fraction of its stated sigma (the pooled reading).
     z2 = [r["methods"][method]["errors"][6 * i + 3 + a] ** 2 / r["methods"][method]["stated_cov"][6 * i + 3 + a][
         6 * i + 3 + a] for r in records for i in range(len(cams)) for a in range(3)]
-    out["pooled_nees_per_axis_stated"] = float(np.mean(z2))
+    m = float(np.mean(z2))
+    out["pooled_nees_per_axis_stated"] = m
+    for name, dof in (("independent", len(z2)), ("seeds_only", n)):
+        lo, hi = (float(np.sqrt(m * dof / x)) for x in chi2.ppf([0.995, 0.005], dof))
+        w = out["worst_stated_deg"]
+        out[f"pooled_ratio_interval_99_{name}"] = [lo, hi]
+        out[f"pooled_worst_sigma_deg_{name}"] = [w * lo, w * np.sqrt(m), w * hi]
+    # the axes that decide the target: stated sigma at least half of it (the others would have to err by
+    # twice their sigma); their RMS error pooled over axes and seeds, 99 % interval as above
+    near = [(i, a) for i, c in enumerate(cams) for a in range(3)
+            if out["per_camera"][c][a]["stated_sigma_deg"] >= 0.5 * np.degrees(target_rad)]
+    out["near_target_axes"] = [f"{cams[i]} rot cam {AXES[a]}" for i, a in near]
+    if near:
+        e2 = [r["methods"][method]["errors"][6 * i + 3 + a] ** 2 for r in records for i, a in near]
+        rms = float(np.sqrt(np.mean(e2)))
+        out["near_target_rms_deg"] = float(np.degrees(rms))
+        for name, dof in (("independent", len(e2)), ("seeds_only", n)):
+            lo, hi = (float(np.degrees(rms * np.sqrt(dof / x))) for x in chi2.ppf([0.995, 0.005], dof))
+            out[f"near_target_rms_interval_99_deg_{name}"] = [lo, hi]
     return out
 
 
@@ -104,8 +129,18 @@ def print_table(rounds: int, method: str, r: dict, target_deg: float) -> None:
         print(f"| {c} | " + " | ".join(cells) + " |")
     print(f"worst axis: RMS {r['worst_rms_deg']:.4f}°, stated {r['worst_stated_deg']:.4f}°; axes with RMS above the "
           f"target {r['axes_above_target_point']} of 18; verdicts {r['verdicts']} (?: interval holds the target, "
-          f"✗: above it); pooled per-axis NEES against the stated σ {r['pooled_nees_per_axis_stated']:.2f}",
-          flush=True)
+          f"✗: above it); pooled per-axis NEES against the stated σ {r['pooled_nees_per_axis_stated']:.2f}, "
+          "RMS / stated σ pooled [99 %] "
+          + ", ".join(f"{np.sqrt(r['pooled_nees_per_axis_stated']):.2f} [{r[f'pooled_ratio_interval_99_{k}'][0]:.2f}, "
+                      f"{r[f'pooled_ratio_interval_99_{k}'][1]:.2f}] ({k})" for k in ("independent", "seeds_only"))
+          + "; × the worst stated σ: " + ", ".join(
+              "{1:.4f}° [{0:.4f}, {2:.4f}] ({k})".format(*r[f"pooled_worst_sigma_deg_{k}"], k=k)
+              for k in ("independent", "seeds_only")), flush=True)
+    if r.get("near_target_axes"):
+        print(f"axes with stated σ ≥ half the target ({', '.join(r['near_target_axes'])}): RMS error pooled "
+              f"{r['near_target_rms_deg']:.4f}° [99 %: " + ", ".join(
+                  "{0:.4f}, {1:.4f} ({k})".format(*r[f"near_target_rms_interval_99_deg_{k}"], k=k)
+                  for k in ("independent", "seeds_only")) + "]", flush=True)
 
 
 def main() -> None:
