@@ -19,6 +19,7 @@ project.toml::
     imu = "imu.csv"                # raw navigation data the trajectory was made from (for mmsba nav)
     gnss = "gnss.pos"
     nav_config = "nav.toml"
+    position_priors = "position_priors.csv"  # per-image projection-centre priors (EXIF GPS), no trajectory
 
 Loading checks references: every image's camera must be in cameras.json, every measurement's image
 in images.csv, every eop row's image in images.csv. Measured points that are not in
@@ -52,17 +53,19 @@ from mmsba.io.images import (
     write_images,
     write_observations,
 )
+from mmsba.io.position_priors import PositionPriors, read_position_priors, write_position_priors
 from mmsba.io.trajectory import TrajectoryTable, read_trajectory, write_trajectory
 from mmsba.io.trajectory_cov import TrajectoryCovariance, read_trajectory_cov, sidecar_path, write_trajectory_cov
 
 REQUIRED = ("field", "control_points", "cameras", "images", "observations")
-OPTIONAL = ("trajectory", "trajectory_cov", "eop", "imu", "gnss", "nav_config")
+OPTIONAL = ("trajectory", "trajectory_cov", "eop", "imu", "gnss", "nav_config", "position_priors")
 #: files named in [files] that load_project does not read (raw data for other commands)
 RAW = ("imu", "gnss", "nav_config")
 DEFAULT_FILES = {"field": "field.toml", "control_points": "control_points.csv", "cameras": "cameras.json",
                  "images": "images.csv", "observations": "observations.csv",
                  "trajectory": "trajectory.csv", "trajectory_cov": "trajectory_cov.npz", "eop": "eop.csv",
-                 "imu": "imu.csv", "gnss": "gnss.pos", "nav_config": "nav.toml"}
+                 "imu": "imu.csv", "gnss": "gnss.pos", "nav_config": "nav.toml",
+                 "position_priors": "position_priors.csv"}
 
 
 @dataclass
@@ -84,6 +87,8 @@ class Project:
     trajectory_cov: TrajectoryCovariance | None = None
     #: 1-sigma of the images' exposure times (camera trigger jitter), s
     exposure_time_sigma_s: float = 0.0
+    #: per-image projection-centre priors (position_priors.csv), for a project without a trajectory
+    position_priors: PositionPriors | None = None
 
     def file(self, key: str) -> Path | None:
         """Path of a file named in project.toml's [files] (e.g. "imu", "gnss", "nav_config"), or None."""
@@ -181,6 +186,9 @@ def load_project(folder: str | Path) -> Project:
     eop = read_eop(paths["eop"]) if "eop" in paths else None
     if eop is not None:
         _check_refs(paths["eop"], eop.image_ids, images.ids, eop.lines, "image_id", "image")
+    priors = read_position_priors(paths["position_priors"]) if "position_priors" in paths else None
+    if priors is not None:
+        _check_refs(paths["position_priors"], priors.image_ids, images.ids, priors.lines, "image_id", "image")
     project = Project(
         name=name,
         field=read_field(paths["field"]),
@@ -188,7 +196,7 @@ def load_project(folder: str | Path) -> Project:
         cameras=cameras, images=images, observations=obs,
         trajectory=read_trajectory(paths["trajectory"]) if "trajectory" in paths else None,
         eop=eop, observation_sigma_px=float(sigma_px), folder=folder, meta=meta,
-        trajectory_cov=traj_cov, exposure_time_sigma_s=float(jitter),
+        trajectory_cov=traj_cov, exposure_time_sigma_s=float(jitter), position_priors=priors,
     )
     check_point_distances(project, paths["control_points"])
     return project
@@ -228,6 +236,9 @@ def save_project(folder: str | Path, project: Project, extra: dict | None = None
     if project.eop is not None:
         files["eop"] = DEFAULT_FILES["eop"]
         write_eop(folder / files["eop"], project.eop)
+    if project.position_priors is not None:
+        files["position_priors"] = DEFAULT_FILES["position_priors"]
+        write_position_priors(folder / files["position_priors"], project.position_priors)
     for k, v in (extra_files or {}).items():
         if k not in OPTIONAL:
             raise ValueError(f"unknown project file key {k!r}")
