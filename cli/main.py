@@ -4,7 +4,22 @@ from __future__ import annotations
 
 import typer
 
-from cli import block_ba, boresight, convert, demo, dg, feedback, field_ba, measure, nav, plan, report, resect, simulate
+from cli import (
+    block_ba,
+    boresight,
+    convert,
+    demo,
+    dg,
+    feedback,
+    field_ba,
+    images_to_project,
+    measure,
+    nav,
+    plan,
+    report,
+    resect,
+    simulate,
+)
 
 app = typer.Typer(
     name="mmsba",
@@ -14,8 +29,8 @@ app = typer.Typer(
     pretty_exceptions_enable=False,
 )
 
-for module in (simulate, measure, field_ba, boresight, nav, dg, resect, feedback, block_ba, report, demo, convert,
-               plan):
+for module in (simulate, measure, field_ba, boresight, nav, dg, resect, feedback, block_ba, images_to_project, report,
+               demo, convert, plan):
     module.register(app)
 
 if __name__ == "__main__":
