@@ -14,15 +14,20 @@ def register(app: typer.Typer) -> None:
     @app.command("block-ba")
     def block_ba(
         project: Path = typer.Argument(..., help="project folder (trajectory.csv + trajectory_cov.npz, images, "
-                                                 "observations with tie points, control_points.csv)"),
-        calibration: Path = typer.Option(..., help="calibration.json: lever arms and boresights (held)"),
-        cameras: Path = typer.Option(..., help="cameras.json: intrinsics (held)"),
+                                                 "observations with tie points, control_points.csv; or a photo "
+                                                 "block from images-to-project: eop.csv + position_priors.csv)"),
+        calibration: Path | None = typer.Option(None, help="calibration.json: lever arms and boresights (held); "
+                                                           "needed with a trajectory"),
+        cameras: Path | None = typer.Option(None, help="cameras.json: intrinsics (default: the project's)"),
         out: Path = typer.Option(..., help="output run folder"),
         knot_spacing: float = typer.Option(20.0, help="seconds between the trajectory prior's knots (cost only: "
                                                       "the prior is the error chain's exact distribution)"),
         alpha: float = typer.Option(0.001, help="false-alarm rate of the w-test (data snooping)"),
         robust_scale: float = typer.Option(3.0, help="Cauchy scale (sigmas) of the robust start; 0: none"),
         min_parallax: float = typer.Option(2.0, help="leave out tie/check points whose rays meet at less (deg)"),
+        max_rounds: int = typer.Option(30, help="most data-snooping rounds (summary.json says when they ran out)"),
+        refine_intrinsics: str = typer.Option("", help="comma-separated intrinsics groups to refine: focal, "
+                                                       "principal_point, radial, decentering (default: held)"),
     ) -> None:
         """Adjust the whole block: the body pose of every exposure and every tie, control and check point,
         with the image measurements, the control points' survey and the trajectory's error chain as a
@@ -30,13 +35,23 @@ def register(app: typer.Typer) -> None:
         compared with their surveyed coordinates (Table 3).
 
         Example: mmsba block-ba sim/project --calibration calibration.json --cameras cameras.json --out block
+
+        A photo block (`mmsba images-to-project`: every image its own pose, EXIF GPS as position priors):
+        mmsba block-ba project --refine-intrinsics focal,radial --out block
         """
+        from mmsba.adjust.blocks import GROUP_NAMES
         from mmsba.block.adjust import BlockOptions
         from mmsba.block.run import run_block_ba
 
         with fail_cleanly():
+            groups = tuple(g.strip() for g in refine_intrinsics.split(",") if g.strip())
+            bad = sorted(set(groups) - set(GROUP_NAMES))
+            if bad:
+                raise ValueError(f"--refine-intrinsics: unknown group(s) {', '.join(bad)}; known: "
+                                 f"{', '.join(GROUP_NAMES)}")
             opts = BlockOptions(knot_spacing_s=knot_spacing, robust_scale=robust_scale, alpha=alpha,
-                                min_parallax_deg=min_parallax)
+                                min_parallax_deg=min_parallax, refine_intrinsics=groups,
+                                max_rounds=max_rounds)
             with console.status("adjusting the block") as status:
                 res, summary = run_block_ba(project, calibration, cameras, out, opts,
                                             progress=lambda m: status.update(f"adjusting the block: {m}"))

@@ -28,6 +28,19 @@ def _names(camera) -> list[str]:
     return [s.strip() for s in camera.params_info.split(",")]
 
 
+def camera_precision(names: list[str], params, idx, cov: np.ndarray) -> dict:
+    """One camera's entry of camera_precision.json: estimated parameters with sigma (their unit: px, or
+    none for distortion coefficients), the held ones, and the correlation matrix of the estimated ones."""
+    idx = list(idx)
+    d = np.sqrt(np.diag(cov)) if idx else np.zeros(0)
+    return {
+        "parameters": {names[k]: {"value": float(params[k]), "sigma": float(d[j])} for j, k in enumerate(idx)},
+        "fixed": {names[k]: float(params[k]) for k in range(len(names)) if k not in idx},
+        "correlation_order": [names[k] for k in idx],
+        "correlation": (cov / np.outer(d, d)).tolist() if idx else [],
+    }
+
+
 def write_field_ba(
     out: str | Path, data: FieldData, fb: FieldBAResult, ids: IdMaps | None = None, pixel_size_mm: float = 0.00345
 ) -> dict:
@@ -66,18 +79,7 @@ def write_field_ba(
             "convention": "Fraser 1997: x, y in mm, origin image centre, y up; correction added to "
             "measured coordinates",
         }
-        idx, cov = res.camera_cov[cid]
-        names = _names(cam)
-        d = np.sqrt(np.diag(cov)) if len(idx) else np.zeros(0)
-        prec[name] = {
-            "parameters": {
-                names[k]: {"value": float(cam.params[k]), "sigma": float(d[j]) if len(idx) else 0.0}
-                for j, k in enumerate(idx)
-            },
-            "fixed": {names[k]: float(cam.params[k]) for k in range(len(names)) if k not in idx},
-            "correlation_order": [names[k] for k in idx],
-            "correlation": (cov / np.outer(d, d)).tolist() if len(idx) else [],
-        }
+        prec[name] = camera_precision(_names(cam), cam.params, *res.camera_cov[cid])
     write_cameras(out / "cameras.json", cams)
     write_australis(out / "cameras_australis.json", aus_cams, {k: v["max_fit_residual_px"] for k, v in aus.items()})
     write_json(out / "camera_precision.json", prec)

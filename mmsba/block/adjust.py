@@ -27,7 +27,7 @@ import pyceres
 import pycolmap
 
 from mmsba.adjust import residuals
-from mmsba.adjust.blocks import hold_camera_params, image_with_spare_keypoint, pose_problem
+from mmsba.adjust.blocks import IntrinsicsGroups, hold_camera_params, image_with_spare_keypoint, pose_problem
 from mmsba.adjust.solve import WARM_TRUST_REGION_RADIUS, SolveOptions, solve
 from mmsba.adjust.stats import block_stats, w_tests
 from mmsba.adjust.stats import sigma0 as sigma0_of
@@ -57,6 +57,12 @@ class BlockOptions:
     #: tie and check points whose rays (from the navigation poses) meet at less than this angle are left out
     #: (counted): rays from one place (the cart standing) do not determine a depth
     min_parallax_deg: float = 2.0
+    #: intrinsics to refine (names of the pycolmap model's parameters or groups, as `mmsba field-ba`):
+    #: empty holds cameras.json
+    refine_intrinsics: tuple[str, ...] = ()
+    #: False: the solution alone (robust start and least squares), no covariances, no data snooping (NaN
+    #: covariances, rounds 0): for blocks whose dense pose covariance (6 × images unknowns) would not fit
+    statistics: bool = True
 
 
 @dataclass
@@ -131,6 +137,80 @@ def _triangulate(centres: np.ndarray, dirs: np.ndarray) -> np.ndarray:
     return np.linalg.solve(A, b)
 
 
+def _variance_components(e: np.ndarray, h: np.ndarray, meas_roles: list[str], n_control: int,
+                         prior_name: str) -> dict:
+    """σ0 of each observation group, √(Σ e² / Σ r) over its whitened residuals e and redundancy numbers
+    r = 1 − h (Förstner's estimate at the a-priori weights): tie / control / check image measurements, the
+    control survey, and the prior. A group's value far from 1 says which input sigma is wrong."""
+    r = np.clip(1.0 - np.asarray(h, float), 0.0, None)
+    e = np.asarray(e, float)
+    nm = 2 * len(meas_roles)
+    groups = {f"{role} image measurements": np.repeat(np.array(meas_roles) == role, 2)
+              for role in ("tie", "control", "check")}
+    out = {}
+    for name, m in groups.items():
+        sel = np.zeros(len(e), bool)
+        sel[:nm] = m
+        if sel.any():
+            out[name] = {"rows": int(sel.sum()), "redundancy": float(r[sel].sum()),
+                         "sigma0": float(np.sqrt(np.sum(e[sel] ** 2) / max(r[sel].sum(), 1e-12)))}
+    for name, lo, hi in (("control survey", nm, nm + 3 * n_control), (prior_name, nm + 3 * n_control, len(e))):
+        if hi > lo:
+            out[name] = {"rows": hi - lo, "redundancy": float(r[lo:hi].sum()),
+                         "sigma0": float(np.sqrt(np.sum(e[lo:hi] ** 2) / max(r[lo:hi].sum(), 1e-12)))}
+    return out
+
+
+def _local_pose_rigs(rec: pycolmap.Reconstruction, world_from_cam: list[Rigid3], origin: np.ndarray,
+                     camera_numbers: list[int]) -> dict[int, pycolmap.Frame]:
+    """A photo block's pose blocks, each about its own origin: image k gets rig k, whose frame's
+    rig_from_world block holds the estimated cam_from_local and whose camera sensor holds local_from_world
+    (a shift by −origin[k], held). The reprojection cost gets them in the order cam_from_world =
+    cam_from_local ∘ local_from_world. Poses about one far origin (cam_from_world) tie a rotation to a
+    centre shift of |centre| × angle: on a long street (or in a mapping frame far away) Levenberg–Marquardt
+    then damps the rotation at fixed centre and needs ever more iterations (simulated street, 100 images
+    5 km from the origin: 96 instead of 8; 1000 images: 45 instead of 7)."""
+    frames = {}
+    for k, (W, c0, cam) in enumerate(zip(world_from_cam, origin, camera_numbers, strict=True)):
+        rig = pycolmap.Rig(rig_id=k + 1)
+        rig.add_ref_sensor(pycolmap.sensor_t(pycolmap.SensorType.IMU, k + 1))
+        rig.add_sensor(pycolmap.sensor_t(pycolmap.SensorType.CAMERA, cam), Rigid3(np.eye(3), -c0).to_pycolmap())
+        rec.add_rig(rig)
+        frames[k + 1] = pycolmap.Frame(frame_id=k + 1, rig_id=k + 1,
+                                       rig_from_world=Rigid3(W.R, W.t - c0).inverse().to_pycolmap())
+    return frames
+
+
+def _body_from_world(block: np.ndarray, origin: np.ndarray | None) -> Rigid3:
+    """A pose block [qx, qy, qz, qw, t] as body_from_world: the block itself, or (photo blocks)
+    cam_from_local composed with the shift of its local origin."""
+    b = Rigid3.from_quat_xyzw(block[:4], block[4:])
+    return b if origin is None else b * Rigid3(np.eye(3), -np.asarray(origin))
+
+
+def _solution_only(problem, pp, rec, point_block, point_ids, role_of, meas_rows, meas_block, control_block,
+                   prior_blocks, pose_blocks, camera_blocks, times, counts, secs, tic, photo, exp_of_image,
+                   knot_blocks, kc, origin) -> BlockResult:
+    """The result of a solve without statistics: σ0 from the residuals and the unknowns' count, covariances NaN."""
+    live = [p for p in point_ids if problem.has_parameter_block(rec.point3D(point_block[p]).xyz)]
+    blocks = ([rec.point3D(point_block[p]).xyz for p in live] + pose_blocks + knot_blocks
+              + [rec.camera(k).params for _, k in camera_blocks])
+    n_unknowns = sum(problem.parameter_block_tangent_size(b) for b in blocks
+                     if not problem.is_parameter_block_constant(b))
+    res_blocks = [meas_block[int(i)] for i in meas_rows] + list(control_block.values()) + prior_blocks
+    e = np.asarray(problem.evaluate_residuals(res_blocks), dtype=float)
+    s0, dof = sigma0_of(e, n_unknowns)
+    counts["measurements_used"] = len(meas_rows)
+    counts["measurements_flagged"] = 0
+    counts["statistics"] = False
+    secs["total"] = time.perf_counter() - tic
+    xyz = np.array([rec.point3D(point_block[p]).xyz for p in live]).reshape(-1, 3)
+    wfb = [_body_from_world(b, None if origin is None else origin[k]).inverse() for k, b in enumerate(pose_blocks)]
+    state = {"photo": photo, "image_exposure": exp_of_image, "pose_blocks": pose_blocks, "problem": problem}
+    return BlockResult(times, wfb, live, xyz, np.full((len(live), 3, 3), np.nan), [role_of.get(p, "tie") for p in live],
+                       s0, dof, 0, [], counts, secs, None if photo else kc.knot_times, state)
+
+
 def block_adjust(project: Project, calibration: SystemCalibration, cameras: dict[str, CameraModel],
                  opts: BlockOptions | None = None, progress=None) -> BlockResult:
     """Adjust the whole block of ``project`` (trajectory + error chain, images, measurements, control)."""
@@ -138,46 +218,66 @@ def block_adjust(project: Project, calibration: SystemCalibration, cameras: dict
     say = progress or (lambda msg: None)
     tic = time.perf_counter()
     secs: dict[str, float] = {}
-    if project.trajectory is None or project.trajectory_cov is None:
+    photo = project.trajectory_cov is None and project.trajectory is None
+    if photo:  # a photo block: every image its own exposure, start poses from eop.csv, position priors
+        if project.eop is None:
+            raise ValueError("block BA: the project needs a trajectory with its error chain (trajectory_cov.npz), "
+                             "or, for a block of photos, start poses (eop.csv) and position priors or control")
+        if calibration is not None:
+            raise ValueError("block BA: a block of photos (no trajectory) adjusts every image's own pose: "
+                             "a calibration (lever arms, boresights) does not apply")
+        missing_eop = sorted(set(project.images.ids) - set(project.eop.image_ids))
+        if missing_eop:
+            raise ValueError(f"block BA: eop.csv has no start pose for image(s) {', '.join(missing_eop[:5])}")
+    elif project.trajectory is None or project.trajectory_cov is None:
         raise ValueError("block BA: the project needs a trajectory with its error chain (trajectory_cov.npz)")
-    chain = project.trajectory_cov
-    if chain.shared is not None:
-        raise ValueError("block BA: the trajectory's error chain carries shared errors (a trajectory with "
-                         "control-point feedback): adjust the trajectory without feedback")
-    traj = Trajectory(project.trajectory, project.field.frame)
-    frame = traj.frame
-    missing = sorted({c for c in project.images.camera_ids if c not in calibration.cameras})
-    if missing:
-        raise ValueError(f"block BA: calibration.json has no lever arm/boresight for camera(s) {', '.join(missing)}")
     no_intr = sorted({c for c in project.images.camera_ids if c not in cameras})
     if no_intr:
         raise ValueError(f"block BA: cameras.json has no intrinsics for camera(s) {', '.join(no_intr)}")
-    d = calibration.time_offset_s
     images = project.images
-    times = np.unique(images.time)
-    exp_of_time = {t: k for k, t in enumerate(times)}
-    first_img = {}
-    for img, t in zip(images.ids, images.time, strict=True):
-        first_img.setdefault(t, img)
-    pose = traj.interpolate(times + d, [first_img[t] for t in times])
-    geo = frame.geodetic_from_enu(pose.position)
-    world_from_ned = frame.world_from_local_enu(geo[:, 0], geo[:, 1]) @ ENU_FROM_NED
-    nav = [(pose.position[k], pose.rpy[k], world_from_ned[k]) for k in range(len(times))]
-    # M_k: trajectory parameters (E, N, U, roll, pitch, heading) → chain pose error [dr, psi] (ECEF)
-    T = _parameter_transform(traj, pose.position, pose.rpy)
-    Rew = frame.ecef_from_world
-    M = np.zeros((len(times), 6, 6))
-    Tinv = np.linalg.inv(T)
-    M[:, :3] = Rew @ Tinv[:, :3]
-    M[:, 3:] = Rew @ Tinv[:, 3:]
-    jit = None
-    if project.exposure_time_sigma_s > 0:
-        rates = _time_jacobian(traj, times + d)  # d(E, N, U, r, p, h)/dt
-        v = np.einsum("kij,kj->ki", M, rates)  # chain-coordinate rate
-        jit = project.exposure_time_sigma_s ** 2 * np.einsum("ki,kj->kij", v, v)
-    kc: KnotChain = knot_chain(chain, times + d, opts.knot_spacing_s, jit)
-    secs["prior"] = time.perf_counter() - tic
-    say(f"chain prior: {len(kc.knot_epochs)} knots, {len(kc.factors)} factors over {len(times)} exposures")
+    if photo:
+        times = np.arange(len(images), dtype=float)  # exposure k = image k (no clock needed)
+        exp_of_image = list(range(len(images)))
+        nav = M = jit = kc = traj = chain = None
+        d = 0.0
+        secs["prior"] = 0.0
+    else:
+        chain = project.trajectory_cov
+        if chain.shared is not None:
+            raise ValueError("block BA: the trajectory's error chain carries shared errors (a trajectory with "
+                             "control-point feedback): adjust the trajectory without feedback")
+        traj = Trajectory(project.trajectory, project.field.frame)
+        frame = traj.frame
+        missing = sorted({c for c in project.images.camera_ids if c not in calibration.cameras})
+        if missing:
+            raise ValueError("block BA: calibration.json has no lever arm/boresight for camera(s) "
+                             f"{', '.join(missing)}")
+        d = calibration.time_offset_s
+        times = np.unique(images.time)
+        exp_of_time = {t: k for k, t in enumerate(times)}
+        exp_of_image = [exp_of_time[t] for t in images.time]
+        first_img = {}
+        for img, t in zip(images.ids, images.time, strict=True):
+            first_img.setdefault(t, img)
+        pose = traj.interpolate(times + d, [first_img[t] for t in times])
+        geo = frame.geodetic_from_enu(pose.position)
+        world_from_ned = frame.world_from_local_enu(geo[:, 0], geo[:, 1]) @ ENU_FROM_NED
+        nav = [(pose.position[k], pose.rpy[k], world_from_ned[k]) for k in range(len(times))]
+        # M_k: trajectory parameters (E, N, U, roll, pitch, heading) → chain pose error [dr, psi] (ECEF)
+        T = _parameter_transform(traj, pose.position, pose.rpy)
+        Rew = frame.ecef_from_world
+        M = np.zeros((len(times), 6, 6))
+        Tinv = np.linalg.inv(T)
+        M[:, :3] = Rew @ Tinv[:, :3]
+        M[:, 3:] = Rew @ Tinv[:, 3:]
+        jit = None
+        if project.exposure_time_sigma_s > 0:
+            rates = _time_jacobian(traj, times + d)  # d(E, N, U, r, p, h)/dt
+            v = np.einsum("kij,kj->ki", M, rates)  # chain-coordinate rate
+            jit = project.exposure_time_sigma_s ** 2 * np.einsum("ki,kj->kij", v, v)
+        kc: KnotChain = knot_chain(chain, times + d, opts.knot_spacing_s, jit)
+        secs["prior"] = time.perf_counter() - tic
+        say(f"chain prior: {len(kc.knot_epochs)} knots, {len(kc.factors)} factors over {len(times)} exposures")
 
     # --- reconstruction: one rig (IMU reference), a frame per exposure
     rec = pycolmap.Reconstruction()
@@ -185,17 +285,27 @@ def block_adjust(project: Project, calibration: SystemCalibration, cameras: dict
     cnum = {c: k for k, c in enumerate(cam_ids, 1)}
     for c, k in cnum.items():
         rec.add_camera(cameras[c].to_pycolmap(k))
-    rig = pycolmap.Rig(rig_id=1)
-    rig.add_ref_sensor(pycolmap.sensor_t(pycolmap.SensorType.IMU, 1))
-    body_from_cam = {c: calibration.cameras[c].body_from_cam for c in cam_ids}
-    for c, k in cnum.items():
-        rig.add_sensor(pycolmap.sensor_t(pycolmap.SensorType.CAMERA, k), body_from_cam[c].inverse().to_pycolmap())
-    rec.add_rig(rig)
     t_start = time.perf_counter()
-    start, n_resected = start_poses(project, calibration, cameras, times, pose)
+    if photo:  # each image its own exposure: the body is the camera
+        body_from_cam = {c: Rigid3(np.eye(3), np.zeros(3)) for c in cam_ids}
+        eidx = project.eop.index()
+        start = [project.eop.world_from_cam(eidx[img]) for img in images.ids]
+        n_resected = 0
+        origin = np.array([W.t for W in start])  # each pose's own local origin (its start centre)
+        frames = _local_pose_rigs(rec, start, origin, [cnum[c] for c in images.camera_ids])
+    else:
+        origin = None
+        rig = pycolmap.Rig(rig_id=1)
+        rig.add_ref_sensor(pycolmap.sensor_t(pycolmap.SensorType.IMU, 1))
+        body_from_cam = {c: calibration.cameras[c].body_from_cam for c in cam_ids}
+        for c, k in cnum.items():
+            rig.add_sensor(pycolmap.sensor_t(pycolmap.SensorType.CAMERA, k),
+                           body_from_cam[c].inverse().to_pycolmap())
+        rec.add_rig(rig)
+        start, n_resected = start_poses(project, calibration, cameras, times, pose)
+        frames = {k + 1: pycolmap.Frame(frame_id=k + 1, rig_id=1, rig_from_world=start[k].inverse().to_pycolmap())
+                  for k in range(len(times))}
     secs["start_poses"] = time.perf_counter() - t_start
-    frames = {k + 1: pycolmap.Frame(frame_id=k + 1, rig_id=1,
-                                    rig_from_world=start[k].inverse().to_pycolmap()) for k in range(len(times))}
     obs = project.observations
     sig = np.where(np.isfinite(obs.sigma_px), obs.sigma_px, project.observation_sigma_px)
     cp = project.control_points
@@ -217,10 +327,10 @@ def block_adjust(project: Project, calibration: SystemCalibration, cameras: dict
         by_img.setdefault(obs.image_ids[i], []).append(int(i))
     img_list = []
     kp_of_row = {}
-    for n, (img, cid, t) in enumerate(zip(images.ids, images.camera_ids, images.time, strict=True), 1):
+    for n, (img, cid) in enumerate(zip(images.ids, images.camera_ids, strict=True), 1):
         rows = by_img.get(img, [])
         im = image_with_spare_keypoint(img, obs.xy[rows] if rows else np.zeros((0, 2)), cnum[cid], n)
-        im.frame_id = exp_of_time[t] + 1
+        im.frame_id = exp_of_image[n - 1] + 1
         frames[im.frame_id].add_data_id(im.data_id)
         img_list.append(im)
         for kk, i in enumerate(rows):
@@ -232,8 +342,8 @@ def block_adjust(project: Project, calibration: SystemCalibration, cameras: dict
     pp = pose_problem(rec, [im.image_id for im in img_list], refine_rig_from_world=True, refine_sensor_from_rig=False)
     problem = pp.problem
     world_from_cam = {}
-    for n, (cid, t) in enumerate(zip(images.camera_ids, images.time, strict=True), 1):
-        world_from_cam[n] = start[exp_of_time[t]] * body_from_cam[cid]
+    for n, cid in enumerate(images.camera_ids, 1):
+        world_from_cam[n] = start[exp_of_image[n - 1]] * body_from_cam[cid]
     point_block, point_ids, point_role = {}, [], []
     counts["points_left_out_parallax"] = 0
     for p in sorted(keep_pt):
@@ -263,11 +373,17 @@ def block_adjust(project: Project, calibration: SystemCalibration, cameras: dict
     counts["tie_points"] = sum(r == "tie" for r in point_role)
     counts["control_points"] = sum(r == "control" for r in point_role)
     counts["check_points"] = sum(r == "check" for r in point_role)
-    live_rig = rec.rig(1)
-    sensor_block = {c: live_rig.non_ref_sensors[pycolmap.sensor_t(pycolmap.SensorType.CAMERA, k)].params
-                    for c, k in cnum.items()}
     pose_blocks = [rec.frame(f).rig_from_world.params for f in range(1, len(times) + 1)]
-    knot_blocks = [np.zeros(kc.n) for _ in kc.knot_epochs]
+    if photo:  # per image its local_from_world (held): _local_pose_rigs
+        shift_blocks = [rec.rig(k + 1).non_ref_sensors[pycolmap.sensor_t(pycolmap.SensorType.CAMERA,
+                                                                          cnum[images.camera_ids[k]])].params
+                        for k in range(len(times))]
+        sensor_block = {}
+    else:
+        live_rig = rec.rig(1)
+        sensor_block = {c: live_rig.non_ref_sensors[pycolmap.sensor_t(pycolmap.SensorType.CAMERA, k)].params
+                        for c, k in cnum.items()}
+    knot_blocks = [] if photo else [np.zeros(kc.n) for _ in kc.knot_epochs]
     # --- residuals
     meas_rows = np.flatnonzero(rows_used)
     meas_block: dict[int, object] = {}
@@ -281,27 +397,43 @@ def block_adjust(project: Project, calibration: SystemCalibration, cameras: dict
         cost = pycolmap.cost_functions.RigReprojErrorCost(cam.model, np.eye(2) * sig[i] ** 2, obs.xy[i])
         loss = pyceres.CauchyLoss(opts.robust_scale) if robust else None
         meas_block[i] = problem.add_residual_block(
-            cost, loss, [rec.point3D(point_block[obs.point_ids[i]]).xyz, sensor_block[cid],
-                         rec.frame(image.frame_id).rig_from_world.params, cam.params])
+            cost, loss, [rec.point3D(point_block[obs.point_ids[i]]).xyz] + (
+                [pose_blocks[n - 1], shift_blocks[n - 1]] if photo
+                else [sensor_block[cid], rec.frame(image.frame_id).rig_from_world.params]) + [cam.params])
 
     for i in meas_rows:
         robust = opts.robust_scale > 0 and role_of.get(obs.point_ids[i]) != "control"
         add_meas(int(i), robust)
         if robust:
             robust_rows.add(int(i))
-    for blk in sensor_block.values():  # lever arms and boresights held (calibration.json)
+    for blk in list(sensor_block.values()) + (shift_blocks if photo else []):  # held: lever arms and boresights
+        # (calibration.json); a photo block's local origins
         if problem.has_parameter_block(blk):
             problem.set_parameter_block_constant(blk)
-    for k in cnum.values():  # intrinsics held (cameras.json)
+    free_intr = IntrinsicsGroups.of(opts.refine_intrinsics) if opts.refine_intrinsics else IntrinsicsGroups.fixed()
+    camera_blocks = []
+    for c, k in cnum.items():  # intrinsics held (cameras.json) or the named ones refined
         if problem.has_parameter_block(rec.camera(k).params):
-            hold_camera_params(problem, rec.camera(k).params, [])
+            free = free_intr.free_indices(rec.camera(k).model.name)
+            hold_camera_params(problem, rec.camera(k).params, free)
+            if free:
+                camera_blocks.append((c, k))
     control_block = {}
     for p in point_ids:
         if role_of.get(p) == "control":
             j = cp_index[p]
             control_block[p] = residuals.point_prior(problem, cp.xyz[j], cp.sigma[j], rec.point3D(point_block[p]).xyz)
     prior_blocks = []
-    for f in kc.factors:
+    counts["position_priors"] = 0
+    if photo and project.position_priors is not None:  # the images' GPS: priors on the projection centres
+        pp_rows = project.position_priors
+        img_no = {im: n for n, im in enumerate(images.ids, 1)}
+        for img, xyz, sg in zip(pp_rows.image_ids, pp_rows.xyz, pp_rows.sigma, strict=True):
+            n = img_no[img]
+            cost = pycolmap.cost_functions.AbsolutePosePositionPriorCost(np.diag(sg**2), xyz - origin[n - 1])
+            prior_blocks.append(problem.add_residual_block(cost, None, [pose_blocks[exp_of_image[n - 1]]]))
+        counts["position_priors"] = len(prior_blocks)
+    for f in ([] if photo else kc.factors):
         blocks, navs, Ms = [], [], []
         for kind, idx in f.pieces:
             if kind == "pose":
@@ -315,20 +447,25 @@ def block_adjust(project: Project, calibration: SystemCalibration, cameras: dict
     so = SolveOptions(max_iterations=opts.max_iterations, num_threads=1)
     t0 = time.perf_counter()
     # knot states consistent with the start poses: the prior alone, poses and points held (a linear problem)
-    held = [b for b in pose_blocks] + [rec.point3D(point_block[p]).xyz for p in point_ids]
-    for b in held:
-        problem.set_parameter_block_constant(b)
-    solve(pp, SolveOptions(max_iterations=10, num_threads=1, initial_trust_region_radius=WARM_TRUST_REGION_RADIUS))
-    for b in held:
-        problem.set_parameter_block_variable(b)
+    if knot_blocks:
+        held = [b for b in pose_blocks] + [rec.point3D(point_block[p]).xyz for p in point_ids]
+        for b in held:
+            problem.set_parameter_block_constant(b)
+        solve(pp, SolveOptions(max_iterations=10, num_threads=1,
+                               initial_trust_region_radius=WARM_TRUST_REGION_RADIUS))
+        for b in held:
+            problem.set_parameter_block_variable(b)
     summary = solve(pp, so)
     say(f"robust start: cost {summary.initial_cost:.4g} → {summary.final_cost:.4g} "
         f"({summary.num_successful_steps + summary.num_unsuccessful_steps} iterations)")
+    iters = summary.num_successful_steps + summary.num_unsuccessful_steps
     if robust_rows:
         for i in sorted(robust_rows):
             problem.remove_residual_block(meas_block[i])
             add_meas(i, False)
         summary = solve(pp, so)
+        iters += summary.num_successful_steps + summary.num_unsuccessful_steps
+    counts["solver_iterations"] = iters  # robust start + least squares (snooping rounds not counted)
     secs["solve"] = time.perf_counter() - t0
     k_crit = critical_value(opts.alpha)
     active = {int(i) for i in meas_rows}
@@ -337,6 +474,9 @@ def block_adjust(project: Project, calibration: SystemCalibration, cameras: dict
     stat_time = 0.0
     rnd = 0
     cam_from_body = {c: b.inverse() for c, b in body_from_cam.items()}
+
+    def body_from_world(k: int) -> Rigid3:
+        return _body_from_world(pose_blocks[k], None if origin is None else origin[k])
 
     def drop_ray(i: int, why: str, rnd: int, w: float):
         problem.remove_residual_block(meas_block[i])
@@ -357,8 +497,7 @@ def block_adjust(project: Project, calibration: SystemCalibration, cameras: dict
         for i in sorted(active):
             n, _ = kp_of_row[i]
             k = rec.image(n).frame_id - 1
-            b = pose_blocks[k]
-            cfw = cam_from_body[images.camera_ids[n - 1]] * Rigid3.from_quat_xyzw(b[:4], b[4:])
+            cfw = cam_from_body[images.camera_ids[n - 1]] * body_from_world(k)
             if cfw.apply(rec.point3D(point_block[obs.point_ids[i]]).xyz[None])[0, 2] <= 0.05:
                 bad.append(i)
         for i in bad:
@@ -371,13 +510,18 @@ def block_adjust(project: Project, calibration: SystemCalibration, cameras: dict
         live = [p for p in point_ids if problem.has_parameter_block(rec.point3D(point_block[p]).xyz)]
         blocks_s = ([("point", point_block[p], rec.point3D(point_block[p]).xyz) for p in live]
                     + [("pose", k, b) for k, b in enumerate(pose_blocks)]
-                    + [("knot", j, b) for j, b in enumerate(knot_blocks)])
+                    + [("knot", j, b) for j, b in enumerate(knot_blocks)]
+                    + [("camera", c, rec.camera(k).params) for c, k in camera_blocks])
         res_blocks = [meas_block[i] for i in mrows] + list(control_block.values()) + prior_blocks
         n_unknowns = sum(problem.parameter_block_tangent_size(b) for _, _, b in blocks_s)
         e = np.asarray(problem.evaluate_residuals(res_blocks), dtype=float)
         s0, dof = sigma0_of(e, n_unknowns)
         return e, s0, dof, block_stats(problem, blocks_s, res_blocks, "points", what="block adjustment")
 
+    if not opts.statistics:
+        return _solution_only(problem, pp, rec, point_block, point_ids, role_of, meas_rows, meas_block,
+                              control_block, prior_blocks, pose_blocks, camera_blocks, times, counts, secs, tic,
+                              photo, exp_of_image, knot_blocks, kc, origin)
     for rnd in range(1, opts.max_rounds + 1):
         t1 = time.perf_counter()
         if behind(rnd):
@@ -403,18 +547,33 @@ def block_adjust(project: Project, calibration: SystemCalibration, cameras: dict
                                initial_trust_region_radius=WARM_TRUST_REGION_RADIUS))
         secs["solve"] += time.perf_counter() - t2
     else:  # rounds exhausted: the statistics of the last solution
-        _, s0, dof, stats = statistics(sorted(active))
+        e, s0, dof, stats = statistics(sorted(active))
+        counts["snooping_rounds_exhausted"] = True
+    counts["variance_components"] = _variance_components(
+        e, stats.h, [role_of.get(obs.point_ids[i], "tie") for i in sorted(active)], len(control_block),
+        "position priors" if photo else "trajectory prior")
     secs["statistics"] = stat_time
     live_pts = [p for p in point_ids if problem.has_parameter_block(rec.point3D(point_block[p]).xyz)]
     xyz = np.array([rec.point3D(point_block[p]).xyz for p in live_pts])
     pcov = np.array([stats.cov("point", point_block[p]) for p in live_pts])
-    wfb = [Rigid3.from_quat_xyzw(b[:4], b[4:]).inverse() for b in pose_blocks]
+    camera_cov = {c: (free_intr.free_indices(rec.camera(k).model.name), stats.cov("camera", c))
+                  for c, k in camera_blocks}  # (indices into params, a-priori covariance), units of params
+    wfb = [body_from_world(k).inverse() for k in range(len(pose_blocks))]
     counts["measurements_used"] = len(active)
     counts["measurements_flagged"] = len(flagged)
-    counts["knots"] = len(kc.knot_epochs)
+    counts["knots"] = 0 if photo else len(kc.knot_epochs)
+    act = sorted(active)
+    residual_px = np.full((len(obs), 2), np.nan)  # image residuals (px) of the measurements used
+    if act:
+        ev = np.asarray(problem.evaluate_residuals([meas_block[i] for i in act]), float).reshape(-1, 2)
+        residual_px[act] = ev * sig[act, None]
     secs["total"] = time.perf_counter() - tic
     state = {"stats": stats, "pose_blocks": pose_blocks, "knot_blocks": knot_blocks, "chain": kc, "nav": nav,
              "M": M, "times": times + d, "trajectory": traj,
-             "chain_cov": chain, "jitter": jit}
+             "chain_cov": chain, "jitter": jit, "photo": photo, "image_exposure": exp_of_image,
+             "cameras": {c: CameraModel(c, cameras[c].model, cameras[c].width, cameras[c].height,
+                                        np.array(rec.camera(k).params)) for c, k in cnum.items()},
+             "camera_blocks": camera_blocks, "camera_cov": camera_cov, "prior_blocks": prior_blocks, "problem": problem,
+             "control_blocks": control_block, "residual_px": residual_px}
     return BlockResult(times, wfb, live_pts, xyz, pcov, [role_of.get(p, "tie") for p in live_pts], s0, dof, rnd,
-                       flagged, counts, secs, kc.knot_times, state)
+                       flagged, counts, secs, None if photo else kc.knot_times, state)

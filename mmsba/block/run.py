@@ -8,13 +8,15 @@ from pathlib import Path
 
 import numpy as np
 
-from mmsba.adjust.tangent import body_pose_error_jacobian
+from mmsba.adjust.tangent import body_pose_error_jacobian, eop_jacobians
+from mmsba.ba.report import camera_precision
 from mmsba.block.adjust import BlockOptions, BlockResult, block_adjust
 from mmsba.block.correction import corrected_trajectory
 from mmsba.io.atomic import write_json, write_text
 from mmsba.io.calibration import read_calibration
-from mmsba.io.cameras import read_cameras
+from mmsba.io.cameras import read_cameras, write_cameras
 from mmsba.io.csvtable import write_csv
+from mmsba.io.eop import EOPTable, write_eop
 from mmsba.io.project import load_project
 from mmsba.io.run_folder import staged_run_folder
 from mmsba.io.trajectory import TrajectoryTable, write_trajectory
@@ -35,26 +37,95 @@ def pose_parameter_sigmas(result: BlockResult) -> np.ndarray:
     return out
 
 
-def run_block_ba(project_dir: str | Path, calibration_path: str | Path, cameras_path: str | Path, out: str | Path,
-                 options: BlockOptions | None = None, progress=None) -> tuple[BlockResult, dict]:
-    """Adjust the block and write the run folder ``out`` (whole or not at all)."""
+def photo_eop(result: BlockResult, image_ids: list[str]) -> EOPTable:
+    """Adjusted EOPs (world_from_cam, OPK) of a photo block with their full 6×6 covariances (m, rad): the
+    pose blocks are the cameras' own (body = camera)."""
+    st = result.state
+    P = np.array([np.asarray(st["pose_blocks"][k]) for k in st["image_exposure"]])
+    J = eop_jacobians(P)
+    cov = np.array([J[n] @ st["stats"].cov("pose", k) @ J[n].T for n, k in enumerate(st["image_exposure"])])
+    return EOPTable.from_poses(image_ids, [result.world_from_body[k] for k in st["image_exposure"]],
+                               cov=0.5 * (cov + np.swapaxes(cov, 1, 2)))
+
+
+def control_residuals(result: BlockResult, project) -> dict:
+    """Per control point: adjusted − surveyed (m), the adjusted sigmas, and the RMS image residual (px) of its
+    measurements; the table `control_residuals.csv` holds."""
+    cp = project.control_points
+    idx = {p: i for i, p in enumerate(result.point_ids)}
+    obs, rpx = project.observations, result.state["residual_px"]
+    rows = {"point_id": [], "dE": [], "dN": [], "dU": [], "sigma_E": [], "sigma_N": [], "sigma_U": [], "images": [],
+            "image_rms_px": []}
+    for j, p in enumerate(cp.ids):
+        if cp.role[j] != "control" or p not in idx:
+            continue
+        i = idx[p]
+        m = np.array([q == p for q in obs.point_ids]) & np.isfinite(rpx[:, 0])
+        rows["point_id"].append(p)
+        for a, c in enumerate("ENU"):
+            rows[f"d{c}"].append(float(result.point_xyz[i, a] - cp.xyz[j, a]))
+            rows[f"sigma_{c}"].append(float(np.sqrt(result.point_cov[i, a, a])))
+        rows["images"].append(int(m.sum()))
+        rows["image_rms_px"].append(float(np.sqrt(np.mean(np.sum(rpx[m] ** 2, 1)))) if m.any() else float("nan"))
+    return rows
+
+
+def run_block_ba(project_dir: str | Path, calibration_path: str | Path | None, cameras_path: str | Path | None,
+                 out: str | Path, options: BlockOptions | None = None, progress=None) -> tuple[BlockResult, dict]:
+    """Adjust the block and write the run folder ``out`` (whole or not at all). A photo block (no trajectory:
+    images-to-project) needs neither calibration nor cameras (the project's cameras.json)."""
     opts = options or BlockOptions()
     project = load_project(project_dir)
-    cal = read_calibration(calibration_path)
-    cams = read_cameras(cameras_path)
+    photo = project.trajectory is None and project.trajectory_cov is None
+    if calibration_path is None and not photo:
+        raise ValueError("block BA: a project with a trajectory needs --calibration (lever arms and boresights)")
+    cal = read_calibration(calibration_path) if calibration_path is not None else None
+    cams = read_cameras(cameras_path) if cameras_path is not None else project.cameras
     res = block_adjust(project, cal, cams, opts, progress)
     frame = project.field.frame
     with staged_run_folder(out, inputs=[project_dir]) as tmp:
         tmp = Path(tmp)
-        pos = np.array([p.t for p in res.world_from_body])
-        R = np.array([p.R for p in res.world_from_body])
-        geo = frame.geodetic_from_enu(pos)
-        rpy = frame.rpy_from_world_rotation(geo[:, 0], geo[:, 1], R)
-        sig = pose_parameter_sigmas(res)
-        write_trajectory(tmp / "exposure_poses.csv", TrajectoryTable(res.state["times"], geo[:, 0], geo[:, 1],
-                                                                     geo[:, 2], rpy, sig[:, :3], sig[:, 3:]))
-        corrected, delta, _ = corrected_trajectory(res)
-        write_trajectory(tmp / "trajectory.csv", corrected)
+        extra: dict = {}
+        if photo:
+            eop = photo_eop(res, project.images.ids)
+            write_eop(tmp / "eop.csv", eop)
+            write_cameras(tmp / "cameras.json", res.state["cameras"])
+            if res.state["camera_cov"]:
+                cm = res.state["cameras"]
+                prec = {c: camera_precision(cm[c].param_names, cm[c].params, *ic)
+                        for c, ic in res.state["camera_cov"].items()}
+                write_json(tmp / "camera_precision.json", prec)
+                extra["camera_precision"] = prec
+            cr = control_residuals(res, project)
+            write_csv(tmp / "control_residuals.csv", cr)
+            extra["control_residuals"] = cr
+            extra["median_eop_sigma"] = {"X_Y_Z_m": np.median(eop.sigma[:, :3], axis=0).tolist(),
+                                         "omega_phi_kappa_deg": np.degrees(np.median(eop.sigma[:, 3:], 0)).tolist()}
+            pp = project.position_priors
+            if pp is not None:
+                ei = eop.index()
+                d = np.array([eop.center[ei[i]] for i in pp.image_ids]) - pp.xyz
+                write_csv(tmp / "position_prior_residuals.csv",
+                          {"image_id": pp.image_ids, "dE": d[:, 0], "dN": d[:, 1], "dU": d[:, 2],
+                           "sigma_E": pp.sigma[:, 0], "sigma_N": pp.sigma[:, 1], "sigma_U": pp.sigma[:, 2]})
+                extra["position_priors_rms_m"] = np.sqrt(np.mean(d**2, axis=0)).tolist()
+        else:
+            pos = np.array([p.t for p in res.world_from_body])
+            R = np.array([p.R for p in res.world_from_body])
+            geo = frame.geodetic_from_enu(pos)
+            rpy = frame.rpy_from_world_rotation(geo[:, 0], geo[:, 1], R)
+            sig = pose_parameter_sigmas(res)
+            write_trajectory(tmp / "exposure_poses.csv", TrajectoryTable(res.state["times"], geo[:, 0], geo[:, 1],
+                                                                         geo[:, 2], rpy, sig[:, :3], sig[:, 3:]))
+            corrected, delta, _ = corrected_trajectory(res)
+            write_trajectory(tmp / "trajectory.csv", corrected)
+            extra["knot_spacing_s"] = opts.knot_spacing_s
+            extra["knots"] = len(res.knot_times)
+            extra["trajectory_correction"] = {
+                "epochs": len(corrected), "max_position_correction_m": float(np.abs(delta[:, :3]).max()),
+                "median_sigma_E_N_U_m": np.median(np.column_stack([corrected.sigma_enu]), axis=0).tolist()}
+            extra["median_pose_sigma"] = {"E_N_U_m": np.median(sig[:, :3], axis=0).tolist(),
+                                          "roll_pitch_heading_deg": np.degrees(np.median(sig[:, 3:], axis=0)).tolist()}
         ps = np.sqrt(np.einsum("nii->ni", res.point_cov))
         write_csv(tmp / "points.csv", {"point_id": res.point_ids, "role": res.point_role, "E": res.point_xyz[:, 0],
                                        "N": res.point_xyz[:, 1], "U": res.point_xyz[:, 2], "sigma_E": ps[:, 0],
@@ -69,24 +140,37 @@ def run_block_ba(project_dir: str | Path, calibration_path: str | Path, cameras_
         t3 = table3(err)
         write_csv(tmp / "check_points.csv", {"point_id": err.ids, "dE": err.d[:, 0], "dN": err.d[:, 1],
                                              "dU": err.d[:, 2], "nees_3": err.nees})
-        summary = {"sigma0": res.sigma0, "redundancy": res.redundancy, "snooping_rounds": res.rounds,
+        rpx = res.state["residual_px"]
+        used = np.isfinite(rpx[:, 0])
+        summary = {"block": "photos (position priors)" if photo else "rig with the trajectory's error chain",
+                   "sigma0": res.sigma0, "redundancy": res.redundancy, "snooping_rounds": res.rounds,
                    "counts": res.counts, "seconds": res.seconds, "table3": t3, "nees": nees_summary(err),
-                   "knot_spacing_s": opts.knot_spacing_s, "knots": len(res.knot_times),
-                   "options": asdict(opts), "covariances": "a-priori variance factor (sigma0 not applied)",
-                   "trajectory_correction": {
-                       "epochs": len(corrected), "max_position_correction_m": float(np.abs(delta[:, :3]).max()),
-                       "median_sigma_E_N_U_m": np.median(np.column_stack([corrected.sigma_enu]), axis=0).tolist()},
-                   "median_pose_sigma": {"E_N_U_m": np.median(sig[:, :3], axis=0).tolist(),
-                                         "roll_pitch_heading_deg": np.degrees(np.median(sig[:, 3:], axis=0)).tolist()}}
+                   "image_residual_rms_px": float(np.sqrt(np.mean(np.sum(rpx[used] ** 2, 1)))) if used.any() else None,
+                   "options": asdict(opts), "covariances": "a-priori variance factor (sigma0 not applied)"} | extra
         write_json(tmp / "summary.json", summary)
+        what = (f"{len(project.images)} images" if photo else f"{res.counts['exposures']} exposures")
         md = ["# Block bundle adjustment", "",
-              f"{res.counts['exposures']} exposures, {res.counts['tie_points']} tie points, "
+              f"{what}, {res.counts['tie_points']} tie points, "
               f"{res.counts['control_points']} control points, {res.counts['check_points']} check points (free); "
               f"{res.counts['measurements_used']} measurements used, {res.counts['measurements_flagged']} flagged "
-              f"in {res.rounds} rounds; sigma0 {res.sigma0:.3f} (redundancy {res.redundancy}); "
-              f"{len(res.knot_times)} knots of the trajectory prior ({opts.knot_spacing_s:g} s).", "",
-              table3_markdown(t3, "Check points (adjusted − surveyed)"),
-              f"Mean NEES/3 of the check points: {summary['nees']['mean_nees']}", ""]
+              f"in {res.rounds} rounds; sigma0 {res.sigma0:.3f} (redundancy {res.redundancy})"
+              + ("" if photo else f"; {len(res.knot_times)} knots of the trajectory prior ({opts.knot_spacing_s:g} s)")
+              + ".", ""]
+        if photo:
+            md += [f"Position priors (GPS): {res.counts['position_priors']}; image residual RMS "
+                   f"{summary['image_residual_rms_px']:.2f} px.", ""]
+            if extra["control_residuals"]["point_id"]:
+                md += ["## Control points (adjusted − surveyed)", "",
+                       "| point | dE (m) | dN (m) | dU (m) | σE | σN | σU | images | image RMS (px) |",
+                       "|---|---|---|---|---|---|---|---|---|"]
+                c = extra["control_residuals"]
+                for k, p in enumerate(c["point_id"]):
+                    md.append(f"| {p} | {c['dE'][k]:+.3f} | {c['dN'][k]:+.3f} | {c['dU'][k]:+.3f} | "
+                              f"{c['sigma_E'][k]:.3f} | {c['sigma_N'][k]:.3f} | {c['sigma_U'][k]:.3f} | "
+                              f"{c['images'][k]} | {c['image_rms_px'][k]:.2f} |")
+                md.append("")
+        md += [table3_markdown(t3, "Check points (adjusted − surveyed)"),
+               f"Mean NEES/3 of the check points: {summary['nees']['mean_nees']}", ""]
         write_text(tmp / "summary.md", "\n".join(md))
         record_run(tmp, "block-ba", {"project": str(project_dir), "calibration": str(calibration_path),
                                      "cameras": str(cameras_path)} | asdict(opts))
