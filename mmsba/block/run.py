@@ -70,6 +70,47 @@ def control_residuals(result: BlockResult, project) -> dict:
     return rows
 
 
+def _details_markdown(res: BlockResult, extra: dict, photo: bool) -> list[str]:
+    """summary.md's variance components, refined intrinsics, GPS residuals and flagged measurements."""
+    from scipy import stats
+
+    md = ["## Variance components (σ0 per group of observations)", "",
+          "A group's σ0 well away from 1 (outside its 99 % interval) says its stated sigma is that factor off.",
+          "", "| group | rows | redundancy | σ0 | 99 % interval |", "|---|---|---|---|---|"]
+    for name, v in res.counts.get("variance_components", {}).items():
+        r = v["redundancy"]
+        lo, hi = (np.sqrt(stats.chi2.ppf([0.005, 0.995], r) / r) if r >= 1 else (np.nan, np.nan))
+        flag = " **off**" if r >= 1 and not lo <= v["sigma0"] <= hi else ""
+        md.append(f"| {name} | {v['rows']} | {r:.1f} | {v['sigma0']:.2f}{flag} | {lo:.2f}–{hi:.2f} |")
+    md.append("")
+    for cam, prec in extra.get("camera_precision", {}).items():
+        md += [f"## Refined intrinsics of {cam} (a-priori sigmas)", "", "| parameter | value | σ |", "|---|---|---|"]
+        md += [f"| {k} | {v['value']:.6g} | {v['sigma']:.3g} |" for k, v in prec["parameters"].items()]
+        md.append("")
+    if photo and "position_priors_rms_m" in extra:
+        e, n, u = extra["position_priors_rms_m"]
+        md += [f"GPS position priors, adjusted − GPS RMS: E {e:.3f}, N {n:.3f}, U {u:.3f} m "
+               "(position_prior_residuals.csv).", ""]
+    fl = res.flagged
+    if fl:
+        by = {}
+        for f in fl:
+            by[(f["role"], f["reason"])] = by.get((f["role"], f["reason"]), 0) + 1
+        md += [f"## Flagged measurements: {len(fl)} (flagged.csv)", "",
+               "; ".join(f"{n} {role} ({why})" for (role, why), n in sorted(by.items())), "",
+               "| round | image | point | role | w | reason |", "|---|---|---|---|---|---|"]
+        for f in sorted(fl, key=lambda f: -(f["w"] if np.isfinite(f["w"]) else 0))[:20]:
+            md.append(f"| {f['round']} | {f['image_id']} | {f['point_id']} | {f['role']} | {f['w']:.1f} | "
+                      f"{f['reason']} |")
+        if len(fl) > 20:
+            md.append(f"| … | {len(fl) - 20} more in flagged.csv | | | | |")
+        md.append("")
+    if res.counts.get("snooping_rounds_exhausted"):
+        md += [f"**Data snooping stopped at --max-rounds ({res.rounds}) with measurements still above the "
+               "critical value: raise --max-rounds.**", ""]
+    return md
+
+
 def run_block_ba(project_dir: str | Path, calibration_path: str | Path | None, cameras_path: str | Path | None,
                  out: str | Path, options: BlockOptions | None = None, progress=None) -> tuple[BlockResult, dict]:
     """Adjust the block and write the run folder ``out`` (whole or not at all). A photo block (no trajectory:
@@ -169,8 +210,10 @@ def run_block_ba(project_dir: str | Path, calibration_path: str | Path | None, c
                               f"{c['sigma_E'][k]:.3f} | {c['sigma_N'][k]:.3f} | {c['sigma_U'][k]:.3f} | "
                               f"{c['images'][k]} | {c['image_rms_px'][k]:.2f} |")
                 md.append("")
+        nees = summary["nees"]["mean_nees"]
         md += [table3_markdown(t3, "Check points (adjusted − surveyed)"),
-               f"Mean NEES/3 of the check points: {summary['nees']['mean_nees']}", ""]
+               f"Mean NEES/3 of the check points: {nees:.2f}" if nees is not None else "", ""]
+        md += _details_markdown(res, extra, photo)
         write_text(tmp / "summary.md", "\n".join(md))
         record_run(tmp, "block-ba", {"project": str(project_dir), "calibration": str(calibration_path),
                                      "cameras": str(cameras_path)} | asdict(opts))
