@@ -63,6 +63,11 @@ class BlockOptions:
     #: False: the solution alone (robust start and least squares), no covariances, no data snooping (NaN
     #: covariances, rounds 0): for blocks whose dense pose covariance (6 × images unknowns) would not fit
     statistics: bool = True
+    #: up to this many images the normal equations are solved by sparse Cholesky of the Schur complement
+    #: (SPARSE_SCHUR), beyond by conjugate gradients (ITERATIVE_SCHUR). pycolmap's 1000 suits compact
+    #: blocks; a street's Schur complement is banded, and conjugate gradients along it slow down with its
+    #: length (3000 simulated street images: 89 s iterative)
+    direct_solver_max_images: int = 100_000
 
 
 @dataclass
@@ -340,10 +345,22 @@ def block_adjust(project: Project, calibration: SystemCalibration, cameras: dict
     for im in img_list:
         rec.add_image(im)
     pp = pose_problem(rec, [im.image_id for im in img_list], refine_rig_from_world=True, refine_sensor_from_rig=False)
+    pp.ba_options.ceres.max_num_images_direct_sparse_cpu_solver = opts.direct_solver_max_images
     problem = pp.problem
     world_from_cam = {}
     for n, cid in enumerate(images.camera_ids, 1):
         world_from_cam[n] = start[exp_of_image[n - 1]] * body_from_cam[cid]
+    # every measurement's unit ray in the world and its camera centre, from the start poses
+    row_img = np.array([img_index[im] for im in obs.image_ids], dtype=int)
+    R_wc = np.array([world_from_cam[n].R for n in range(1, len(images) + 1)])
+    centre_w = np.array([world_from_cam[n].t for n in range(1, len(images) + 1)])
+    ray_w = np.zeros((len(obs), 3))
+    cam_of_row = np.array(images.camera_ids, dtype=object)[row_img] if len(obs) else np.zeros(0, dtype=object)
+    for c in cam_ids:
+        rows_c = np.flatnonzero(cam_of_row == c)
+        if len(rows_c):
+            ray_w[rows_c] = np.einsum("kij,kj->ki", R_wc[row_img[rows_c]], cameras[c].unproject(obs.xy[rows_c]))
+    ray_w /= np.linalg.norm(ray_w, axis=1, keepdims=True)
     point_block, point_ids, point_role = {}, [], []
     counts["points_left_out_parallax"] = 0
     for p in sorted(keep_pt):
@@ -351,17 +368,9 @@ def block_adjust(project: Project, calibration: SystemCalibration, cameras: dict
         if role_of.get(p) == "control":
             X0 = cp.xyz[cp_index[p]]
         else:
-            cs, ds = [], []
-            for i in rows:
-                n = img_index[obs.image_ids[i]] + 1
-                ray = cameras[images.camera_ids[n - 1]].unproject(obs.xy[i:i + 1])[0]
-                W = world_from_cam[n]
-                dvec = W.R @ ray
-                cs.append(W.t)
-                ds.append(dvec / np.linalg.norm(dvec))
-            ds = np.array(ds)
-            X0 = _triangulate(np.array(cs), ds) if _parallax_deg(ds) >= opts.min_parallax_deg else None
-            if X0 is None or np.any(np.einsum("ij,ij->i", X0 - np.array(cs), ds) <= 0):
+            cs, ds = centre_w[row_img[rows]], ray_w[rows]
+            X0 = _triangulate(cs, ds) if _parallax_deg(ds) >= opts.min_parallax_deg else None
+            if X0 is None or np.any(np.einsum("ij,ij->i", X0 - cs, ds) <= 0):
                 counts["points_left_out_parallax"] += 1
                 for i in rows:
                     rows_used[i] = False
@@ -387,37 +396,30 @@ def block_adjust(project: Project, calibration: SystemCalibration, cameras: dict
     # --- residuals
     meas_rows = np.flatnonzero(rows_used)
     meas_block: dict[int, object] = {}
-    robust_rows = set()
 
-    def add_meas(i: int, robust: bool):
-        n, kk = kp_of_row[i]
+    cov2 = sig[:, None, None] ** 2 * np.eye(2)
+    # per image (1-based): camera model, the two pose blocks of the cost (cam_from_rig, rig_from_world), intrinsics
+    img_cost = {}
+    for n in range(1, len(images) + 1):
         image = rec.image(n)
         cam = rec.camera(image.camera_id)
-        cid = cam_ids[image.camera_id - 1]
-        cost = pycolmap.cost_functions.RigReprojErrorCost(cam.model, np.eye(2) * sig[i] ** 2, obs.xy[i])
-        loss = pyceres.CauchyLoss(opts.robust_scale) if robust else None
-        meas_block[i] = problem.add_residual_block(
-            cost, loss, [rec.point3D(point_block[obs.point_ids[i]]).xyz] + (
-                [pose_blocks[n - 1], shift_blocks[n - 1]] if photo
-                else [sensor_block[cid], rec.frame(image.frame_id).rig_from_world.params]) + [cam.params])
+        pair = ([pose_blocks[n - 1], shift_blocks[n - 1]] if photo else
+                [sensor_block[cam_ids[image.camera_id - 1]], rec.frame(image.frame_id).rig_from_world.params])
+        img_cost[n] = (cam.model, pair, cam.params)
+    xyz_of = {p: rec.point3D(point_block[p]).xyz for p in point_ids}
 
-    for i in meas_rows:
-        robust = opts.robust_scale > 0 and role_of.get(obs.point_ids[i]) != "control"
-        add_meas(int(i), robust)
-        if robust:
-            robust_rows.add(int(i))
-    for blk in list(sensor_block.values()) + (shift_blocks if photo else []):  # held: lever arms and boresights
-        # (calibration.json); a photo block's local origins
-        if problem.has_parameter_block(blk):
-            problem.set_parameter_block_constant(blk)
-    free_intr = IntrinsicsGroups.of(opts.refine_intrinsics) if opts.refine_intrinsics else IntrinsicsGroups.fixed()
-    camera_blocks = []
-    for c, k in cnum.items():  # intrinsics held (cameras.json) or the named ones refined
-        if problem.has_parameter_block(rec.camera(k).params):
-            free = free_intr.free_indices(rec.camera(k).model.name)
-            hold_camera_params(problem, rec.camera(k).params, free)
-            if free:
-                camera_blocks.append((c, k))
+    def add_meas(i: int, robust: bool):
+        model, pair, cparams = img_cost[kp_of_row[i][0]]
+        cost = pycolmap.cost_functions.RigReprojErrorCost(model, cov2[i], obs.xy[i])
+        loss = pyceres.CauchyLoss(opts.robust_scale) if robust else None
+        meas_block[i] = problem.add_residual_block(cost, loss, [xyz_of[obs.point_ids[i]], *pair, cparams])
+
+    robust_rows = [int(i) for i in meas_rows
+                   if opts.robust_scale > 0 and role_of.get(obs.point_ids[i]) != "control"]
+    robust_set = set(robust_rows)
+    for i in meas_rows:  # the rows without a robust loss first, the robust ones last (see the switch below)
+        if int(i) not in robust_set:
+            add_meas(int(i), False)
     control_block = {}
     for p in point_ids:
         if role_of.get(p) == "control":
@@ -443,6 +445,20 @@ def block_adjust(project: Project, calibration: SystemCalibration, cameras: dict
             else:
                 blocks.append(knot_blocks[idx])
         prior_blocks.append(problem.add_residual_block(ChainFactorCost(f, navs, np.array(Ms), kc.n), None, blocks))
+    for i in robust_rows:
+        add_meas(i, True)
+    for blk in list(sensor_block.values()) + (shift_blocks if photo else []):  # held: lever arms and boresights
+        # (calibration.json); a photo block's local origins
+        if problem.has_parameter_block(blk):
+            problem.set_parameter_block_constant(blk)
+    free_intr = IntrinsicsGroups.of(opts.refine_intrinsics) if opts.refine_intrinsics else IntrinsicsGroups.fixed()
+    camera_blocks = []
+    for c, k in cnum.items():  # intrinsics held (cameras.json) or the named ones refined
+        if problem.has_parameter_block(rec.camera(k).params):
+            free = free_intr.free_indices(rec.camera(k).model.name)
+            hold_camera_params(problem, rec.camera(k).params, free)
+            if free:
+                camera_blocks.append((c, k))
     secs["build"] = time.perf_counter() - tic - secs["prior"] - secs["start_poses"]
     so = SolveOptions(max_iterations=opts.max_iterations, num_threads=1)
     t0 = time.perf_counter()
@@ -460,8 +476,12 @@ def block_adjust(project: Project, calibration: SystemCalibration, cameras: dict
         f"({summary.num_successful_steps + summary.num_unsuccessful_steps} iterations)")
     iters = summary.num_successful_steps + summary.num_unsuccessful_steps
     if robust_rows:
-        for i in sorted(robust_rows):
+        # Ceres (no fast removal) finds a residual block by a linear search from the front and fills its
+        # slot with the last block: the robust rows, added last, removed first, last, last-but-one, ... are
+        # each found in the same slot (a quadratic search otherwise: 37 s of 3000 images' 62 s solve)
+        for i in [robust_rows[0]] + robust_rows[:0:-1]:
             problem.remove_residual_block(meas_block[i])
+        for i in robust_rows:
             add_meas(i, False)
         summary = solve(pp, so)
         iters += summary.num_successful_steps + summary.num_unsuccessful_steps
