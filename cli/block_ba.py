@@ -57,6 +57,11 @@ def register(app: typer.Typer) -> None:
                                             progress=lambda m: status.update(f"adjusting the block: {m}"))
             t = summary["table3"]
             rms = t["rows"]["RMS"]["3D"] if t["number"] else None
+            nees = summary["nees"]["mean_nees"]
             console.print(f"block BA → {out}: sigma0 {res.sigma0:.3f}, {res.counts['measurements_flagged']} "
                           f"measurements flagged, check points {t['number']}, 3D RMS "
-                          f"{'—' if rms is None else f'{rms:.3f} m'}, mean NEES/3 {summary['nees']['mean_nees']}")
+                          f"{'—' if rms is None else f'{rms:.3f} m'}, mean NEES/3 "
+                          f"{'—' if nees is None else f'{nees:.2f}'}")
+            if res.counts.get("snooping_rounds_exhausted"):
+                console.print(f"warning: data snooping stopped at --max-rounds {max_rounds} with measurements still "
+                              "flagged: raise --max-rounds (summary.md)")
