@@ -28,6 +28,9 @@ def register(app: typer.Typer) -> None:
         max_rounds: int = typer.Option(30, help="most data-snooping rounds (summary.json says when they ran out)"),
         refine_intrinsics: str = typer.Option("", help="comma-separated intrinsics groups to refine: focal, "
                                                        "principal_point, radial, decentering (default: held)"),
+        variance_components: bool = typer.Option(False, "--variance-components",
+                                                 help="photo block: re-weight each group (tie clicks, GCP clicks, "
+                                                      "control survey, GPS) until its sigma0 is 1"),
     ) -> None:
         """Adjust the whole block: the body pose of every exposure and every tie, control and check point,
         with the image measurements, the control points' survey and the trajectory's error chain as a
@@ -37,7 +40,7 @@ def register(app: typer.Typer) -> None:
         Example: mmsba block-ba sim/project --calibration calibration.json --cameras cameras.json --out block
 
         A photo block (`mmsba images-to-project`: every image its own pose, EXIF GPS as position priors):
-        mmsba block-ba project --refine-intrinsics focal,radial --out block
+        mmsba block-ba project --refine-intrinsics focal,radial --variance-components --out block
         """
         from mmsba.adjust.blocks import GROUP_NAMES
         from mmsba.block.adjust import BlockOptions
@@ -54,7 +57,8 @@ def register(app: typer.Typer) -> None:
                                 max_rounds=max_rounds)
             with console.status("adjusting the block") as status:
                 res, summary = run_block_ba(project, calibration, cameras, out, opts,
-                                            progress=lambda m: status.update(f"adjusting the block: {m}"))
+                                            progress=lambda m: status.update(f"adjusting the block: {m}"),
+                                            variance_components=variance_components)
             t = summary["table3"]
             rms = t["rows"]["RMS"]["3D"] if t["number"] else None
             nees = summary["nees"]["mean_nees"]

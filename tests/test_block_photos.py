@@ -101,6 +101,9 @@ def test_a_wrong_control_measurement_is_flagged_and_the_output_folder_is_written
               "check_points.csv", "flagged.csv", "summary.json", "summary.md", "run.json"):
         assert (tmp_path / "out" / f).is_file(), f
     assert summary["table3"]["number"] == 3
+    _, s2 = run_block_ba(tmp_path / "p", None, None, tmp_path / "vce", BlockOptions(), variance_components=True)
+    assert s2["variance_component_estimation"] and "Variance components estimated" in (
+        tmp_path / "vce" / "summary.md").read_text()
 
 
 def test_refined_intrinsics_recover_a_wrong_focal():
@@ -137,3 +140,35 @@ def test_the_block_far_from_the_origin_adjusts_the_same():
     assert abs(a.sigma0 - b.sigma0) < 1e-6
     assert abs(a.counts["solver_iterations"] - b.counts["solver_iterations"]) <= 1
     assert np.isnan(a.point_cov).all() and a.rounds == 0  # statistics=False: the solution alone
+
+
+def test_variance_components_recover_a_wrong_click_sigma_and_make_check_points_honest():
+    """Ground-control clicks drawn at 3 px but stated at 1 px (the ties at their stated 0.7 px): the
+    estimated click factor comes out near 3, and the check points' NEES, far too large with the stated
+    sigma, falls inside its 99 % interval, pooled over 20 seeds."""
+    from mmsba.block.variance import adjust_with_variance_components
+
+    nees_stated, nees_vce, fac = [], [], []
+    for seed in range(20):
+        project, truth, X = photo_block(seed)
+        rng = np.random.default_rng(100 + seed)
+        obs = project.observations
+        gcp = np.array([p.startswith("gcp") for p in obs.point_ids])
+        xy = obs.xy.copy()
+        xy[gcp] += rng.normal(0, 3.0, (int(gcp.sum()), 2))  # clicks 3 px off on top of the 0.7 px noise
+        sig = np.where(gcp, 1.0, SIG_PX)
+        from dataclasses import replace
+
+        project = replace(project, observations=replace(obs, xy=xy, sigma_px=sig))
+        opts = BlockOptions(robust_scale=0, alpha=1e-9)
+        for res, out in ((block_adjust(project, None, project.cameras, opts), nees_stated),
+                         (adjust_with_variance_components(project, project.cameras, opts)[0], nees_vce)):
+            for p, xyz, C, role in zip(res.point_ids, res.point_xyz, res.point_cov, res.point_role, strict=True):
+                if role == "check":
+                    out.append(float((xyz - X[p]) @ np.linalg.solve(C, xyz - X[p])))
+        fac.append(res.counts["variance_component_factors"]["ground control clicks"])
+    lo, hi = stats.chi2.ppf([0.005, 0.995], len(nees_vce) * 3)
+    assert np.sum(nees_stated) > hi  # the stated 1 px: overoptimistic
+    assert lo <= np.sum(nees_vce) <= hi, np.sum(nees_vce) / (3 * len(nees_vce))
+    truth_factor = np.sqrt(3.0**2 + SIG_PX**2) / 1.0
+    assert abs(np.median(fac) - truth_factor) < 0.15 * truth_factor, np.median(fac)

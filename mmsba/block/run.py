@@ -81,8 +81,17 @@ def _details_markdown(res: BlockResult, extra: dict, photo: bool) -> list[str]:
         r = v["redundancy"]
         lo, hi = (np.sqrt(stats.chi2.ppf([0.005, 0.995], r) / r) if r >= 1 else (np.nan, np.nan))
         flag = " **off**" if r >= 1 and not lo <= v["sigma0"] <= hi else ""
-        md.append(f"| {name} | {v['rows']} | {r:.1f} | {v['sigma0']:.2f}{flag} | {lo:.2f}–{hi:.2f} |")
+        band = f"{lo:.2f}–{hi:.2f}" if r >= 1 else "— (redundancy < 1)"
+        md.append(f"| {name} | {v['rows']} | {r:.1f} | {v['sigma0']:.2f}{flag} | {band} |")
     md.append("")
+    vce = extra.get("variance_component_estimation")
+    if vce:
+        fac = res.counts.get("variance_component_factors", {})
+        md += [f"Variance components estimated ({len(vce)} adjustments"
+               + ("" if res.counts.get("variance_components_converged", True) else ", **not converged**")
+               + "): every sigma of a group is the stated one × its factor, and the covariances above use them.",
+               "", "| group | factor |", "|---|---|"]
+        md += [f"| {k} | {v:.3f} |" for k, v in fac.items()] + [""]
     for cam, prec in extra.get("camera_precision", {}).items():
         md += [f"## Refined intrinsics of {cam} (a-priori sigmas)", "", "| parameter | value | σ |", "|---|---|---|"]
         md += [f"| {k} | {v['value']:.6g} | {v['sigma']:.3g} |" for k, v in prec["parameters"].items()]
@@ -112,9 +121,12 @@ def _details_markdown(res: BlockResult, extra: dict, photo: bool) -> list[str]:
 
 
 def run_block_ba(project_dir: str | Path, calibration_path: str | Path | None, cameras_path: str | Path | None,
-                 out: str | Path, options: BlockOptions | None = None, progress=None) -> tuple[BlockResult, dict]:
+                 out: str | Path, options: BlockOptions | None = None, progress=None,
+                 variance_components: bool = False) -> tuple[BlockResult, dict]:
     """Adjust the block and write the run folder ``out`` (whole or not at all). A photo block (no trajectory:
-    images-to-project) needs neither calibration nor cameras (the project's cameras.json)."""
+    images-to-project) needs neither calibration nor cameras (the project's cameras.json).
+    ``variance_components``: re-weight the photo block's groups until their σ0 are 1
+    (:mod:`mmsba.block.variance`); the estimated sigmas are reported."""
     opts = options or BlockOptions()
     project = load_project(project_dir)
     photo = project.trajectory is None and project.trajectory_cov is None
@@ -122,11 +134,19 @@ def run_block_ba(project_dir: str | Path, calibration_path: str | Path | None, c
         raise ValueError("block BA: a project with a trajectory needs --calibration (lever arms and boresights)")
     cal = read_calibration(calibration_path) if calibration_path is not None else None
     cams = read_cameras(cameras_path) if cameras_path is not None else project.cameras
-    res = block_adjust(project, cal, cams, opts, progress)
+    vce = None
+    if variance_components:
+        from mmsba.block.variance import adjust_with_variance_components
+
+        if not photo:
+            raise ValueError("block BA: --variance-components is implemented for a block of photos only")
+        res, project, vce = adjust_with_variance_components(project, cams, opts, progress=progress)
+    else:
+        res = block_adjust(project, cal, cams, opts, progress)
     frame = project.field.frame
     with staged_run_folder(out, inputs=[project_dir]) as tmp:
         tmp = Path(tmp)
-        extra: dict = {}
+        extra: dict = {} if vce is None else {"variance_component_estimation": vce}
         if photo:
             eop = photo_eop(res, project.images.ids)
             write_eop(tmp / "eop.csv", eop)
