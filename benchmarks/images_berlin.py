@@ -4,7 +4,7 @@ once as a check point (docs/block.md, "Real images").
 
 Run: PYTHONPATH=$PWD python benchmarks/images_berlin.py [--data ../shared/data/opensfm_berlin]
      [--max-image-size 1600] [--gcp-pixel-sigma 1.0] [--gcp-sigma 0.02] [--max-rounds 200]
-     [--refine focal,radial] [--json out.json]
+     [--refine focal,radial] [--variance-components] [--json out.json]
 
 Both reconstructions are compared the same way: each control point triangulated from the reconstruction's
 poses and cameras (its survey not used), minus its surveyed position (m, ENU), and the RMS reprojection
@@ -28,6 +28,7 @@ from scipy import stats
 
 from mmsba.adjust.datum import umeyama
 from mmsba.block.adjust import BlockOptions, block_adjust
+from mmsba.block.variance import adjust_with_variance_components
 from mmsba.geometry.frames import MappingFrame
 from mmsba.images.gcp import read_gcp_list
 from mmsba.images.project import ImagesOptions, images_to_project
@@ -82,6 +83,8 @@ def main() -> None:
     ap.add_argument("--gcp-sigma", type=float, default=0.02)
     ap.add_argument("--max-rounds", type=int, default=200)
     ap.add_argument("--refine", default="focal,radial", help="intrinsics to refine (comma list; '' holds EXIF)")
+    ap.add_argument("--variance-components", action="store_true",
+                    help="re-weight each group by its sigma0 (mmsba.block.variance) in the adjustments")
     ap.add_argument("--json", type=Path)
     a = ap.parse_args()
     gcp = a.data / "gcp_list.txt"
@@ -96,7 +99,12 @@ def main() -> None:
     frame = project.field.frame
     bo = BlockOptions(refine_intrinsics=tuple(x for x in a.refine.split(",") if x), max_rounds=a.max_rounds)
     t1 = time.perf_counter()
-    res = block_adjust(project, None, project.cameras, bo)
+    def adjust(p):
+        if a.variance_components:
+            return adjust_with_variance_components(p, project.cameras, bo)[0]
+        return block_adjust(p, None, project.cameras, bo)
+
+    res = adjust(project)
     t_ba = time.perf_counter() - t1
     ours = triangulated_residuals(*poses_and_cameras(res, project), gc, frame)
     idx = {p: i for i, p in enumerate(res.point_ids)}
@@ -104,7 +112,7 @@ def main() -> None:
     # the images' own shape: the control's survey at 10 m only sets a datum (three GPS positions on a line
     # leave the roll about it free), so the control does not bend the block
     free = block_adjust(replace(project, control_points=replace(cp, sigma=np.full_like(cp.sigma, 10.0))), None,
-                        project.cameras, bo)
+                        project.cameras, bo)  # (no re-weighting: the survey's sigma is the point here)
     ours_free = triangulated_residuals(*poses_and_cameras(free, project), gc, frame)
     adjusted = {p: (res.point_xyz[idx[p]] - cp.xyz[j]).tolist() for j, p in enumerate(cp.ids) if p in idx}
     osfm = read_reconstruction(a.data / "reconstruction_example.json")
@@ -116,7 +124,7 @@ def main() -> None:
     for j, p in enumerate(cp.ids):
         roles = ["check" if k == j else r for k, r in enumerate(cp.role)]
         pj = replace(project, control_points=replace(cp, role=roles))
-        r = block_adjust(pj, None, project.cameras, bo)
+        r = adjust(pj)
         i = r.point_ids.index(p) if p in r.point_ids else None
         if i is None:
             loo[p] = None
@@ -135,7 +143,8 @@ def main() -> None:
     print(f"Berlin: {s['registered']} of {s['images']} images, {s['tie_points']} tie points, {len(gc.ids)} control "
           f"points ({len(gc.xy)} measurements); images-to-project {t_sfm:.0f} s (SIFT at {a.max_image_size} px), "
           f"block BA {t_ba:.1f} s, sigma0 {res.sigma0:.3f}, {res.counts['measurements_flagged']} flagged in "
-          f"{res.rounds} rounds (GCP pixel sigma {a.gcp_pixel_sigma} px, survey sigma {a.gcp_sigma} m)")
+          f"{res.rounds} rounds (GCP pixel sigma {a.gcp_pixel_sigma} px, survey sigma {a.gcp_sigma} m"
+          + (f"; re-weighted by {res.counts['variance_component_factors']}" if a.variance_components else "") + ")")
     vc = res.counts["variance_components"]
     print("variance components: " + ", ".join(f"{k} {v['sigma0']:.2f} (r {v['redundancy']:.1f})"
                                               for k, v in vc.items()))
