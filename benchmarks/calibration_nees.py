@@ -24,6 +24,7 @@ from __future__ import annotations
 
 import argparse
 import json
+import shutil
 import subprocess
 import sys
 from pathlib import Path
@@ -33,6 +34,18 @@ from scipy.stats import chi2
 
 from mmsba.geometry.rigid import calibration_from_body_from_cam
 from mmsba.io.calibration import read_calibration
+
+
+def save_seed_record(results: Path | None, rec: dict, work: Path, drop: bool) -> None:
+    """Append one seed's record to the JSON-lines file ``results`` and, with ``drop``, delete its work folder
+    (only once the record is saved)."""
+    if results is None:
+        return
+    results.parent.mkdir(parents=True, exist_ok=True)
+    with results.open("a") as f:
+        f.write(json.dumps(rec) + "\n")
+    if drop:
+        shutil.rmtree(work)
 
 
 def _seeds(text: str) -> list[int]:

@@ -41,7 +41,6 @@ from __future__ import annotations
 
 import argparse
 import json
-import shutil
 import subprocess
 import sys
 from pathlib import Path
@@ -50,7 +49,7 @@ import numpy as np
 from scipy.stats import chi2
 
 sys.path.insert(0, str(Path(__file__).resolve().parent))
-from calibration_nees import _cli, _seeds, prepare  # noqa: E402
+from calibration_nees import _cli, _seeds, prepare, save_seed_record  # noqa: E402
 
 from mmsba.io.calibration import CameraCalibration, read_calibration  # noqa: E402
 from mmsba.plan.search import dg_point_covariance, gnss_fixed  # noqa: E402
@@ -275,12 +274,7 @@ def main() -> None:
         rec = {"seed": s, "methods": {m: survey_rays(d / "survey", d / "cal" / f, d / "ba" / "cameras.json")
                                       for m, f in FILES.items()}}
         records.append(rec)
-        if args.results is not None:
-            args.results.parent.mkdir(parents=True, exist_ok=True)
-            with args.results.open("a") as f:
-                f.write(json.dumps(rec) + "\n")
-            if args.drop:
-                shutil.rmtree(d)
+        save_seed_record(args.results, rec, d, args.drop)
         print(f"seed {s} ready", flush=True)
     res = {m: evaluate(plan, m, records) for m in FILES}
     if args.mission_pos:

@@ -36,7 +36,6 @@ from __future__ import annotations
 
 import argparse
 import json
-import shutil
 import subprocess
 import sys
 from pathlib import Path
@@ -45,7 +44,7 @@ import numpy as np
 from scipy.stats import chi2
 
 sys.path.insert(0, str(Path(__file__).resolve().parent))
-from calibration_nees import _seeds, prepare  # noqa: E402
+from calibration_nees import _seeds, prepare, save_seed_record  # noqa: E402
 
 from mmsba.geometry.rotations import log_so3, opk_rotvec_jacobian  # noqa: E402
 from mmsba.io.calibration import SystemCalibration, read_calibration  # noqa: E402
@@ -345,12 +344,7 @@ def main() -> None:
                            for m, name in FILES.items()}}
         for m in FILES:
             runs[m].append(rec["methods"][m])
-        if args.results is not None:
-            args.results.parent.mkdir(parents=True, exist_ok=True)
-            with args.results.open("a") as f:
-                f.write(json.dumps(rec) + "\n")
-            if args.drop:
-                shutil.rmtree(d)
+        save_seed_record(args.results, rec, d, args.drop)
         print(f"seed {s} ready", flush=True)
     res = {}
     for m in FILES:

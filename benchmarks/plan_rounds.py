@@ -30,7 +30,6 @@ from __future__ import annotations
 
 import argparse
 import json
-import shutil
 import sys
 from pathlib import Path
 
@@ -38,7 +37,7 @@ import numpy as np
 from scipy.stats import chi2
 
 sys.path.insert(0, str(Path(__file__).resolve().parent))
-from calibration_nees import _seeds  # noqa: E402
+from calibration_nees import _seeds, save_seed_record  # noqa: E402
 from plan_nees import FILES, prepare_rounds, seed_record  # noqa: E402
 
 from mmsba.io.calibration import read_calibration  # noqa: E402
@@ -181,12 +180,7 @@ def main() -> None:
             rec = {"seed": s, "rounds": n, "methods": {m: seed_record(read_calibration(d / "cal" / f), truth)
                                                        for m, f in FILES.items()}}
             runs[n].append(rec)
-            if args.results is not None:
-                args.results.parent.mkdir(parents=True, exist_ok=True)
-                with args.results.open("a") as f:
-                    f.write(json.dumps(rec) + "\n")
-                if args.drop:
-                    shutil.rmtree(d)
+            save_seed_record(args.results, rec, d, args.drop)
             print(f"seed {s}, {n} rounds ready", flush=True)
     res = {"answer": ans, "target_deg": args.target_deg, "missions": {}}
     tgt = np.radians(args.target_deg)
