@@ -2,63 +2,101 @@
 the *true* coordinates of the check points, per seed and pooled.
 
 Per seed: the survey scenario with natural tie points (``tie_points=True``), control groups every
-``--control-spacing`` m, raw IMU + GNSS of ``--grade`` through the navigation filter (all the errors the
+``--control-spacing`` m (or ``--control-layout indoor-corners``: four single control points at the indoor
+loop's corners, none on the street), raw IMU + GNSS of ``--grade`` through the navigation filter (all the errors the
 filter does not model switched on), true intrinsics and the true calibration for every row (the block BA
 holds the calibration and does not propagate its uncertainty yet: docs/block.md). Rows:
 
+- ``open sky``: the same seed's survey without the outage (no ties), DG with its smoothed trajectory;
 - ``without``: DG with the pure-INS-smoothed trajectory (``mmsba feedback``'s nav-without → DG);
 - ``with``: loose control-point feedback (resection → nav with pose updates → DG), ``mmsba feedback``;
-- ``block``: :func:`mmsba.block.adjust.block_adjust` (check points free in the adjustment).
+- ``block``: :func:`mmsba.block.run.run_block_ba` (check points free in the adjustment); its corrected
+  trajectory.csv is checked against the truth between exposures inside the outage.
 
 NEES: eᵀ C⁻¹ e / 3 with the stated covariance (the truth has no survey error); intervals as in
-benchmarks/feedback_outage.py (bootstrap over seeds).
+benchmarks/feedback_outage.py (bootstrap over seeds), and the χ² interval of the pooled NEES as if the check
+points were independent (points of one block share errors: the bootstrap is the fairer interval).
 
-    PYTHONPATH=. python benchmarks/block_outage.py --seeds 3 --grade tactical --results block.jsonl
+    PYTHONPATH=. python benchmarks/block_outage.py --seeds 10 --grade tactical --results block.jsonl
+    PYTHONPATH=. python benchmarks/block_outage.py --seeds 10 --control-layout indoor-corners --results corners.jsonl
 """
 
 from __future__ import annotations
 
 import argparse
+import json
 import time
 from pathlib import Path
 
 import numpy as np
+from scipy.stats import chi2
 
 from benchmarks.feedback_outage import _boot, _rms3, errors_vs_truth, run_seeds
+from mmsba.io.csvtable import read_csv
 
-ROWS = ("without", "with", "block")
+ROWS = ("open sky", "without", "with", "block")
+
+
+def trajectory_inside_2sigma(block_dir: Path, proj: Path, truth: Path) -> dict:
+    """The corrected trajectory (``block_dir/trajectory.csv``) against the truth at the epochs inside the
+    outage more than 0.5 s from any exposure: how many have both horizontal errors within their stated 2σ."""
+    from mmsba.io.trajectory import read_trajectory
+    from mmsba.sim.field import ORIGIN
+
+    cor, nav = read_trajectory(block_dir / "trajectory.csv"), read_trajectory(proj / "trajectory.csv")
+    err = read_csv(truth / "pos_errors.csv", ["time", "dE", "dN"])  # navigation − truth
+    d = ORIGIN.enu_from_geodetic(nav.lat_deg, nav.lon_deg, nav.h) - ORIGIN.enu_from_geodetic(cor.lat_deg,
+                                                                                              cor.lon_deg, cor.h)
+    e = np.column_stack([err.number("dE"), err.number("dN")]) - d[:, :2]  # corrected − truth
+    (o0, o1), = json.loads((truth / "scenario.json").read_text())["gnss_outages"]
+    ex = np.unique(read_csv(proj / "images.csv", ["image_id", "camera_id", "time"]).number("time"))
+    gap = np.min(np.abs(cor.time[:, None] - ex[None]), axis=1)
+    between = (cor.time > o0) & (cor.time < o1) & (gap > 0.5)
+    inside = np.all(np.abs(e[between]) <= 2 * cor.sigma_enu[between, :2], axis=1)
+    z = e[between] / cor.sigma_enu[between, :2]
+    return {"epochs": int(between.sum()), "inside": int(inside.sum()),
+            "rms_m": float(np.sqrt(np.mean(e[between] ** 2))), "nees_per_axis": float(np.mean(z**2))}
 
 
 def run_seed(seed: int, args, work: Path) -> dict:
-    from mmsba.block.adjust import BlockOptions, block_adjust
+    from mmsba.block.adjust import BlockOptions
+    from mmsba.block.run import run_block_ba
     from mmsba.georef.intersect import IntersectOptions
-    from mmsba.georef.run import DGOptions
-    from mmsba.io.calibration import read_calibration
-    from mmsba.io.cameras import read_cameras
-    from mmsba.io.csvtable import read_csv
-    from mmsba.io.project import load_project
+    from mmsba.georef.run import DGOptions, run_dg
     from mmsba.pipelines.feedback import FeedbackOptions, run_feedback
     from mmsba.sim.scenario import simulate
 
-    out = {"seed": seed, "rows": {}, "time_s": {}}
+    out = {"seed": seed, "rows": {}, "time_s": {}, "layout": args.control_layout}
     t0 = time.perf_counter()
-    _, proj, truth = simulate("survey", seed, work / "sim", indoor_minutes=args.indoor_minutes,
-                              sensors={"imu_grade": args.grade}, control_spacing_m=args.control_spacing,
-                              tie_points=True)
+    sens = {"imu_grade": args.grade}
+    _, proj, truth = simulate("survey", seed, work / "sim", indoor_minutes=args.indoor_minutes, sensors=sens,
+                              control_spacing_m=args.control_spacing, tie_points=True,
+                              mission_options={"control_layout": args.control_layout})
+    _, sproj, struth = simulate("survey", seed, work / "sky", indoor_minutes=0.0, sensors=sens)
     out["time_s"]["simulate"] = time.perf_counter() - t0
-    pts = read_csv(truth / "control_points.csv", ["point_id", "E", "N", "U"])
-    true_xyz = dict(zip(pts.rows["point_id"], np.column_stack([pts.number(c) for c in ("E", "N", "U")]),
-                        strict=True))
     cal, cams = truth / "calibration.json", truth / "cameras.json"
-    t1 = time.perf_counter()
     dgo = DGOptions(IntersectOptions(), pass_gap_s=20.0, max_range_m=9.0, write_ply=False)
-    run_feedback(proj, cal, cams, work / "fb", FeedbackOptions(dg=dgo, baselines=("without",)))
+    run_dg(sproj, struth / "calibration.json", work / "dg-sky", struth / "cameras.json", dgo)
+    e, nees, pid = errors_vs_truth(work / "dg-sky", _truth_xyz(struth))
+    out["rows"]["open sky"] = {"e": e.tolist(), "nees": nees.tolist(), "ids": pid}
+    true_xyz = _truth_xyz(truth)
+    t1 = time.perf_counter()
+    try:
+        fb = run_feedback(proj, cal, cams, work / "fb", FeedbackOptions(dg=dgo, baselines=("without",)))
+        out["resected"] = fb.summary["resection"]["counts"]["resected"]
+        runs = {name: work / "fb" / name for name in ("without", "with")}
+    except RuntimeError as exc:  # no image sees >= 3 control points (the corner layout): no loose feedback
+        if "no exposure could be resected" not in str(exc):
+            raise
+        out["resected"], out["no_feedback"] = 0, str(exc)
+        run_dg(proj, cal, work / "dg-nav", cams, dgo)  # the project's trajectory: the pure-INS smoothing
+        runs = {"without": work / "dg-nav"}
     out["time_s"]["feedback"] = time.perf_counter() - t1
-    for name in ("without", "with"):
-        e, nees, pid = errors_vs_truth(work / "fb" / name, true_xyz)
+    for name, d in runs.items():
+        e, nees, pid = errors_vs_truth(d, true_xyz)
         out["rows"][name] = {"e": e.tolist(), "nees": nees.tolist(), "ids": pid}
     t2 = time.perf_counter()
-    res = block_adjust(load_project(proj), read_calibration(cal), read_cameras(cams), BlockOptions())
+    res, _ = run_block_ba(proj, cal, cams, work / "block", BlockOptions())
     out["time_s"]["block"] = time.perf_counter() - t2
     ck = [i for i, r in enumerate(res.point_role) if r == "check"]
     e = np.array([res.point_xyz[i] - true_xyz[res.point_ids[i]] for i in ck]).reshape(-1, 3)
@@ -69,30 +107,64 @@ def run_seed(seed: int, args, work: Path) -> dict:
     fl = {(f["image_id"], f["point_id"]) for f in res.flagged if f["reason"] == "w-test"}
     out["block"] = {"sigma0": res.sigma0, "rounds": res.rounds, "counts": res.counts, "seconds": res.seconds,
                     "tie_blunders": len(tie_bl), "tie_blunders_found": len(tie_bl & fl),
-                    "flagged_w": len(fl), "flagged_behind": sum(f["reason"] != "w-test" for f in res.flagged)}
+                    "flagged_w": len(fl), "flagged_behind": sum(f["reason"] != "w-test" for f in res.flagged),
+                    "trajectory": trajectory_inside_2sigma(work / "block", proj, truth)}
     return out
+
+
+def _truth_xyz(truth: Path) -> dict[str, np.ndarray]:
+    pts = read_csv(truth / "control_points.csv", ["point_id", "E", "N", "U"])
+    return dict(zip(pts.rows["point_id"], np.column_stack([pts.number(c) for c in ("E", "N", "U")]), strict=True))
 
 
 def summarize(results: list[dict], args) -> str:
     rng = np.random.default_rng(1)
-    lines = [f"## {args.grade} grade, {args.indoor_minutes:g}-min outage, control every ~{args.control_spacing:g} m, "
-             f"{len(results)} seeds", "", "| trajectory | check points | 3D RMS (m) [95 % seed bootstrap] | "
-             "mean NEES/3 [bootstrap] | time per seed (s) |", "|---|---|---|---|---|"]
-    tkey = {"without": "feedback", "with": "feedback", "block": "block"}
+    layout = ("4 single control points at the indoor loop's corners" if args.control_layout == "indoor-corners"
+              else f"control every ~{args.control_spacing:g} m")
+    lines = [f"## {args.grade} grade, {args.indoor_minutes:g}-min outage, {layout}, {len(results)} seeds "
+             f"({results[0]['seed']}-{results[-1]['seed']})", "",
+             "| trajectory | check points | 3D RMS (m) [95 % seed bootstrap] | mean NEES/3 [bootstrap] "
+             "[95 % χ² interval] | time per seed (s) |", "|---|---|---|---|---|"]
+    tkey = {"open sky": "simulate", "without": "feedback", "with": "feedback", "block": "block"}
     for name in ROWS:
+        if any(name not in r["rows"] for r in results):
+            lines.append(f"| {name} | — (not run on {sum(name not in r['rows'] for r in results)} seeds: no image "
+                         "sees >= 3 control points, so no resection) | | | |")
+            continue
         es = [np.asarray(r["rows"][name]["e"]).reshape(-1, 3) for r in results]
         ns = [np.asarray(r["rows"][name]["nees"]) for r in results]
+        n = sum(len(x) for x in ns)
         lo, hi = _boot(es, _rms3, rng)
         nlo, nhi = _boot(ns, lambda p: float(np.mean(np.concatenate(p))), rng)
-        tm = np.mean([r["time_s"][tkey[name]] for r in results])
-        lines.append(f"| {name} | {sum(len(n) for n in ns)} | {_rms3(es):.3f} [{lo:.3f}, {hi:.3f}] | "
-                     f"{np.mean(np.concatenate(ns)):.2f} [{nlo:.2f}, {nhi:.2f}] | {tm:.0f} |")
+        c0, c1 = chi2.ppf([0.025, 0.975], 3 * n) / (3 * n)
+        tm = "—" if name == "open sky" else f"{np.mean([r['time_s'][tkey[name]] for r in results]):.0f}"
+        lines.append(f"| {name} | {n} | {_rms3(es):.3f} [{lo:.3f}, {hi:.3f}] | "
+                     f"{np.mean(np.concatenate(ns)):.2f} [{nlo:.2f}, {nhi:.2f}] [{c0:.2f}, {c1:.2f}] | {tm} |")
+    sky = [np.asarray(r["rows"]["open sky"]["e"]).reshape(-1, 3) for r in results]
+    blk = [np.asarray(r["rows"]["block"]["e"]).reshape(-1, 3) for r in results]
+    idx = [rng.integers(len(results), size=len(results)) for _ in range(2000)]
+    ratios = [_rms3([blk[i] for i in ii]) / _rms3([sky[i] for i in ii]) for ii in idx]
     b = [r["block"] for r in results]
-    lines += ["", f"- block BA: sigma0 {np.mean([x['sigma0'] for x in b]):.3f}, tie-point blunders found "
+    tr = [x["trajectory"] for x in b]
+    frac = [x["inside"] / x["epochs"] for x in tr]
+    fb = [np.mean([tr[i]["inside"] for i in ii]) / np.mean([tr[i]["epochs"] for i in ii]) for ii in idx]
+    pooled = sum(x["inside"] for x in tr) / sum(x["epochs"] for x in tr)
+    lines += ["", f"- block BA / open sky, 3D RMS: {_rms3(blk) / _rms3(sky):.2f} "
+              f"[{np.percentile(ratios, 2.5):.2f}, {np.percentile(ratios, 97.5):.2f}] (target <= 2)",
+              f"- corrected trajectory inside the outage, epochs > 0.5 s from an exposure: both horizontal axes within "
+              f"2σ at {100 * pooled:.1f} % of {sum(x['epochs'] for x in tr)} epochs "
+              f"[{100 * np.percentile(fb, 2.5):.1f}, {100 * np.percentile(fb, 97.5):.1f}] "
+              f"(seed bootstrap; per seed {100 * min(frac):.0f}-"
+              f"{100 * max(frac):.0f} %; target 85-97 %, honest 91 %); horizontal RMS "
+              f"{np.sqrt(np.mean([x['rms_m'] ** 2 for x in tr])):.3f} m, NEES per axis "
+              f"{np.mean([x['nees_per_axis'] for x in tr]):.2f}",
+              f"- block BA: sigma0 {np.mean([x['sigma0'] for x in b]):.3f}, tie-point blunders found "
               f"{sum(x['tie_blunders_found'] for x in b)} / {sum(x['tie_blunders'] for x in b)}, flagged by the "
               f"w-test {sum(x['flagged_w'] for x in b)}, rays dropped behind the camera "
               f"{sum(x['flagged_behind'] for x in b)}; snooping rounds {np.mean([x['rounds'] for x in b]):.1f}",
-              "- times are wall seconds on the shared machine (feedback: both navigations, resection, both DGs)"]
+              f"- loose feedback resected {np.mean([r['resected'] for r in results]):.0f} images per seed",
+              "- times are wall seconds (feedback: both navigations, resection, both DGs; block: `run_block_ba` with "
+              "its files)"]
     return "\n".join(lines) + "\n"
 
 
@@ -103,6 +175,8 @@ def main() -> None:
     ap.add_argument("--grade", default="tactical", choices=("navigation", "tactical", "mems"))
     ap.add_argument("--indoor-minutes", type=float, default=10.0)
     ap.add_argument("--control-spacing", type=float, default=50.0)
+    ap.add_argument("--control-layout", default="groups", choices=("groups", "indoor-corners"),
+                    help="groups of 4 every --control-spacing m, or 4 single points at the indoor loop's corners")
     ap.add_argument("--results", type=Path, default=None, help="JSON lines file: per-seed results (appended; "
                                                                "seeds already there are not re-run)")
     ap.add_argument("--only-done", action="store_true", help="summarize the seeds already in --results, run none")

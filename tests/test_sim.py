@@ -153,6 +153,22 @@ def test_survey_route_and_outage():
     assert (roles == "control").sum() >= 40 and (roles == "check").sum() >= 20
 
 
+def test_survey_corner_control_layout():
+    g, c = survey_mission(seed=3), survey_mission(seed=3, control_layout="indoor-corners")
+    roles = np.array(c.scene.role)
+    ctrl = c.scene.xyz[roles == "control"]
+    assert len(ctrl) == 4
+    # one near each outer corner of the 60 m x 40 m indoor loop (corridor half-width 6 m), on a wall
+    corners = np.array([[-6.0, -6.0], [66.0, -6.0], [66.0, 46.0], [-6.0, 46.0]])
+    d = np.linalg.norm(ctrl[:, None, :2] - corners[None], axis=2)
+    assert sorted(d.argmin(axis=1)) == [0, 1, 2, 3] and d.min(axis=1).max() < 2.5, d
+    assert ((ctrl[:, 2] > 1.0) & (ctrl[:, 2] < 3.0)).all()
+    gr = np.array(g.scene.role)
+    np.testing.assert_array_equal(c.scene.xyz[roles == "check"], g.scene.xyz[gr == "check"])  # same checks
+    with pytest.raises(ValueError, match="control_layout"):
+        survey_mission(control_layout="corner")
+
+
 def test_survey_object_distances_are_about_seven_metres():
     sim = run_simulation(SimOptions("survey", seed=2, indoor_minutes=0.0))
     obs = sim.project.observations

@@ -513,13 +513,16 @@ def block_adjust(project: Project, calibration: SystemCalibration, cameras: dict
 
     def behind(rnd: int) -> int:
         """Rays whose point the solution put behind the camera (pycolmap's cost is flat there): dropped."""
-        bad = []
-        for i in sorted(active):
-            n, _ = kp_of_row[i]
-            k = rec.image(n).frame_id - 1
-            cfw = cam_from_body[images.camera_ids[n - 1]] * body_from_world(k)
-            if cfw.apply(rec.point3D(point_block[obs.point_ids[i]]).xyz[None])[0, 2] <= 0.05:
-                bad.append(i)
+        act = sorted(active)
+        if not act:
+            return 0
+        bfw = [body_from_world(k) for k in range(len(pose_blocks))]
+        cfw = [cam_from_body[images.camera_ids[n - 1]] * bfw[exp_of_image[n - 1]] for n in range(1, len(images) + 1)]
+        n_of = np.array([kp_of_row[i][0] - 1 for i in act])
+        R, t = np.array([c.R[2] for c in cfw]), np.array([c.t[2] for c in cfw])  # each camera's depth row
+        X = np.array([rec.point3D(point_block[obs.point_ids[i]]).xyz for i in act])
+        depth = np.einsum("ij,ij->i", R[n_of], X) + t[n_of]
+        bad = [act[j] for j in np.flatnonzero(depth <= 0.05)]
         for i in bad:
             if i in active:
                 drop_ray(i, "behind the camera", rnd, float("nan"))

@@ -113,14 +113,19 @@ def _corridor_walls(points, half_width: float, height: float) -> list[Wall]:
 
 def survey_mission(seed: int = 0, indoor_minutes: float = 10.0, speed: float = 1.0,
                    exposure_interval_s: float = 2.0, street_length: float = 100.0,
-                   half_width: float = 6.0, t0: float = T0, control_spacing_m: float = 20.0) -> Mission:
+                   half_width: float = 6.0, t0: float = T0, control_spacing_m: float = 20.0,
+                   control_layout: str = "groups") -> Mission:
     """Outdoors along a street, into a building (GNSS outage) around a corridor loop, and back.
 
     ``indoor_minutes = 0`` gives an open-sky survey (the cart turns at the street's end).
     Object distances are about ``half_width`` m. Control points stand in groups of four every
     ~``control_spacing_m`` m along each wall (enough for single-image resection; the paper: ~20 m),
-    check points between them.
+    check points between them. ``control_layout = "indoor-corners"`` instead gives only four single control
+    points, one at each outer corner of the indoor loop (2 m along the wall from the corner, 1-3 m high), and
+    none on the street (GNSS is there); the check points are the same as with the groups.
     """
+    if control_layout not in ("groups", "indoor-corners"):
+        raise ValueError(f"survey mission: control_layout must be 'groups' or 'indoor-corners', not {control_layout!r}")
     rng = np.random.default_rng(seed + 7919)
     b = MissionBuilder((-street_length, 0.0), np.radians(90.0), t0=t0, seed=seed)
     b.stop(60.0)  # static initial alignment under open sky
@@ -159,11 +164,20 @@ def survey_mission(seed: int = 0, indoor_minutes: float = 10.0, speed: float = 1
             centre = (g + 0.5) / groups
             seg = Wall(w.a + (w.b - w.a) * (centre - 2.5 / length), w.a + (w.b - w.a) * (centre + 2.5 / length),
                        w.height, w.inward_left)
-            xyz = targets_on_wall(rng, seg, 4, (0.5, 3.5), margin=0.2)
-            scene.add([f"C{n_cp + i + 1:03d}" for i in range(4)], xyz, np.tile(w.normal, (4, 1)), "control", k)
-            n_cp += 4
+            xyz = targets_on_wall(rng, seg, 4, (0.5, 3.5), margin=0.2)  # drawn for either layout (same checks)
+            if control_layout == "groups":
+                scene.add([f"C{n_cp + i + 1:03d}" for i in range(4)], xyz, np.tile(w.normal, (4, 1)), "control", k)
+                n_cp += 4
         ck = targets_on_wall(rng, w, max(1, int(length // 12)), (0.5, 3.0), margin=1.0)
         scene.add([f"K{n_ck + i + 1:03d}" for i in range(len(ck))], ck, np.tile(w.normal, (len(ck), 1)),
                   "check", k)
         n_ck += len(ck)
+    if control_layout == "indoor-corners" and indoor_minutes > 0:
+        rc = np.random.default_rng(seed + 104729)
+        first = len(walls) - 2 * (len(loop) - 1)  # the loop's walls come last; its outer ones face inward-left
+        outer = [k for k in range(first, len(walls)) if walls[k].inward_left]
+        for n, k in enumerate(outer, 1):
+            w = walls[k]
+            u = (w.b - w.a) / np.linalg.norm(w.b - w.a)
+            scene.add([f"C{n:03d}"], np.array([[*(w.a + 2.0 * u), rc.uniform(1.0, 3.0)]]), w.normal[None], "control", k)
     return Mission("survey", traj, times, outages, b.stops, scene)
