@@ -64,11 +64,13 @@ def check_blocks(A: np.ndarray, labels: list[str], what: str) -> None:
     if not len(bad):
         return
     worst = bad[np.argsort(ratio[bad])[:3]]
-    raise DegenerateAdjustmentError(
+    err = DegenerateAdjustmentError(
         f"{what}: {len(bad)} block(s) of the normal equations are singular or numerically so, e.g. "
         + ", ".join(f"{labels[i]} (eigenvalue ratio {max(ratio[i], 0):.1e})" for i in worst)
         + ": their measurements do not determine them (rays from one position or nearly parallel, identical "
         "images?)")
+    err.indices = [int(i) for i in bad]  # which of the blocks (a caller may drop them and try again)
+    raise err
 
 
 def _weakest(Sc: np.ndarray, labels: list[str], rcond: float) -> str:

@@ -17,7 +17,7 @@ import numpy as np
 import pyceres
 import scipy.sparse as sp
 
-from mmsba.adjust.degenerate import check_blocks, conditioned_inverse
+from mmsba.adjust.degenerate import DegenerateAdjustmentError, check_blocks, conditioned_inverse
 
 #: a parameter block of the statistics: (kind, key, the live array); kinds: point, pose, camera, sensor, ...
 Block = tuple[str, int, np.ndarray]
@@ -154,7 +154,12 @@ def _block_stats(problem, blocks, residual_blocks, eliminate, chunk, label, comp
     A[ii, jj, :] = 0.0
     A[ii, :, jj] = 0.0
     A[ii, jj, jj] = 1.0
-    check_blocks(A, [label(k, key) for k, key, _ in blocks if k == ekind], what)
+    try:
+        check_blocks(A, [label(k, key) for k, key, _ in blocks if k == ekind], what)
+    except DegenerateAdjustmentError as err:
+        keys = [(k, key) for k, key, _ in blocks if k == ekind]
+        err.blocks = [keys[i] for i in err.indices]  # (kind, key) of the singular eliminated blocks
+        raise
     Ainv = np.linalg.inv(A) if nE else A
     Ainv[ii, jj, :] = 0.0
     Ainv[ii, :, jj] = 0.0

@@ -10,8 +10,8 @@ from __future__ import annotations
 
 import numpy as np
 
-from mmsba.geometry.rigid import Rigid3, eop_from_world_from_cam
-from mmsba.geometry.rotations import CAM_FROM_PHOTO, matrix_to_opk, matrix_to_rpy, rot_x, rot_y, rot_z, skew
+from mmsba.geometry.rigid import Rigid3, calibration_from_body_from_cam, eop_from_world_from_cam
+from mmsba.geometry.rotations import CAM_FROM_PHOTO, exp_so3, matrix_to_opk, matrix_to_rpy, rot_x, rot_y, rot_z, skew
 
 
 def quat_left_plus(q: np.ndarray, d: np.ndarray) -> np.ndarray:
@@ -131,4 +131,21 @@ def body_pose_error_jacobian(params: np.ndarray, world_from_ned: np.ndarray) -> 
     J[:3, :3] = -2.0 * R.T @ skew(params[4:])
     J[:3, 3:] = -R.T
     J[3:, :3] = np.linalg.solve(H, -2.0 * np.eye(3))
+    return J
+
+
+def calibration_tangent_jacobian(cam_from_body: Rigid3) -> np.ndarray:
+    """6×6 Jacobian of (lever arm, body_from_photo omega, phi, kappa) w.r.t. the tangent [δ, δt] of a
+    cam_from_body block (rotation q ← exp(2δ) q, camera frame; translation t ← t + δt), central differences:
+    a rig camera's covariance in calibration.json's numbers."""
+    def f(x):
+        R = exp_so3(2 * x[:3]) @ cam_from_body.R
+        lever, opk = calibration_from_body_from_cam(Rigid3(R, cam_from_body.t + x[3:]).inverse())
+        return np.concatenate([lever, opk])
+
+    J = np.empty((6, 6))
+    for j in range(6):
+        d = np.zeros(6)
+        d[j] = 1e-7
+        J[:, j] = (f(d) - f(-d)) / 2e-7
     return J

@@ -28,15 +28,18 @@ import pycolmap
 
 from mmsba.adjust import residuals
 from mmsba.adjust.blocks import IntrinsicsGroups, hold_camera_params, image_with_spare_keypoint, pose_problem
+from mmsba.adjust.degenerate import DegenerateAdjustmentError
 from mmsba.adjust.solve import WARM_TRUST_REGION_RADIUS, SolveOptions, solve
 from mmsba.adjust.stats import block_stats, w_tests
 from mmsba.adjust.stats import sigma0 as sigma0_of
+from mmsba.adjust.tangent import calibration_tangent_jacobian
 from mmsba.ba.snooping import critical_value, select_blunders
+from mmsba.block.calibration_prior import CalibrationPriorCost, tangent_covariance
 from mmsba.block.prior import ChainFactorCost, KnotChain, knot_chain
 from mmsba.geometry.rigid import Rigid3
 from mmsba.geometry.rotations import ENU_FROM_NED, exp_so3, log_so3
 from mmsba.georef.poses import _parameter_transform, _time_jacobian
-from mmsba.io.calibration import SystemCalibration
+from mmsba.io.calibration import CameraCalibration, SystemCalibration
 from mmsba.io.cameras import CameraModel
 from mmsba.io.project import Project
 from mmsba.trajectory import Trajectory
@@ -60,6 +63,10 @@ class BlockOptions:
     #: intrinsics to refine (names of the pycolmap model's parameters or groups, as `mmsba field-ba`):
     #: empty holds cameras.json
     refine_intrinsics: tuple[str, ...] = ()
+    #: refine the lever arms and boresights with calibration.json (its covariances, and cross covariances
+    #: between cameras) as their prior, so that its uncertainty reaches every result; False holds them (their
+    #: uncertainty then reaches nothing: the stated sigmas are too small by the calibration's share)
+    refine_calibration: bool = False
     #: False: the solution alone (robust start and least squares), no covariances, no data snooping (NaN
     #: covariances, rounds 0): for blocks whose dense pose covariance (6 × images unknowns) would not fit
     statistics: bool = True
@@ -143,7 +150,7 @@ def _triangulate(centres: np.ndarray, dirs: np.ndarray) -> np.ndarray:
 
 
 def _variance_components(e: np.ndarray, h: np.ndarray, meas_roles: list[str], n_control: int,
-                         prior_name: str) -> dict:
+                         priors: list[tuple[str, int]]) -> dict:
     """σ0 of each observation group, √(Σ e² / Σ r) over its whitened residuals e and redundancy numbers
     r = 1 − h (Förstner's estimate at the a-priori weights): tie / control / check image measurements, the
     control survey, and the prior. A group's value far from 1 says which input sigma is wrong."""
@@ -159,10 +166,13 @@ def _variance_components(e: np.ndarray, h: np.ndarray, meas_roles: list[str], n_
         if sel.any():
             out[name] = {"rows": int(sel.sum()), "redundancy": float(r[sel].sum()),
                          "sigma0": float(np.sqrt(np.sum(e[sel] ** 2) / max(r[sel].sum(), 1e-12)))}
-    for name, lo, hi in (("control survey", nm, nm + 3 * n_control), (prior_name, nm + 3 * n_control, len(e))):
+    lo = nm
+    for name, rows in [("control survey", 3 * n_control), *priors]:  # after the measurements, in row order
+        hi = lo + rows
         if hi > lo:
             out[name] = {"rows": hi - lo, "redundancy": float(r[lo:hi].sum()),
                          "sigma0": float(np.sqrt(np.sum(e[lo:hi] ** 2) / max(r[lo:hi].sum(), 1e-12)))}
+        lo = hi
     return out
 
 
@@ -193,13 +203,34 @@ def _body_from_world(block: np.ndarray, origin: np.ndarray | None) -> Rigid3:
     return b if origin is None else b * Rigid3(np.eye(3), -np.asarray(origin))
 
 
+def _refined_calibration(calibration: SystemCalibration | None, refined: list[str], sensor_block: dict,
+                         stats) -> SystemCalibration | None:
+    """The refined lever arms and boresights with their covariances (a-priori variance factor) and the
+    cross covariances between cameras, in calibration.json's numbers; the held cameras as given."""
+    if not refined:
+        return None
+    cfb = {c: Rigid3.from_quat_xyzw(sensor_block[c][:4], sensor_block[c][4:]) for c in refined}
+    J = {c: calibration_tangent_jacobian(cfb[c]) for c in refined}
+    cams = dict(calibration.cameras)
+    for c in refined:
+        C = J[c] @ stats.cov("sensor", c) @ J[c].T
+        cams[c] = CameraCalibration(cfb[c].inverse(), 0.5 * (C + C.T))
+    cross = {k: v for k, v in calibration.cross.items() if k[0] not in refined and k[1] not in refined}
+    for i, a in enumerate(refined):
+        for b in refined[i + 1:]:
+            cross[(a, b)] = J[a] @ stats.cross(("sensor", a), ("sensor", b)) @ J[b].T
+    meta = dict(calibration.meta) | {"refined_by": "block-ba", "prior": calibration.method or "calibration.json",
+                                     "refined_cameras": list(refined)}
+    return SystemCalibration(cams, "block-ba", meta, cross)
+
+
 def _solution_only(problem, pp, rec, point_block, point_ids, role_of, meas_rows, meas_block, control_block,
                    prior_blocks, pose_blocks, camera_blocks, times, counts, secs, tic, photo, exp_of_image,
-                   knot_blocks, kc, origin) -> BlockResult:
+                   knot_blocks, kc, origin, sensor_blocks) -> BlockResult:
     """The result of a solve without statistics: σ0 from the residuals and the unknowns' count, covariances NaN."""
     live = [p for p in point_ids if problem.has_parameter_block(rec.point3D(point_block[p]).xyz)]
     blocks = ([rec.point3D(point_block[p]).xyz for p in live] + pose_blocks + knot_blocks
-              + [rec.camera(k).params for _, k in camera_blocks])
+              + [rec.camera(k).params for _, k in camera_blocks] + sensor_blocks)
     n_unknowns = sum(problem.parameter_block_tangent_size(b) for b in blocks
                      if not problem.is_parameter_block_constant(b))
     res_blocks = [meas_block[int(i)] for i in meas_rows] + list(control_block.values()) + prior_blocks
@@ -228,7 +259,7 @@ def block_adjust(project: Project, calibration: SystemCalibration, cameras: dict
         if project.eop is None:
             raise ValueError("block BA: the project needs a trajectory with its error chain (trajectory_cov.npz), "
                              "or, for a block of photos, start poses (eop.csv) and position priors or control")
-        if calibration is not None:
+        if calibration is not None or opts.refine_calibration:
             raise ValueError("block BA: a block of photos (no trajectory) adjusts every image's own pose: "
                              "a calibration (lever arms, boresights) does not apply")
         missing_eop = sorted(set(project.images.ids) - set(project.eop.image_ids))
@@ -344,7 +375,8 @@ def block_adjust(project: Project, calibration: SystemCalibration, cameras: dict
         rec.add_frame(f)
     for im in img_list:
         rec.add_image(im)
-    pp = pose_problem(rec, [im.image_id for im in img_list], refine_rig_from_world=True, refine_sensor_from_rig=False)
+    pp = pose_problem(rec, [im.image_id for im in img_list], refine_rig_from_world=True,
+                      refine_sensor_from_rig=bool(opts.refine_calibration and not photo))  # its manifold
     pp.ba_options.ceres.max_num_images_direct_sparse_cpu_solver = opts.direct_solver_max_images
     problem = pp.problem
     world_from_cam = {}
@@ -445,10 +477,21 @@ def block_adjust(project: Project, calibration: SystemCalibration, cameras: dict
             else:
                 blocks.append(knot_blocks[idx])
         prior_blocks.append(problem.add_residual_block(ChainFactorCost(f, navs, np.array(Ms), kc.n), None, blocks))
+    cal_blocks = []
+
+    def add_calibration_prior():
+        """calibration.json (with its covariances) as the prior of the refined lever arms and boresights: added
+        while its blocks are free (pyceres crashes evaluating a Python cost whose blocks are all held)."""
+        cal_blocks[:] = [problem.add_residual_block(CalibrationPriorCost(cal0, cal_cov), None,
+                                                    [sensor_block[c] for c in refined_cams])]
     for i in robust_rows:
         add_meas(i, True)
-    for blk in list(sensor_block.values()) + (shift_blocks if photo else []):  # held: lever arms and boresights
-        # (calibration.json); a photo block's local origins
+    refined_cams = ([c for c in cam_ids if problem.has_parameter_block(sensor_block[c])]
+                    if opts.refine_calibration else [])
+    cal_cov = tangent_covariance(calibration, refined_cams) if refined_cams else None
+    cal0 = [body_from_cam[c].inverse() for c in refined_cams]
+    for blk in (list(sensor_block.values()) + (shift_blocks if photo else [])):  # held: lever arms and
+        # boresights (calibration.json; the refined ones after the knots' start values); a photo block's origins
         if problem.has_parameter_block(blk):
             problem.set_parameter_block_constant(blk)
     free_intr = IntrinsicsGroups.of(opts.refine_intrinsics) if opts.refine_intrinsics else IntrinsicsGroups.fixed()
@@ -471,6 +514,10 @@ def block_adjust(project: Project, calibration: SystemCalibration, cameras: dict
                                initial_trust_region_radius=WARM_TRUST_REGION_RADIUS))
         for b in held:
             problem.set_parameter_block_variable(b)
+    for c in refined_cams:
+        problem.set_parameter_block_variable(sensor_block[c])
+    if refined_cams:
+        add_calibration_prior()
     summary = solve(pp, so)
     say(f"robust start: cost {summary.initial_cost:.4g} → {summary.final_cost:.4g} "
         f"({summary.num_successful_steps + summary.num_unsuccessful_steps} iterations)")
@@ -479,10 +526,14 @@ def block_adjust(project: Project, calibration: SystemCalibration, cameras: dict
         # Ceres (no fast removal) finds a residual block by a linear search from the front and fills its
         # slot with the last block: the robust rows, added last, removed first, last, last-but-one, ... are
         # each found in the same slot (a quadratic search otherwise: 37 s of 3000 images' 62 s solve)
+        for b in cal_blocks:  # the last block, out of the way of the robust rows' removal (re-added below)
+            problem.remove_residual_block(b)
         for i in [robust_rows[0]] + robust_rows[:0:-1]:
             problem.remove_residual_block(meas_block[i])
         for i in robust_rows:
             add_meas(i, False)
+        if refined_cams:
+            add_calibration_prior()
         summary = solve(pp, so)
         iters += summary.num_successful_steps + summary.num_unsuccessful_steps
     counts["solver_iterations"] = iters  # robust start + least squares (snooping rounds not counted)
@@ -506,10 +557,39 @@ def block_adjust(project: Project, calibration: SystemCalibration, cameras: dict
         flagged.append({"round": rnd, "image_id": obs.image_ids[i], "point_id": p, "role": role_of.get(p, "tie"),
                         "w": w, "reason": why, "row": int(i)})
         if len(point_rays[p]) < opts.min_rays and role_of.get(p) != "control":
-            for i2 in [i2 for i2 in by_point[p] if int(i2) in active]:
-                problem.remove_residual_block(meas_block[int(i2)])
-                active.discard(int(i2))
-            problem.remove_parameter_block(rec.point3D(point_block[p]).xyz)
+            drop_point(p, f"its point has fewer than {opts.min_rays} rays left", rnd)
+
+    def drop_point(p: str, why: str, rnd: int):
+        """A tie or check point out of the adjustment, its remaining rays listed (flagged) with ``why``."""
+        for i2 in [int(i2) for i2 in by_point[p] if int(i2) in active]:
+            problem.remove_residual_block(meas_block[i2])
+            active.discard(i2)
+            point_rays[p].discard(obs.image_ids[i2])
+            flagged.append({"round": rnd, "image_id": obs.image_ids[i2], "point_id": p,
+                            "role": role_of.get(p, "tie"), "w": float("nan"), "reason": why, "row": i2})
+        problem.remove_parameter_block(rec.point3D(point_block[p]).xyz)
+
+    pid_of_block = {b: p for p, b in point_block.items()}
+
+    def settled_statistics(rnd: int):
+        """:func:`statistics` of the current solution after dropping the rays the solution puts behind their
+        camera and the tie/check points their remaining rays no longer determine (singular blocks: rays from
+        one place after the others were flagged), each followed by a new solve."""
+        for _ in range(10):
+            if behind(rnd):
+                solve(pp, SolveOptions(max_iterations=opts.max_iterations, num_threads=1))
+                continue
+            try:
+                return statistics(sorted(active))
+            except DegenerateAdjustmentError as err:
+                pts = [pid_of_block[key] for kind, key in getattr(err, "blocks", []) if kind == "point"]
+                pts = [p for p in pts if role_of.get(p) != "control"]
+                if not pts:
+                    raise
+                for p in pts:
+                    drop_point(p, "its rays left do not determine its point (singular)", rnd)
+                solve(pp, SolveOptions(max_iterations=opts.max_iterations, num_threads=1))
+        return statistics(sorted(active))
 
     def behind(rnd: int) -> int:
         """Rays whose point the solution put behind the camera (pycolmap's cost is flat there): dropped."""
@@ -517,7 +597,8 @@ def block_adjust(project: Project, calibration: SystemCalibration, cameras: dict
         if not act:
             return 0
         bfw = [body_from_world(k) for k in range(len(pose_blocks))]
-        cfw = [cam_from_body[images.camera_ids[n - 1]] * bfw[exp_of_image[n - 1]] for n in range(1, len(images) + 1)]
+        cfb = cam_from_body | {c: Rigid3.from_quat_xyzw(sensor_block[c][:4], sensor_block[c][4:]) for c in refined_cams}
+        cfw = [cfb[images.camera_ids[n - 1]] * bfw[exp_of_image[n - 1]] for n in range(1, len(images) + 1)]
         n_of = np.array([kp_of_row[i][0] - 1 for i in act])
         R, t = np.array([c.R[2] for c in cfw]), np.array([c.t[2] for c in cfw])  # each camera's depth row
         X = np.array([rec.point3D(point_block[obs.point_ids[i]]).xyz for i in act])
@@ -534,8 +615,9 @@ def block_adjust(project: Project, calibration: SystemCalibration, cameras: dict
         blocks_s = ([("point", point_block[p], rec.point3D(point_block[p]).xyz) for p in live]
                     + [("pose", k, b) for k, b in enumerate(pose_blocks)]
                     + [("knot", j, b) for j, b in enumerate(knot_blocks)]
-                    + [("camera", c, rec.camera(k).params) for c, k in camera_blocks])
-        res_blocks = [meas_block[i] for i in mrows] + list(control_block.values()) + prior_blocks
+                    + [("camera", c, rec.camera(k).params) for c, k in camera_blocks]
+                    + [("sensor", c, sensor_block[c]) for c in refined_cams])
+        res_blocks = [meas_block[i] for i in mrows] + list(control_block.values()) + prior_blocks + cal_blocks
         n_unknowns = sum(problem.parameter_block_tangent_size(b) for _, _, b in blocks_s)
         e = np.asarray(problem.evaluate_residuals(res_blocks), dtype=float)
         s0, dof = sigma0_of(e, n_unknowns)
@@ -543,14 +625,13 @@ def block_adjust(project: Project, calibration: SystemCalibration, cameras: dict
 
     if not opts.statistics:
         return _solution_only(problem, pp, rec, point_block, point_ids, role_of, meas_rows, meas_block,
-                              control_block, prior_blocks, pose_blocks, camera_blocks, times, counts, secs, tic,
-                              photo, exp_of_image, knot_blocks, kc, origin)
+                              control_block, prior_blocks + cal_blocks, pose_blocks, camera_blocks, times, counts,
+                              secs, tic, photo, exp_of_image, knot_blocks, kc, origin,
+                              [sensor_block[c] for c in refined_cams])
     for rnd in range(1, opts.max_rounds + 1):
         t1 = time.perf_counter()
-        if behind(rnd):
-            solve(pp, SolveOptions(max_iterations=opts.max_iterations, num_threads=1))
+        e, s0, dof, stats = settled_statistics(rnd)
         mrows = sorted(active)
-        e, s0, dof, stats = statistics(mrows)
         stat_time += time.perf_counter() - t1
         nm = 2 * len(mrows)
         w, r = w_tests(e[:nm], stats.h[:nm])
@@ -570,11 +651,13 @@ def block_adjust(project: Project, calibration: SystemCalibration, cameras: dict
                                initial_trust_region_radius=WARM_TRUST_REGION_RADIUS))
         secs["solve"] += time.perf_counter() - t2
     else:  # rounds exhausted: the statistics of the last solution
-        e, s0, dof, stats = statistics(sorted(active))
+        e, s0, dof, stats = settled_statistics(opts.max_rounds + 1)
         counts["snooping_rounds_exhausted"] = True
     counts["variance_components"] = _variance_components(
         e, stats.h, [role_of.get(obs.point_ids[i], "tie") for i in sorted(active)], len(control_block),
-        "position priors" if photo else "trajectory prior")
+        [("position priors" if photo else "trajectory prior",
+          len(e) - 2 * len(active) - 3 * len(control_block) - 6 * len(refined_cams)),
+         ("calibration prior", 6 * len(refined_cams))])
     secs["statistics"] = stat_time
     live_pts = [p for p in point_ids if problem.has_parameter_block(rec.point3D(point_block[p]).xyz)]
     xyz = np.array([rec.point3D(point_block[p]).xyz for p in live_pts])
@@ -585,6 +668,7 @@ def block_adjust(project: Project, calibration: SystemCalibration, cameras: dict
     counts["measurements_used"] = len(active)
     counts["measurements_flagged"] = len(flagged)
     counts["knots"] = 0 if photo else len(kc.knot_epochs)
+    counts["calibration_refined_cameras"] = len(refined_cams)
     act = sorted(active)
     residual_px = np.full((len(obs), 2), np.nan)  # image residuals (px) of the measurements used
     if act:
@@ -597,6 +681,7 @@ def block_adjust(project: Project, calibration: SystemCalibration, cameras: dict
              "cameras": {c: CameraModel(c, cameras[c].model, cameras[c].width, cameras[c].height,
                                         np.array(rec.camera(k).params)) for c, k in cnum.items()},
              "camera_blocks": camera_blocks, "camera_cov": camera_cov, "prior_blocks": prior_blocks, "problem": problem,
-             "control_blocks": control_block, "residual_px": residual_px}
+             "control_blocks": control_block, "residual_px": residual_px,
+             "calibration": _refined_calibration(calibration, refined_cams, sensor_block, stats)}
     return BlockResult(times, wfb, live_pts, xyz, pcov, [role_of.get(p, "tie") for p in live_pts], s0, dof, rnd,
                        flagged, counts, secs, None if photo else kc.knot_times, state)

@@ -40,10 +40,11 @@ from mmsba.adjust.residuals import PoseErrorPrior, whitening
 from mmsba.adjust.solve import SolveOptions, solve
 from mmsba.adjust.stats import block_stats
 from mmsba.adjust.stats import sigma0 as sigma0_of
+from mmsba.adjust.tangent import calibration_tangent_jacobian
 from mmsba.calibration.plausibility import sigma0_verdict
 from mmsba.calibration.two_step import SOURCE_CHAIN, SOURCE_GAUSS_MARKOV
-from mmsba.geometry.rigid import Rigid3, calibration_from_body_from_cam
-from mmsba.geometry.rotations import ENU_FROM_NED, exp_so3
+from mmsba.geometry.rigid import Rigid3
+from mmsba.geometry.rotations import ENU_FROM_NED
 from mmsba.georef.poses import _time_jacobian, chain_parameter_covariance
 from mmsba.io.calibration import CameraCalibration, SystemCalibration
 from mmsba.io.cameras import CameraModel
@@ -305,7 +306,7 @@ def one_step(cameras: dict[str, CameraModel], images: Images, observations: Obse
     for cid, blk in sensor_block.items():
         C_tan = stats.cov("sensor", cnum[cid]) * s2
         cfb = Rigid3.from_quat_xyzw(blk[:4], blk[4:])
-        to_cal[cid] = _tangent_to_calibration(cfb)
+        to_cal[cid] = calibration_tangent_jacobian(cfb)
         cals[cid] = CameraCalibration(cfb.inverse(), to_cal[cid] @ C_tan @ to_cal[cid].T)
     ids = list(sensor_block)
     cross = {}
@@ -340,17 +341,3 @@ def _gauss_markov_whitening(times: np.ndarray, sigma: np.ndarray, opts: OneStepO
         yield np.hstack([np.diag(-phi[k - 1] / (sigma[k - 1] * s)), np.diag(1.0 / (sigma[k] * s))]), [k - 1, k]
 
 
-def _tangent_to_calibration(cam_from_body: Rigid3) -> np.ndarray:
-    """Jacobian of (lever arm, body_from_photo omega, phi, kappa) wrt the tangent of the
-    cam_from_body pose block: rotation q ← exp(2δ) q (left, camera frame), translation t ← t + δt."""
-    def f(x):
-        R = exp_so3(2 * x[:3]) @ cam_from_body.R
-        lever, opk = calibration_from_body_from_cam(Rigid3(R, cam_from_body.t + x[3:]).inverse())
-        return np.concatenate([lever, opk])
-
-    J = np.empty((6, 6))
-    for j in range(6):
-        d = np.zeros(6)
-        d[j] = 1e-7
-        J[:, j] = (f(d) - f(-d)) / 2e-7
-    return J
