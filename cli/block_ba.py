@@ -16,8 +16,9 @@ def register(app: typer.Typer) -> None:
         project: Path = typer.Argument(..., help="project folder (trajectory.csv + trajectory_cov.npz, images, "
                                                  "observations with tie points, control_points.csv; or a photo "
                                                  "block from images-to-project: eop.csv + position_priors.csv)"),
-        calibration: Path | None = typer.Option(None, help="calibration.json: lever arms and boresights (held); "
-                                                           "needed with a trajectory"),
+        calibration: Path | None = typer.Option(None, help="calibration.json: lever arms and boresights (held, or "
+                                                           "refined: --refine-calibration); needed with a "
+                                                           "trajectory"),
         cameras: Path | None = typer.Option(None, help="cameras.json: intrinsics (default: the project's)"),
         out: Path = typer.Option(..., help="output run folder"),
         knot_spacing: float = typer.Option(20.0, help="seconds between the trajectory prior's knots (cost only: "
@@ -28,6 +29,10 @@ def register(app: typer.Typer) -> None:
         max_rounds: int = typer.Option(30, help="most data-snooping rounds (summary.json says when they ran out)"),
         refine_intrinsics: str = typer.Option("", help="comma-separated intrinsics groups to refine: focal, "
                                                        "principal_point, radial, decentering (default: held)"),
+        refine_calibration: bool = typer.Option(False, "--refine-calibration",
+                                                help="refine the lever arms and boresights with calibration.json "
+                                                     "(its covariances) as their prior: its uncertainty then "
+                                                     "reaches every sigma; writes the refined calibration.json"),
         variance_components: bool = typer.Option(False, "--variance-components",
                                                  help="photo block: re-weight each group (tie clicks, GCP clicks, "
                                                       "control survey, GPS) until its sigma0 is 1"),
@@ -38,6 +43,9 @@ def register(app: typer.Typer) -> None:
         compared with their surveyed coordinates (Table 3).
 
         Example: mmsba block-ba sim/project --calibration calibration.json --cameras cameras.json --out block
+
+        With the calibration's uncertainty (and the lever arms and boresights refined in the block):
+        mmsba block-ba sim/project --calibration boresight/calibration.json --refine-calibration --out block
 
         A photo block (`mmsba images-to-project`: every image its own pose, EXIF GPS as position priors):
         mmsba block-ba project --refine-intrinsics focal,radial --variance-components --out block
@@ -54,7 +62,7 @@ def register(app: typer.Typer) -> None:
                                  f"{', '.join(GROUP_NAMES)}")
             opts = BlockOptions(knot_spacing_s=knot_spacing, robust_scale=robust_scale, alpha=alpha,
                                 min_parallax_deg=min_parallax, refine_intrinsics=groups,
-                                max_rounds=max_rounds)
+                                max_rounds=max_rounds, refine_calibration=refine_calibration)
             with console.status("adjusting the block") as status:
                 res, summary = run_block_ba(project, calibration, cameras, out, opts,
                                             progress=lambda m: status.update(f"adjusting the block: {m}"),

@@ -13,7 +13,7 @@ from mmsba.ba.report import camera_precision
 from mmsba.block.adjust import BlockOptions, BlockResult, block_adjust
 from mmsba.block.correction import corrected_trajectory
 from mmsba.io.atomic import write_json, write_text
-from mmsba.io.calibration import read_calibration
+from mmsba.io.calibration import SystemCalibration, read_calibration, write_calibration
 from mmsba.io.cameras import read_cameras, write_cameras
 from mmsba.io.csvtable import write_csv
 from mmsba.io.eop import EOPTable, write_eop
@@ -70,6 +70,24 @@ def control_residuals(result: BlockResult, project) -> dict:
     return rows
 
 
+def calibration_changes(prior: SystemCalibration, refined: SystemCalibration) -> dict:
+    """Per refined camera: lever arm (m) and its change, the boresight's change as a small rotation about the
+    camera's own axes (deg), with the prior's and the refined sigmas (lever m; rotation about the camera's
+    axes deg: no gimbal lock)."""
+    from mmsba.geometry.rotations import log_so3
+
+    out = {}
+    for c in refined.meta.get("refined_cameras", []):
+        a, b = prior.cameras[c], refined.cameras[c]
+        dth = log_so3(a.body_from_cam.R.T @ b.body_from_cam.R)  # camera frame
+        out[c] = {"lever_arm_m": b.lever_arm.tolist(), "lever_change_m": (b.lever_arm - a.lever_arm).tolist(),
+                  "lever_sigma_prior_m": a.sigma[:3].tolist(), "lever_sigma_m": b.sigma[:3].tolist(),
+                  "boresight_change_cam_deg": np.degrees(dth).tolist(),
+                  "boresight_sigma_prior_cam_deg": np.degrees(a.rotation_sigma_cam).tolist(),
+                  "boresight_sigma_cam_deg": np.degrees(b.rotation_sigma_cam).tolist()}
+    return out
+
+
 def _details_markdown(res: BlockResult, extra: dict, photo: bool) -> list[str]:
     """summary.md's variance components, refined intrinsics, GPS residuals and flagged measurements."""
     from scipy import stats
@@ -92,6 +110,25 @@ def _details_markdown(res: BlockResult, extra: dict, photo: bool) -> list[str]:
                + "): every sigma of a group is the stated one × its factor, and the covariances above use them.",
                "", "| group | factor |", "|---|---|"]
         md += [f"| {k} | {v:.3f} |" for k, v in fac.items()] + [""]
+    if extra.get("calibration"):
+        md += ["## Lever arms and boresights refined (calibration.json: prior, cross covariances kept)", "",
+               "Change = refined − prior; the boresight's as a small rotation about the camera's own x, y, z axes. "
+               "σ: prior → refined.", "",
+               "| camera | lever arm change x, y, z (mm) | σ (mm) | boresight change x, y, z (°) | σ (°) |",
+               "|---|---|---|---|---|"]
+        for c, v in extra["calibration"].items():
+            dl, dr = np.array(v["lever_change_m"]) * 1e3, v["boresight_change_cam_deg"]
+            sl0, sl = np.array(v["lever_sigma_prior_m"]) * 1e3, np.array(v["lever_sigma_m"]) * 1e3
+            sr0, sr = v["boresight_sigma_prior_cam_deg"], v["boresight_sigma_cam_deg"]
+            md.append(f"| {c} | {dl[0]:+.1f}, {dl[1]:+.1f}, {dl[2]:+.1f} | "
+                      + ", ".join(f"{x:.1f}→{y:.1f}" for x, y in zip(sl0, sl, strict=True))
+                      + f" | {dr[0]:+.4f}, {dr[1]:+.4f}, {dr[2]:+.4f} | "
+                      + ", ".join(f"{x:.4f}→{y:.4f}" for x, y in zip(sr0, sr, strict=True)) + " |")
+        md.append("")
+    elif extra.get("calibration_held_with_covariance"):
+        md += ["**The lever arms and boresights were held (calibration.json) although it states their "
+               "covariances: that uncertainty is in none of the sigmas here. `--refine-calibration` takes it in "
+               "(and refines them).**", ""]
     for cam, prec in extra.get("camera_precision", {}).items():
         md += [f"## Refined intrinsics of {cam} (a-priori sigmas)", "", "| parameter | value | σ |", "|---|---|---|"]
         md += [f"| {k} | {v['value']:.6g} | {v['sigma']:.3g} |" for k, v in prec["parameters"].items()]
@@ -187,6 +224,12 @@ def run_block_ba(project_dir: str | Path, calibration_path: str | Path | None, c
                 "median_sigma_E_N_U_m": np.median(np.column_stack([corrected.sigma_enu]), axis=0).tolist()}
             extra["median_pose_sigma"] = {"E_N_U_m": np.median(sig[:, :3], axis=0).tolist(),
                                           "roll_pitch_heading_deg": np.degrees(np.median(sig[:, 3:], axis=0)).tolist()}
+            refined = res.state.get("calibration")
+            if refined is not None:
+                write_calibration(tmp / "calibration.json", refined)
+                extra["calibration"] = calibration_changes(cal, refined)
+            elif any(c.covariance is not None for c in cal.cameras.values()):
+                extra["calibration_held_with_covariance"] = True
         ps = np.sqrt(np.einsum("nii->ni", res.point_cov))
         write_csv(tmp / "points.csv", {"point_id": res.point_ids, "role": res.point_role, "E": res.point_xyz[:, 0],
                                        "N": res.point_xyz[:, 1], "U": res.point_xyz[:, 2], "sigma_E": ps[:, 0],
