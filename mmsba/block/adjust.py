@@ -60,6 +60,10 @@ class BlockOptions:
     #: tie and check points whose rays (from the navigation poses) meet at less than this angle are left out
     #: (counted): rays from one place (the cart standing) do not determine a depth
     min_parallax_deg: float = 2.0
+    #: a tie or check point's rays more than this apart in time (s) belong to different passes (a loop driven
+    #: again, a street driven back): the point starts from its best pass alone, and the other passes' rays
+    #: (loop closures, metres apart in the navigation poses of an outage) join after the first solution
+    pass_gap_s: float = 20.0
     #: intrinsics to refine (names of the pycolmap model's parameters or groups, as `mmsba field-ba`):
     #: empty holds cameras.json
     refine_intrinsics: tuple[str, ...] = ()
@@ -127,9 +131,88 @@ def start_poses(project: Project, calibration: SystemCalibration, cameras: dict[
     return out, len(rt)
 
 
+def control_pass_offsets(project: Project, cameras: dict[str, CameraModel], start: list[Rigid3],
+                         body_from_cam: dict[str, Rigid3], times: np.ndarray, exp_of_image: list[int],
+                         gap_s: float, min_parallax_deg: float) -> tuple[list[list[int]], np.ndarray]:
+    """Position offsets of the start poses from the control points: each pass of a control point (its rays
+    closer than ``gap_s`` apart in time) with rays from two exposures meeting at ``min_parallax_deg`` or
+    more is triangulated from the start poses, and surveyed − triangulated is the offset at the pass's mean
+    time (the poses' position error there, to first order). For control too sparse for resection (single
+    points at corners); where exposures were resected the offsets are small. Returns (per pass the
+    exposures of its rays, in time order; offsets (n, 3) m)."""
+    obs, cp, images = project.observations, project.control_points, project.images
+    ctrl = {p: j for j, (p, r) in enumerate(zip(cp.ids, cp.role, strict=True)) if r == "control"}
+    img_index = {im: n for n, im in enumerate(images.ids)}
+    rows_of: dict[str, list[int]] = {}
+    for i, p in enumerate(obs.point_ids):
+        if p in ctrl:
+            rows_of.setdefault(p, []).append(i)
+    out_t, out_d = [], []
+    for p, rows in rows_of.items():
+        rows = np.asarray(rows)
+        n = np.array([img_index[obs.image_ids[i]] for i in rows])
+        k = np.array(exp_of_image)[n]
+        order = np.argsort(times[k], kind="stable")
+        for part in np.split(order, np.flatnonzero(np.diff(times[k][order]) > gap_s) + 1):
+            if len(set(k[part])) < 2:
+                continue
+            cs, ds = [], []
+            for i, nn, kk in zip(rows[part], n[part], k[part], strict=True):
+                W = start[kk] * body_from_cam[images.camera_ids[nn]]
+                d = W.R @ cameras[images.camera_ids[nn]].unproject(obs.xy[i][None])[0]
+                cs.append(W.t)
+                ds.append(d / np.linalg.norm(d))
+            cs, ds = np.array(cs), np.array(ds)
+            if _parallax_deg(ds) < min_parallax_deg:
+                continue
+            X = _triangulate(cs, ds)
+            if np.any(np.einsum("ij,ij->i", X - cs, ds) <= 0):
+                continue
+            out_t.append(sorted(set(int(x) for x in k[part])))
+            out_d.append(cp.xyz[ctrl[p]] - X)
+    o = np.argsort([times[ks[0]] for ks in out_t])
+    return [out_t[j] for j in o], np.asarray(out_d).reshape(-1, 3)[o]
+
+
+#: start values: σ (m) of a control pass's position offset, as a prior on the exposures of the pass
+START_OFFSET_SIGMA_M = 0.5
+#: start values: most rounds of (control passes triangulated → chain start poses)
+START_ITERATIONS = 6
+
+
+def _chain_start(pp, pose_blocks: list, start: list[Rigid3], passes: list[list[int]],
+                 d_off: np.ndarray) -> list[Rigid3]:
+    """Start poses that follow the control passes' position offsets (:func:`control_pass_offsets`) through
+    the trajectory's own error chain: the chain factors (already in ``pp.problem``) and a position prior per
+    pass on each exposure that sees it (σ :data:`START_OFFSET_SIGMA_M`: over a pass of seconds the
+    navigation's error hardly changes), solved over the poses and knots alone
+    (a linear problem), the priors then removed. Between passes the navigation error follows its error
+    dynamics, not a line: in a 10-minute outage it swings by metres between corners a minute apart."""
+    problem = pp.problem
+    tmp = []
+    for ks, d in zip(passes, d_off, strict=True):
+        for k in ks:
+            cost = pycolmap.cost_functions.AbsolutePosePositionPriorCost(np.eye(3) * START_OFFSET_SIGMA_M**2,
+                                                                         start[k].t + d)
+            tmp.append(problem.add_residual_block(cost, None, [pose_blocks[k]]))
+    solve(pp, SolveOptions(max_iterations=200, num_threads=1))
+    for b in tmp:
+        problem.remove_residual_block(b)
+    return [_body_from_world(b, None).inverse() for b in pose_blocks]
+
+
 def project_trajectory_poses(project: Project, times: np.ndarray):
     """The project trajectory's poses at ``times``."""
     return Trajectory(project.trajectory, project.field.frame).interpolate(times)
+
+
+def _best_pass(rows: np.ndarray, row_time: np.ndarray, gap_s: float) -> np.ndarray:
+    """The rows of the pass with the most rays (rays closer than ``gap_s`` in time chain into one pass)."""
+    t = row_time[rows]
+    order = np.argsort(t, kind="stable")
+    cut = np.flatnonzero(np.diff(t[order]) > gap_s) + 1
+    passes = np.split(rows[order], cut)
+    return max(passes, key=len)
 
 
 def _parallax_deg(dirs: np.ndarray) -> float:
@@ -339,6 +422,9 @@ def block_adjust(project: Project, calibration: SystemCalibration, cameras: dict
                            body_from_cam[c].inverse().to_pycolmap())
         rec.add_rig(rig)
         start, n_resected = start_poses(project, calibration, cameras, times, pose)
+        t_off, d_off = control_pass_offsets(project, cameras, start, body_from_cam, times, exp_of_image,
+                                            opts.pass_gap_s, opts.min_parallax_deg)
+        counts_start = {"control_passes_for_start": len(t_off)}
         frames = {k + 1: pycolmap.Frame(frame_id=k + 1, rig_id=1, rig_from_world=start[k].inverse().to_pycolmap())
                   for k in range(len(times))}
     secs["start_poses"] = time.perf_counter() - t_start
@@ -353,7 +439,7 @@ def block_adjust(project: Project, calibration: SystemCalibration, cameras: dict
     for i, p in enumerate(obs.point_ids):
         by_point.setdefault(p, []).append(i)
     counts = {"exposures": len(times), "images": len(images), "measurements": len(obs),
-              "exposures_resected_for_start": n_resected}
+              "exposures_resected_for_start": n_resected} | ({} if photo else counts_start)
     n_img = {p: len({obs.image_ids[i] for i in rows}) for p, rows in by_point.items()}
     keep_pt = {p for p, c in n_img.items() if c >= opts.min_rays or role_of.get(p) == "control"}
     counts["points_left_out_few_rays"] = len(by_point) - len(keep_pt)
@@ -379,6 +465,29 @@ def block_adjust(project: Project, calibration: SystemCalibration, cameras: dict
                       refine_sensor_from_rig=bool(opts.refine_calibration and not photo))  # its manifold
     pp.ba_options.ceres.max_num_images_direct_sparse_cpu_solver = opts.direct_solver_max_images
     problem = pp.problem
+    pose_blocks = [rec.frame(f).rig_from_world.params for f in range(1, len(times) + 1)]
+    knot_blocks = [] if photo else [np.zeros(kc.n) for _ in kc.knot_epochs]
+    prior_blocks = []
+    for f in ([] if photo else kc.factors):  # the trajectory prior: the chain's factors
+        blocks, navs, Ms = [], [], []
+        for kind, idx in f.pieces:
+            if kind == "pose":
+                blocks.append(pose_blocks[idx])
+                navs.append(nav[idx])
+                Ms.append(M[idx])
+            else:
+                blocks.append(knot_blocks[idx])
+        prior_blocks.append(problem.add_residual_block(ChainFactorCost(f, navs, np.array(Ms), kc.n), None, blocks))
+    if not photo and len(t_off):  # the control passes, through the chain: a few times (new passes join)
+        for it in range(START_ITERATIONS):
+            start = _chain_start(pp, pose_blocks, start, t_off, d_off)  # (the live frame blocks moved)
+            t_off, d_off = control_pass_offsets(project, cameras, start, body_from_cam, times, exp_of_image,
+                                                opts.pass_gap_s, opts.min_parallax_deg)
+            worst = float(np.abs(d_off).max()) if len(d_off) else 0.0
+            say(f"start poses from {len(t_off)} control passes ({it + 1}): largest offset left {worst:.2f} m")
+            if worst < START_OFFSET_SIGMA_M:
+                break
+        counts_start["control_passes_for_start"] = len(t_off)
     world_from_cam = {}
     for n, cid in enumerate(images.camera_ids, 1):
         world_from_cam[n] = start[exp_of_image[n - 1]] * body_from_cam[cid]
@@ -395,18 +504,26 @@ def block_adjust(project: Project, calibration: SystemCalibration, cameras: dict
     ray_w /= np.linalg.norm(ray_w, axis=1, keepdims=True)
     point_block, point_ids, point_role = {}, [], []
     counts["points_left_out_parallax"] = 0
+    deferred: set[int] = set()  # rays of a point's other passes: added after the first solution
+    row_time = times[np.array(exp_of_image, dtype=int)[row_img]] if len(obs) else np.zeros(0)
     for p in sorted(keep_pt):
         rows = by_point[p]
         if role_of.get(p) == "control":
             X0 = cp.xyz[cp_index[p]]
         else:
-            cs, ds = centre_w[row_img[rows]], ray_w[rows]
+            first = _best_pass(np.asarray(rows), row_time, opts.pass_gap_s)
+            cs, ds = centre_w[row_img[first]], ray_w[first]
+            if len(set(row_img[first])) < 2 or _parallax_deg(ds) < opts.min_parallax_deg:
+                first = np.asarray(rows)  # one pass does not fix it: start from all its rays
+                cs, ds = centre_w[row_img[first]], ray_w[first]
             X0 = _triangulate(cs, ds) if _parallax_deg(ds) >= opts.min_parallax_deg else None
             if X0 is None or np.any(np.einsum("ij,ij->i", X0 - cs, ds) <= 0):
                 counts["points_left_out_parallax"] += 1
                 for i in rows:
                     rows_used[i] = False
                 continue
+        if role_of.get(p) != "control":
+            deferred |= set(int(i) for i in rows) - set(int(i) for i in first)
         track = pycolmap.Track([pycolmap.TrackElement(*kp_of_row[i]) for i in rows])
         point_block[p] = rec.add_point3D(X0, track)
         point_ids.append(p)
@@ -414,7 +531,6 @@ def block_adjust(project: Project, calibration: SystemCalibration, cameras: dict
     counts["tie_points"] = sum(r == "tie" for r in point_role)
     counts["control_points"] = sum(r == "control" for r in point_role)
     counts["check_points"] = sum(r == "check" for r in point_role)
-    pose_blocks = [rec.frame(f).rig_from_world.params for f in range(1, len(times) + 1)]
     if photo:  # per image its local_from_world (held): _local_pose_rigs
         shift_blocks = [rec.rig(k + 1).non_ref_sensors[pycolmap.sensor_t(pycolmap.SensorType.CAMERA,
                                                                           cnum[images.camera_ids[k]])].params
@@ -424,7 +540,6 @@ def block_adjust(project: Project, calibration: SystemCalibration, cameras: dict
         live_rig = rec.rig(1)
         sensor_block = {c: live_rig.non_ref_sensors[pycolmap.sensor_t(pycolmap.SensorType.CAMERA, k)].params
                         for c, k in cnum.items()}
-    knot_blocks = [] if photo else [np.zeros(kc.n) for _ in kc.knot_epochs]
     # --- residuals
     meas_rows = np.flatnonzero(rows_used)
     meas_block: dict[int, object] = {}
@@ -446,18 +561,19 @@ def block_adjust(project: Project, calibration: SystemCalibration, cameras: dict
         loss = pyceres.CauchyLoss(opts.robust_scale) if robust else None
         meas_block[i] = problem.add_residual_block(cost, loss, [xyz_of[obs.point_ids[i]], *pair, cparams])
 
-    robust_rows = [int(i) for i in meas_rows
-                   if opts.robust_scale > 0 and role_of.get(obs.point_ids[i]) != "control"]
+    deferred &= {int(i) for i in meas_rows}
+    counts["loop_closure_rays_deferred"] = len(deferred)
+    robust_rows = [int(i) for i in meas_rows if opts.robust_scale > 0 and int(i) not in deferred
+                   and role_of.get(obs.point_ids[i]) != "control"]
     robust_set = set(robust_rows)
     for i in meas_rows:  # the rows without a robust loss first, the robust ones last (see the switch below)
-        if int(i) not in robust_set:
+        if int(i) not in robust_set and int(i) not in deferred:
             add_meas(int(i), False)
     control_block = {}
     for p in point_ids:
         if role_of.get(p) == "control":
             j = cp_index[p]
             control_block[p] = residuals.point_prior(problem, cp.xyz[j], cp.sigma[j], rec.point3D(point_block[p]).xyz)
-    prior_blocks = []
     counts["position_priors"] = 0
     if photo and project.position_priors is not None:  # the images' GPS: priors on the projection centres
         pp_rows = project.position_priors
@@ -467,16 +583,6 @@ def block_adjust(project: Project, calibration: SystemCalibration, cameras: dict
             cost = pycolmap.cost_functions.AbsolutePosePositionPriorCost(np.diag(sg**2), xyz - origin[n - 1])
             prior_blocks.append(problem.add_residual_block(cost, None, [pose_blocks[exp_of_image[n - 1]]]))
         counts["position_priors"] = len(prior_blocks)
-    for f in ([] if photo else kc.factors):
-        blocks, navs, Ms = [], [], []
-        for kind, idx in f.pieces:
-            if kind == "pose":
-                blocks.append(pose_blocks[idx])
-                navs.append(nav[idx])
-                Ms.append(M[idx])
-            else:
-                blocks.append(knot_blocks[idx])
-        prior_blocks.append(problem.add_residual_block(ChainFactorCost(f, navs, np.array(Ms), kc.n), None, blocks))
     cal_blocks = []
 
     def add_calibration_prior():
@@ -522,6 +628,19 @@ def block_adjust(project: Project, calibration: SystemCalibration, cameras: dict
     say(f"robust start: cost {summary.initial_cost:.4g} → {summary.final_cost:.4g} "
         f"({summary.num_successful_steps + summary.num_unsuccessful_steps} iterations)")
     iters = summary.num_successful_steps + summary.num_unsuccessful_steps
+    if deferred:  # the loop closures, now that each pass sits near its place (at the end: robust rows)
+        for b in cal_blocks:  # stays the last block (the robust rows' removal below needs them contiguous)
+            problem.remove_residual_block(b)
+        for i in sorted(deferred):
+            add_meas(i, opts.robust_scale > 0)
+            if opts.robust_scale > 0:
+                robust_rows.append(i)
+        if refined_cams:
+            add_calibration_prior()
+        summary = solve(pp, so)
+        say(f"robust start with {len(deferred)} loop-closure rays: cost {summary.initial_cost:.4g} → "
+            f"{summary.final_cost:.4g} ({summary.num_successful_steps + summary.num_unsuccessful_steps} iterations)")
+        iters += summary.num_successful_steps + summary.num_unsuccessful_steps
     if robust_rows:
         # Ceres (no fast removal) finds a residual block by a linear search from the front and fills its
         # slot with the last block: the robust rows, added last, removed first, last, last-but-one, ... are
@@ -576,7 +695,9 @@ def block_adjust(project: Project, calibration: SystemCalibration, cameras: dict
         camera and the tie/check points their remaining rays no longer determine (singular blocks: rays from
         one place after the others were flagged), each followed by a new solve."""
         for _ in range(10):
-            if behind(rnd):
+            nb = behind(rnd)
+            if nb:
+                say(f"round {rnd}: {nb} rays behind their camera dropped")
                 solve(pp, SolveOptions(max_iterations=opts.max_iterations, num_threads=1))
                 continue
             try:
@@ -586,6 +707,7 @@ def block_adjust(project: Project, calibration: SystemCalibration, cameras: dict
                 pts = [p for p in pts if role_of.get(p) != "control"]
                 if not pts:
                     raise
+                say(f"round {rnd}: {len(pts)} points no longer determined dropped")
                 for p in pts:
                     drop_point(p, "its rays left do not determine its point (singular)", rnd)
                 solve(pp, SolveOptions(max_iterations=opts.max_iterations, num_threads=1))
