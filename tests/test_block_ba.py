@@ -82,3 +82,27 @@ def test_run_folder(block):
         assert (out / f).is_file(), f
     s = json.loads((out / "summary.json").read_text())
     assert s["table3"]["number"] == summary["table3"]["number"] > 0
+
+
+def test_single_control_points_at_corners_without_resection(tmp_path):
+    """One loop indoors with 4 single control points at its corners: no exposure sees 3, so nothing is
+    resected; the start follows the control passes through the error chain, and the block converges."""
+    _, proj, truth = simulate("survey", 5, tmp_path / "sim", indoor_minutes=4.0, sensors={"imu_grade": "tactical"},
+                              tie_points=True, mission_options={"control_layout": "indoor-corners"})
+    res, _ = run_block_ba(proj, truth / "calibration.json", truth / "cameras.json", tmp_path / "out",
+                          BlockOptions())
+    assert res.counts["exposures_resected_for_start"] == 0
+    assert res.counts["control_passes_for_start"] >= 3
+    assert res.counts["loop_closure_rays_deferred"] > 0
+    assert 0.9 < res.sigma0 < 1.1
+    tr = read_control_points(truth / "control_points.csv")
+    at = {p: i for i, p in enumerate(tr.ids)}
+    ck = [i for i, r in enumerate(res.point_role) if r == "check"]
+    e = np.array([res.point_xyz[i] - tr.xyz[at[res.point_ids[i]]] for i in ck])
+    nees = np.array([v @ np.linalg.solve(res.point_cov[i], v) for v, i in zip(e, ck, strict=True)]) / 3
+    assert len(ck) >= 20 and np.sqrt(np.mean(np.sum(e**2, 1))) < 0.05
+    assert 0.3 < nees.mean() < 2.0, nees.mean()
+    # a start far from the solution also converges, but only after rounds of flagging good rays (measured
+    # without the chain start: 23 rounds, 1314 flagged; with it 4 and 171)
+    n_blunders = len(read_csv(truth / "blunders.csv", ["image_id", "point_id"]).rows["point_id"])
+    assert res.rounds <= 8 and len(res.flagged) <= 2 * n_blunders, (res.rounds, len(res.flagged), n_blunders)
