@@ -4,8 +4,9 @@ the *true* coordinates of the check points, per seed and pooled.
 Per seed: the survey scenario with natural tie points (``tie_points=True``), control groups every
 ``--control-spacing`` m (or ``--control-layout indoor-corners``: four single control points at the indoor
 loop's corners, none on the street), raw IMU + GNSS of ``--grade`` through the navigation filter (all the errors the
-filter does not model switched on), true intrinsics and the true calibration for every row (the block BA
-holds the calibration and does not propagate its uncertainty yet: docs/block.md). Rows:
+filter does not model switched on), true intrinsics, and for every row the true calibration or, with
+``--stand-in LEVER_M BORESIGHT_DEG``, one off by errors drawn from those (stated) sigmas, which DG
+propagates and the block BA holds or, with ``--refine-calibration``, refines with it as a prior. Rows:
 
 - ``open sky``: the same seed's survey without the outage (no ties), DG with its smoothed trajectory;
 - ``without``: DG with the pure-INS-smoothed trajectory (``mmsba feedback``'s nav-without → DG);
@@ -19,6 +20,8 @@ points were independent (points of one block share errors: the bootstrap is the 
 
     PYTHONPATH=. python benchmarks/block_outage.py --seeds 10 --grade tactical --results block.jsonl
     PYTHONPATH=. python benchmarks/block_outage.py --seeds 10 --control-layout indoor-corners --results corners.jsonl
+    PYTHONPATH=. python benchmarks/block_outage.py --seeds 10 --stand-in 0.002 0.02 --refine-calibration \
+        --results refine.jsonl
 """
 
 from __future__ import annotations
@@ -75,6 +78,11 @@ def run_seed(seed: int, args, work: Path) -> dict:
     _, sproj, struth = simulate("survey", seed, work / "sky", indoor_minutes=0.0, sensors=sens)
     out["time_s"]["simulate"] = time.perf_counter() - t0
     cal, cams = truth / "calibration.json", truth / "cameras.json"
+    if args.stand_in:  # every row with a calibration off by errors drawn from its stated sigmas
+        from mmsba.georef.stand_in import write_stand_in_calibration
+
+        cal = write_stand_in_calibration(cal, work / "calibration.json", sigma_lever_m=args.stand_in[0],
+                                         sigma_boresight_deg=args.stand_in[1], seed=10 + seed)
     dgo = DGOptions(IntersectOptions(), pass_gap_s=20.0, max_range_m=9.0, write_ply=False)
     run_dg(sproj, struth / "calibration.json", work / "dg-sky", struth / "cameras.json", dgo)
     e, nees, pid = errors_vs_truth(work / "dg-sky", _truth_xyz(struth))
@@ -96,7 +104,7 @@ def run_seed(seed: int, args, work: Path) -> dict:
         e, nees, pid = errors_vs_truth(d, true_xyz)
         out["rows"][name] = {"e": e.tolist(), "nees": nees.tolist(), "ids": pid}
     t2 = time.perf_counter()
-    res, _ = run_block_ba(proj, cal, cams, work / "block", BlockOptions())
+    res, _ = run_block_ba(proj, cal, cams, work / "block", BlockOptions(refine_calibration=args.refine_calibration))
     out["time_s"]["block"] = time.perf_counter() - t2
     ck = [i for i, r in enumerate(res.point_role) if r == "check"]
     e = np.array([res.point_xyz[i] - true_xyz[res.point_ids[i]] for i in ck]).reshape(-1, 3)
@@ -109,7 +117,34 @@ def run_seed(seed: int, args, work: Path) -> dict:
                     "tie_blunders": len(tie_bl), "tie_blunders_found": len(tie_bl & fl),
                     "flagged_w": len(fl), "flagged_behind": sum(f["reason"] != "w-test" for f in res.flagged),
                     "trajectory": trajectory_inside_2sigma(work / "block", proj, truth)}
+    if res.state.get("calibration") is not None:
+        out["block"]["calibration_nees"] = calibration_nees(res.state["calibration"], truth / "calibration.json")
     return out
+
+
+def calibration_nees(refined, truth_path: Path) -> dict:
+    """The refined lever arms and boresights against the truth: joint NEES over all cameras (with the cross
+    covariances) and per camera, in the (lever arm, OPK) numbers of calibration.json."""
+    from mmsba.geometry.rigid import calibration_from_body_from_cam
+    from mmsba.io.calibration import read_calibration
+
+    tru = read_calibration(truth_path)
+    ids = list(refined.cameras)
+    e = []
+    for c in ids:
+        d = (np.concatenate(calibration_from_body_from_cam(refined.cameras[c].body_from_cam))
+             - np.concatenate(calibration_from_body_from_cam(tru.cameras[c].body_from_cam)))
+        d[3:] = (d[3:] + np.pi) % (2 * np.pi) - np.pi
+        e.append(d)
+    C = np.zeros((6 * len(ids), 6 * len(ids)))
+    for a, ca in enumerate(ids):
+        for b, cb in enumerate(ids):
+            C[6 * a:6 * a + 6, 6 * b:6 * b + 6] = (refined.cameras[ca].covariance if a == b else
+                                                   refined.cross_covariance(ca, cb))
+    e = np.concatenate(e)
+    per = [float(v @ np.linalg.solve(refined.cameras[c].covariance, v) / 6) for c, v in zip(ids, e.reshape(-1, 6),
+                                                                                           strict=True)]
+    return {"joint_nees_per_dof": float(e @ np.linalg.solve(C, e) / len(e)), "per_camera": per}
 
 
 def _truth_xyz(truth: Path) -> dict[str, np.ndarray]:
@@ -121,7 +156,10 @@ def summarize(results: list[dict], args) -> str:
     rng = np.random.default_rng(1)
     layout = ("4 single control points at the indoor loop's corners" if args.control_layout == "indoor-corners"
               else f"control every ~{args.control_spacing:g} m")
-    lines = [f"## {args.grade} grade, {args.indoor_minutes:g}-min outage, {layout}, {len(results)} seeds "
+    calib = (f"stand-in calibration {args.stand_in[0]:g} m / {args.stand_in[1]:g}° off (stated)"
+             + (", refined in the block" if args.refine_calibration else ", held in the block")
+             if args.stand_in else "true calibration")
+    lines = [f"## {args.grade} grade, {args.indoor_minutes:g}-min outage, {layout}, {calib}, {len(results)} seeds "
              f"({results[0]['seed']}-{results[-1]['seed']})", "",
              "| trajectory | check points | 3D RMS (m) [95 % seed bootstrap] | mean NEES/3 [bootstrap] "
              "[95 % χ² interval] | time per seed (s) |", "|---|---|---|---|---|"]
@@ -162,6 +200,11 @@ def summarize(results: list[dict], args) -> str:
               f"{sum(x['tie_blunders_found'] for x in b)} / {sum(x['tie_blunders'] for x in b)}, flagged by the "
               f"w-test {sum(x['flagged_w'] for x in b)}, rays dropped behind the camera "
               f"{sum(x['flagged_behind'] for x in b)}; snooping rounds {np.mean([x['rounds'] for x in b]):.1f}",
+              *([f"- refined calibration against the truth: joint NEES per dof over all cameras "
+                 f"{np.mean([x['calibration_nees']['joint_nees_per_dof'] for x in b]):.2f} (per seed "
+                 f"{min(x['calibration_nees']['joint_nees_per_dof'] for x in b):.2f}-"
+                 f"{max(x['calibration_nees']['joint_nees_per_dof'] for x in b):.2f})"]
+                if all("calibration_nees" in x for x in b) else []),
               f"- loose feedback resected {np.mean([r['resected'] for r in results]):.0f} images per seed",
               "- times are wall seconds (feedback: both navigations, resection, both DGs; block: `run_block_ba` with "
               "its files)"]
@@ -177,6 +220,9 @@ def main() -> None:
     ap.add_argument("--control-spacing", type=float, default=50.0)
     ap.add_argument("--control-layout", default="groups", choices=("groups", "indoor-corners"),
                     help="groups of 4 every --control-spacing m, or 4 single points at the indoor loop's corners")
+    ap.add_argument("--stand-in", type=float, nargs=2, metavar=("LEVER_M", "BORESIGHT_DEG"), default=None,
+                    help="every row with a stand-in calibration: the truth off by errors of these sigmas (stated)")
+    ap.add_argument("--refine-calibration", action="store_true", help="block BA refines the calibration")
     ap.add_argument("--results", type=Path, default=None, help="JSON lines file: per-seed results (appended; "
                                                                "seeds already there are not re-run)")
     ap.add_argument("--only-done", action="store_true", help="summarize the seeds already in --results, run none")
