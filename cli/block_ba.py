@@ -74,6 +74,5 @@ def register(app: typer.Typer) -> None:
                           f"measurements flagged, check points {t['number']}, 3D RMS "
                           f"{'—' if rms is None else f'{rms:.3f} m'}, mean NEES/3 "
                           f"{'—' if nees is None else f'{nees:.2f}'}")
-            if res.counts.get("snooping_rounds_exhausted"):
-                console.print(f"warning: data snooping stopped at --max-rounds {max_rounds} with measurements still "
-                              "flagged: raise --max-rounds (summary.md)")
+            for w in summary["warnings"]:
+                console.print(f"warning: {w} (summary.md)")

@@ -151,10 +151,27 @@ def _details_markdown(res: BlockResult, extra: dict, photo: bool) -> list[str]:
         if len(fl) > 20:
             md.append(f"| … | {len(fl) - 20} more in flagged.csv | | | | |")
         md.append("")
-    if res.counts.get("snooping_rounds_exhausted"):
-        md += [f"**Data snooping stopped at --max-rounds ({res.rounds}) with measurements still above the "
-               "critical value: raise --max-rounds.**", ""]
+    md += [f"**{w}**" for w in block_warnings(res)] + ([""] if block_warnings(res) else [])
     return md
+
+
+#: more flagged measurements than this fraction is more than blunders explain
+SUSPECT_FLAGGED_FRACTION = 0.05
+
+
+def block_warnings(res: BlockResult) -> list[str]:
+    """What a user must read before trusting the block: snooping out of rounds, a flagged share beyond what
+    blunders explain (a start too far off: parts of the block may sit in a wrong solution)."""
+    out = []
+    if res.counts.get("snooping_rounds_exhausted"):
+        out.append(f"Data snooping stopped at --max-rounds ({res.rounds}) with measurements still above the "
+                   "critical value: raise --max-rounds.")
+    n, f = res.counts.get("measurements", 0), res.counts.get("measurements_flagged", 0)
+    if n and f > SUSPECT_FLAGGED_FRACTION * n:
+        out.append(f"{100 * f / n:.0f} % of the measurements were flagged, more than blunders explain: the start "
+                   "values were probably too far off (few control points or passes) and parts of the block may "
+                   "sit in a wrong solution; check the control residuals and the check points before use.")
+    return out
 
 
 def run_block_ba(project_dir: str | Path, calibration_path: str | Path | None, cameras_path: str | Path | None,
@@ -250,7 +267,8 @@ def run_block_ba(project_dir: str | Path, calibration_path: str | Path | None, c
                    "sigma0": res.sigma0, "redundancy": res.redundancy, "snooping_rounds": res.rounds,
                    "counts": res.counts, "seconds": res.seconds, "table3": t3, "nees": nees_summary(err),
                    "image_residual_rms_px": float(np.sqrt(np.mean(np.sum(rpx[used] ** 2, 1)))) if used.any() else None,
-                   "options": asdict(opts), "covariances": "a-priori variance factor (sigma0 not applied)"} | extra
+                   "options": asdict(opts), "covariances": "a-priori variance factor (sigma0 not applied)",
+                   "warnings": block_warnings(res)} | extra
         write_json(tmp / "summary.json", summary)
         what = (f"{len(project.images)} images" if photo else f"{res.counts['exposures']} exposures")
         md = ["# Block bundle adjustment", "",
