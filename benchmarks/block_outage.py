@@ -71,7 +71,7 @@ def run_seed(seed: int, args, work: Path) -> dict:
 
     out = {"seed": seed, "rows": {}, "time_s": {}, "layout": args.control_layout}
     t0 = time.perf_counter()
-    sens = {"imu_grade": args.grade}
+    sens = {"imu_grade": args.grade} | ({"unmodelled_imu": False} if args.modelled_imu_only else {})
     _, proj, truth = simulate("survey", seed, work / "sim", indoor_minutes=args.indoor_minutes, sensors=sens,
                               control_spacing_m=args.control_spacing, tie_points=True,
                               mission_options={"control_layout": args.control_layout})
@@ -159,6 +159,7 @@ def summarize(results: list[dict], args) -> str:
     calib = (f"stand-in calibration {args.stand_in[0]:g} m / {args.stand_in[1]:g}° off (stated)"
              + (", refined in the block" if args.refine_calibration else ", held in the block")
              if args.stand_in else "true calibration")
+    calib += ", only IMU errors the filter models" if args.modelled_imu_only else ""
     lines = [f"## {args.grade} grade, {args.indoor_minutes:g}-min outage, {layout}, {calib}, {len(results)} seeds "
              f"({results[0]['seed']}-{results[-1]['seed']})", "",
              "| trajectory | check points | 3D RMS (m) [95 % seed bootstrap] | mean NEES/3 [bootstrap] "
@@ -223,6 +224,9 @@ def main() -> None:
     ap.add_argument("--stand-in", type=float, nargs=2, metavar=("LEVER_M", "BORESIGHT_DEG"), default=None,
                     help="every row with a stand-in calibration: the truth off by errors of these sigmas (stated)")
     ap.add_argument("--refine-calibration", action="store_true", help="block BA refines the calibration")
+    ap.add_argument("--modelled-imu-only", action="store_true",
+                    help="simulate no IMU errors the filter does not model (misalignment, vibration): a test of "
+                         "whether those make the block's sigmas too small")
     ap.add_argument("--results", type=Path, default=None, help="JSON lines file: per-seed results (appended; "
                                                                "seeds already there are not re-run)")
     ap.add_argument("--only-done", action="store_true", help="summarize the seeds already in --results, run none")
