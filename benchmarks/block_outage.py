@@ -43,22 +43,17 @@ ROWS = ("open sky", "without", "with", "block")
 def trajectory_inside_2sigma(block_dir: Path, proj: Path, truth: Path) -> dict:
     """The corrected trajectory (``block_dir/trajectory.csv``) against the truth at the epochs inside the
     outage more than 0.5 s from any exposure: how many have both horizontal errors within their stated 2σ."""
-    from mmsba.io.trajectory import read_trajectory
+    from mmsba.sim.checks import trajectory_error_series
     from mmsba.sim.field import ORIGIN
 
-    cor, nav = read_trajectory(block_dir / "trajectory.csv"), read_trajectory(proj / "trajectory.csv")
-    err = read_csv(truth / "pos_errors.csv", ["time", "dE", "dN"])  # navigation − truth
-    d = ORIGIN.enu_from_geodetic(nav.lat_deg, nav.lon_deg, nav.h) - ORIGIN.enu_from_geodetic(cor.lat_deg,
-                                                                                              cor.lon_deg, cor.h)
-    e = np.column_stack([err.number("dE"), err.number("dN")]) - d[:, :2]  # corrected − truth
+    t, e, sig = trajectory_error_series(block_dir / "trajectory.csv", truth / "trajectory.csv", ORIGIN)
     (o0, o1), = json.loads((truth / "scenario.json").read_text())["gnss_outages"]
     ex = np.unique(read_csv(proj / "images.csv", ["image_id", "camera_id", "time"]).number("time"))
-    gap = np.min(np.abs(cor.time[:, None] - ex[None]), axis=1)
-    between = (cor.time > o0) & (cor.time < o1) & (gap > 0.5)
-    inside = np.all(np.abs(e[between]) <= 2 * cor.sigma_enu[between, :2], axis=1)
-    z = e[between] / cor.sigma_enu[between, :2]
-    return {"epochs": int(between.sum()), "inside": int(inside.sum()),
-            "rms_m": float(np.sqrt(np.mean(e[between] ** 2))), "nees_per_axis": float(np.mean(z**2))}
+    gap = np.min(np.abs(t[:, None] - ex[None]), axis=1)
+    between = (t > o0) & (t < o1) & (gap > 0.5)
+    e, sig = e[between, :2], sig[between, :2]
+    return {"epochs": int(between.sum()), "inside": int(np.all(np.abs(e) <= 2 * sig, axis=1).sum()),
+            "rms_m": float(np.sqrt(np.mean(e**2))), "nees_per_axis": float(np.mean((e / sig) ** 2))}
 
 
 def run_seed(seed: int, args, work: Path) -> dict:

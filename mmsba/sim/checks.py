@@ -40,21 +40,31 @@ def reprojection_residuals(project: str | Path, truth: str | Path) -> np.ndarray
     return res
 
 
+def trajectory_error_series(estimate: str | Path, truth: str | Path, frame) -> tuple[np.ndarray, np.ndarray,
+                                                                                     np.ndarray | None]:
+    """Per epoch of an estimated trajectory.csv: its times (s), estimate − truth (n, 3) E, N, U in the mapping
+    ``frame`` (m; the truth folder's trajectory.csv interpolated to the epochs) and the stated sigmas (n, 3) m
+    (None when the file has none)."""
+    from mmsba.io.trajectory import read_trajectory
+
+    est, tru = read_trajectory(estimate), read_trajectory(truth)
+    at = [np.interp(est.time, tru.time, v) for v in (tru.lat_deg, tru.lon_deg, tru.h)]
+    e = frame.enu_from_geodetic(est.lat_deg, est.lon_deg, est.h) - frame.enu_from_geodetic(*at)
+    return est.time, e, est.sigma_enu
+
+
 def trajectory_errors(estimate: str | Path, truth: str | Path, frame, window: tuple[float, float]) -> dict:
     """Errors of an estimated trajectory.csv against the truth folder's trajectory.csv inside the time
     ``window`` (s): horizontal max and RMS (m), up RMS (m), and the RMS of the errors divided by the
     stated sigmas per axis E, N, U (1 when the sigmas are right). ``frame``: the mapping frame."""
-    from mmsba.io.trajectory import read_trajectory
-
-    est, tru = read_trajectory(estimate), read_trajectory(truth)
-    m = (est.time >= window[0]) & (est.time <= window[1])
+    t, e, sig = trajectory_error_series(estimate, truth, frame)
+    m = (t >= window[0]) & (t <= window[1])
     if not m.any():
         raise ValueError(f"{estimate}: no epoch inside {window}")
-    at = [np.interp(est.time[m], tru.time, v) for v in (tru.lat_deg, tru.lon_deg, tru.h)]
-    e = frame.enu_from_geodetic(est.lat_deg[m], est.lon_deg[m], est.h[m]) - frame.enu_from_geodetic(*at)
+    e = e[m]
     hz = np.hypot(e[:, 0], e[:, 1])
     out = {"horizontal_max_m": float(hz.max()), "horizontal_rms_m": float(np.sqrt(np.mean(hz**2))),
            "up_rms_m": float(np.sqrt(np.mean(e[:, 2] ** 2))), "epochs": int(m.sum())}
-    if est.sigma_enu is not None:
-        out["normalised_rms_enu"] = np.sqrt(np.mean((e / est.sigma_enu[m]) ** 2, axis=0)).tolist()
+    if sig is not None:
+        out["normalised_rms_enu"] = np.sqrt(np.mean((e / sig[m]) ** 2, axis=0)).tolist()
     return out
