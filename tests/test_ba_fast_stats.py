@@ -59,6 +59,18 @@ def test_analytic_eop_jacobian_matches_central_differences():
         assert np.abs(Ja - Jn).max() < 1e-6 * max(1.0, np.abs(Jn).max()), (k, Ja - Jn)
 
 
+def _dense_jacobian(problem: pyceres.Problem, blocks: list, residual_blocks: list) -> np.ndarray:
+    """The whitened Jacobian of ``residual_blocks`` over ``blocks`` (tangent columns), dense."""
+    eo = pyceres.EvaluateOptions()
+    eo.set_parameter_blocks(blocks)
+    eo.set_residual_blocks(residual_blocks)
+    crs = problem.evaluate_jacobian(eo)
+    r, c, v = crs.to_tuple()
+    J = np.zeros((crs.num_rows, crs.num_cols))
+    np.add.at(J, (np.asarray(r), np.asarray(c)), np.asarray(v))
+    return J
+
+
 @pytest.fixture(scope="module")
 def small_problem():
     sc = make_scene(seed=3, n_stations=4, n_points=120, n_control=25, n_check=5)
@@ -76,13 +88,7 @@ def test_block_stats_equal_dense_normal_equations(small_problem, eliminate):
     keys += [("camera", c) for c in ba.camera_ids if ba.free_camera_idx[c]]
     blocks = [ba.point_block(k) if kind == "point" else ba.pose_block(k) if kind == "pose" else ba.camera_block(k)
               for kind, k in keys]
-    eo = pyceres.EvaluateOptions()
-    eo.set_parameter_blocks(blocks)
-    eo.set_residual_blocks(ba.residual_blocks())
-    crs = ba.problem.evaluate_jacobian(eo)
-    r, c, v = crs.to_tuple()
-    J = np.zeros((crs.num_rows, crs.num_cols))
-    np.add.at(J, (np.asarray(r), np.asarray(c)), np.asarray(v))
+    J = _dense_jacobian(ba.problem, blocks, ba.residual_blocks())
     Q = np.linalg.inv(J.T @ J)
     h = np.einsum("ij,jk,ik->i", J, Q, J)
     np.testing.assert_allclose(st.h, h, atol=1e-9)
@@ -206,3 +212,26 @@ def test_downdated_hat_equals_statistics_without_the_rows(small_problem, elimina
     h = downdated_hat(full, keep)
     assert np.abs(full.h[keep] - ref).max() > 1e-4  # the removal changes the hat diagonal measurably
     np.testing.assert_allclose(h, ref, atol=1e-10)
+
+
+@pytest.mark.parametrize("eliminate", ["points", "poses"])
+def test_joint_covariance_of_eliminated_blocks_equals_dense_inverse(small_problem, eliminate):
+    """BlockStats.joint_eliminated (diagonal A⁻¹ plus Y Qkk Yᵀ between every pair) against the dense
+    (JᵀJ)⁻¹ of the whitened Jacobian, cross blocks included."""
+    from mmsba.adjust.stats import block_stats as core_block_stats
+
+    ba = small_problem
+    st = core_block_stats(ba.problem, ba.stat_blocks(), ba.residual_blocks(), eliminate)
+    blocks = ba.stat_blocks()
+    J = _dense_jacobian(ba.problem, [b for _, _, b in blocks], ba.residual_blocks())
+    Q = np.linalg.inv(J.T @ J)
+    sizes = [ba.problem.parameter_block_tangent_size(b) for _, _, b in blocks]
+    start = np.concatenate([[0], np.cumsum(sizes)])
+    kind = "point" if eliminate == "points" else "pose"
+    picked = [i for i, (k, _, _) in enumerate(blocks) if k == kind][::3][:8]
+    cols = np.concatenate([np.arange(start[i], start[i + 1]) for i in picked])
+    ref = Q[np.ix_(cols, cols)]
+    got = st.joint_eliminated([(blocks[i][0], blocks[i][1]) for i in picked])
+    off = np.abs(ref - np.kron(np.eye(len(picked)), np.ones((sizes[picked[0]],) * 2)) * ref).max()
+    assert off > 1e-3 * np.abs(ref).max()  # the cross blocks are not negligible here
+    np.testing.assert_allclose(got, ref, rtol=1e-7, atol=1e-9 * np.abs(ref).max())

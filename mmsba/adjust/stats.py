@@ -61,6 +61,18 @@ class BlockStats:
         """Cross-covariance of two kept blocks."""
         return self.Qkk[self.kept[a], self.kept[b]]
 
+    def joint_eliminated(self, keys: list[tuple[str, int]]) -> np.ndarray:
+        """Joint covariance of eliminated blocks (their sizes stacked in order): ``A_e⁻¹`` on the diagonal
+        blocks plus ``Y_e Qkk Y_fᵀ`` between every pair (the kept unknowns they share: poses, knots, …)."""
+        idx = [self.elim[k] for k in keys]
+        n = [self.elim_size[k] for k in keys]
+        Y = np.concatenate([self.Y[e, :m] for e, m in zip(idx, n, strict=True)], axis=0)
+        C = Y @ self.Qkk @ Y.T
+        o = np.concatenate([[0], np.cumsum(n)])
+        for i, (e, m) in enumerate(zip(idx, n, strict=True)):
+            C[o[i]:o[i + 1], o[i]:o[i + 1]] += self.Ainv[e, :m, :m]
+        return 0.5 * (C + C.T)
+
 
 def sigma0(e: np.ndarray, n_unknowns: int) -> tuple[float, int]:
     """A-posteriori σ0 of whitened residuals ``e`` and the redundancy (rows − unknowns; full rank)."""
