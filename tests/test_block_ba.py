@@ -40,6 +40,10 @@ def test_check_points_agree_with_the_truth_within_their_covariance(block):
     assert 0.3 < nees.mean() / 3 < 2.0, nees.mean() / 3
     assert (nees > 16.3).sum() <= max(1, len(nees) // 20)
     assert 0.8 < res.sigma0 < 1.2
+    C = res.joint_point_covariance([res.point_ids[i] for i in ck])
+    for k, i in enumerate(ck):  # its diagonal blocks are the per-point covariances
+        np.testing.assert_allclose(C[3 * k:3 * k + 3, 3 * k:3 * k + 3], res.point_cov[i], rtol=1e-8, atol=1e-14)
+    assert np.linalg.eigvalsh(C).min() > 0
 
 
 def test_tie_point_blunders_are_found(block):
@@ -82,6 +86,9 @@ def test_run_folder(block):
         assert (out / f).is_file(), f
     s = json.loads((out / "summary.json").read_text())
     assert s["table3"]["number"] == summary["table3"]["number"] > 0
+    j = s["check_points_joint"]
+    assert j["dof"] == 3 * s["table3"]["number"] and j["interval"][0] < 1 < j["interval"][1]
+    assert "joint covariance" in (out / "summary.md").read_text()
 
 
 def test_single_control_points_at_corners_without_resection(tmp_path):

@@ -196,3 +196,44 @@ def test_render_unavailable_is_reported_not_raised(tmp_path):
 
     ok, why = render_overview(tmp_path, tmp_path / "overview.png", timeout_s=60)
     assert not ok and "open3d" in why and "apt-get install" in why and not (tmp_path / "overview.png").exists()
+
+
+def _shared_shift_covariance(n: int, shared_m: float, own_m: float) -> np.ndarray:
+    """n points sharing a shift (σ shared_m per axis, their datum) on top of their own errors (σ own_m)."""
+    return np.kron(np.ones((n, n)), np.eye(3) * shared_m**2) + np.eye(3 * n) * own_m**2
+
+
+def test_joint_check_test_chi2_and_per_point_interval_under_the_hypothesis():
+    """Errors drawn from the stated joint covariance (+ survey): dᵀS⁻¹d pooled over draws inside its χ²
+    interval, the per-point NEES's exact interval covers it in ~95 % of the draws (binomial), where the
+    independent-points χ² interval covers it far less often; a covariance stated 0.8× too small fails."""
+    from scipy.stats import binom, chi2
+
+    from mmsba.report.accuracy import joint_check_test
+
+    rng = np.random.default_rng(5)
+    n, draws = 20, 150
+    C = _shared_shift_covariance(n, 0.004, 0.003)
+    sv = np.full((n, 3), 0.002)
+    Lc = np.linalg.cholesky(C + np.diag(sv.ravel() ** 2))
+    q, inside, inside_indep, q_small = [], 0, 0, []
+    for k in range(draws):
+        d = (Lc @ rng.normal(size=3 * n)).reshape(n, 3)
+        t = joint_check_test(d, C, sv, draws=1000, seed=k)
+        assert t["dof"] == 3 * n and t["largest_eigenvalue"] > 10
+        np.testing.assert_allclose(t["mean_error_m"], d.mean(0), atol=1e-15)
+        S = C + np.diag(sv.ravel() ** 2)
+        per = np.mean([e @ np.linalg.solve(S[3 * i:3 * i + 3, 3 * i:3 * i + 3], e) / 3 for i, e in enumerate(d)])
+        assert abs(t["per_point_nees_3"] - per) < 1e-12
+        lo, hi = t["per_point_interval"]
+        inside += lo <= per <= hi
+        ilo, ihi = chi2.ppf([0.025, 0.975], 3 * n) / (3 * n)
+        inside_indep += ilo <= per <= ihi
+        q.append(t["chi2"])
+        q_small.append(joint_check_test(d, 0.8 * C, 0.8**0.5 * sv, draws=10)["chi2"])
+    lo, hi = chi2.ppf([0.0005, 0.9995], 3 * n * draws)
+    assert lo <= sum(q) <= hi
+    assert sum(q_small) > hi
+    b0, b1 = binom.ppf([0.0005, 0.9995], draws, 0.95)
+    assert b0 <= inside <= b1, inside
+    assert inside_indep < b0, inside_indep  # the independent-points interval is wrong for shared errors

@@ -102,6 +102,12 @@ class BlockResult:
     #: state of the problem after the last round, for the trajectory correction (mmsba.block.correction)
     state: dict = field(default_factory=dict)
 
+    def joint_point_covariance(self, ids: list[str]) -> np.ndarray:
+        """Joint covariance (3n × 3n, m², a-priori variance factor) of adjusted points ``ids``: the
+        correlations through the poses and knots they share, which the per-point 3 × 3 blocks leave out."""
+        stats, blk = self.state["stats"], self.state["point_block"]
+        return stats.joint_eliminated([("point", blk[p]) for p in ids])
+
 
 def start_poses(project: Project, calibration: SystemCalibration, cameras: dict[str, CameraModel],
                 times: np.ndarray, nav_pose) -> tuple[list[Rigid3], int]:
@@ -803,7 +809,7 @@ def block_adjust(project: Project, calibration: SystemCalibration, cameras: dict
              "cameras": {c: CameraModel(c, cameras[c].model, cameras[c].width, cameras[c].height,
                                         np.array(rec.camera(k).params)) for c, k in cnum.items()},
              "camera_blocks": camera_blocks, "camera_cov": camera_cov, "prior_blocks": prior_blocks, "problem": problem,
-             "control_blocks": control_block, "residual_px": residual_px,
+             "control_blocks": control_block, "residual_px": residual_px, "point_block": point_block, "reconstruction": rec,
              "calibration": _refined_calibration(calibration, refined_cams, sensor_block, stats)}
     return BlockResult(times, wfb, live_pts, xyz, pcov, [role_of.get(p, "tie") for p in live_pts], s0, dof, rnd,
                        flagged, counts, secs, None if photo else kc.knot_times, state)

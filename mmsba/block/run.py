@@ -21,7 +21,14 @@ from mmsba.io.project import load_project
 from mmsba.io.run_folder import staged_run_folder
 from mmsba.io.trajectory import TrajectoryTable, write_trajectory
 from mmsba.provenance import record_run
-from mmsba.report.accuracy import check_point_errors, nees_summary, table3, table3_markdown
+from mmsba.report.accuracy import (
+    check_point_errors,
+    joint_check_markdown,
+    joint_check_test,
+    nees_summary,
+    table3,
+    table3_markdown,
+)
 
 
 def pose_parameter_sigmas(result: BlockResult) -> np.ndarray:
@@ -261,11 +268,17 @@ def run_block_ba(project_dir: str | Path, calibration_path: str | Path | None, c
         t3 = table3(err)
         write_csv(tmp / "check_points.csv", {"point_id": err.ids, "dE": err.d[:, 0], "dN": err.d[:, 1],
                                              "dU": err.d[:, 2], "nees_3": err.nees})
+        joint = None
+        if len(err) and "stats" in res.state:  # the check points against their joint covariance (+ survey)
+            sv = {p: project.control_points.sigma[j] for j, p in enumerate(project.control_points.ids)}
+            joint = joint_check_test(err.d, res.joint_point_covariance(err.ids), np.array([sv[p] for p in err.ids]))
+            joint.pop("eigenvalues")
         rpx = res.state["residual_px"]
         used = np.isfinite(rpx[:, 0])
         summary = {"block": "photos (position priors)" if photo else "rig with the trajectory's error chain",
                    "sigma0": res.sigma0, "redundancy": res.redundancy, "snooping_rounds": res.rounds,
                    "counts": res.counts, "seconds": res.seconds, "table3": t3, "nees": nees_summary(err),
+                   "check_points_joint": joint,
                    "image_residual_rms_px": float(np.sqrt(np.mean(np.sum(rpx[used] ** 2, 1)))) if used.any() else None,
                    "options": asdict(opts), "covariances": "a-priori variance factor (sigma0 not applied)",
                    "warnings": block_warnings(res)} | extra
@@ -294,6 +307,7 @@ def run_block_ba(project_dir: str | Path, calibration_path: str | Path | None, c
         nees = summary["nees"]["mean_nees"]
         md += [table3_markdown(t3, "Check points (adjusted − surveyed)"),
                f"Mean NEES/3 of the check points: {nees:.2f}" if nees is not None else "", ""]
+        md += joint_check_markdown(joint)
         md += _details_markdown(res, extra, photo)
         write_text(tmp / "summary.md", "\n".join(md))
         record_run(tmp, "block-ba", {"project": str(project_dir), "calibration": str(calibration_path),

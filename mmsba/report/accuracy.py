@@ -136,6 +136,65 @@ def nees_summary(errors: CheckPointErrors, alpha: float = 0.01) -> dict:
             "interval_independent": [float(lo), float(hi)], "alpha": alpha}
 
 
+def joint_check_test(d: np.ndarray, cov: np.ndarray, survey_sigma: np.ndarray | None = None, alpha: float = 0.05,
+                     draws: int = 4000, seed: int = 0) -> dict:
+    """Check-point errors ``d`` (n, 3) m against their **joint** covariance ``cov`` (3n × 3n, m²: an adjustment
+    correlates its points through the poses they share) plus the survey's (n, 3) sigmas (independent).
+
+    - ``chi2``: dᵀ S⁻¹ d, χ²(3n) when S is right (``interval``: its 1 − alpha interval per dof, ``p_value``);
+    - ``mean_error_m`` / ``mean_sigma_m`` / ``mean_nees_3``: the mean error of the check points (a shared
+      shift: the datum) with its sigma from S, and its NEES/3 (χ²(3)/3);
+    - ``per_point_interval``: the 1 − alpha interval of the mean per-point NEES/3 (the statistic that
+      ignores the correlation) under the same hypothesis: a weighted sum of χ²(1), weights the eigenvalues
+      of S normalised by its 3 × 3 diagonal blocks (Monte Carlo, ``draws``); the independent-points χ²
+      interval is too narrow when the points share errors (``largest_eigenvalue`` ≫ 1)."""
+    from scipy.stats import chi2
+
+    d = np.asarray(d, float).reshape(-1, 3)
+    n = len(d)
+    S = np.array(cov, float).reshape(3 * n, 3 * n)
+    if survey_sigma is not None:
+        S[np.diag_indices(3 * n)] += np.asarray(survey_sigma, float).reshape(-1) ** 2
+    S = 0.5 * (S + S.T)
+    v = d.reshape(-1)
+    L = np.zeros_like(S)
+    for i in range(n):
+        b = slice(3 * i, 3 * i + 3)
+        L[b, b] = np.linalg.inv(np.linalg.cholesky(S[b, b]))
+    lam = np.linalg.eigvalsh(L @ S @ L.T)
+    sims = np.random.default_rng(seed).chisquare(1, (draws, 3 * n)) @ lam / (3 * n)
+    A = np.tile(np.eye(3), n) / n
+    m = A @ v
+    Sm = A @ S @ A.T
+    q = float(v @ np.linalg.solve(S, v))
+    per = float(np.mean(np.sum((L @ v).reshape(-1, 3) ** 2, axis=1)) / 3)
+    return {"number": n, "chi2": q, "dof": 3 * n, "nees_per_dof": q / (3 * n),
+            "interval": (chi2.ppf([alpha / 2, 1 - alpha / 2], 3 * n) / (3 * n)).tolist(),
+            "p_value": float(chi2.sf(q, 3 * n)), "alpha": alpha,
+            "mean_error_m": m.tolist(), "mean_sigma_m": np.sqrt(np.diag(Sm)).tolist(),
+            "mean_nees_3": float(m @ np.linalg.solve(Sm, m) / 3),
+            "per_point_nees_3": per, "per_point_interval": np.quantile(sims, [alpha / 2, 1 - alpha / 2]).tolist(),
+            "largest_eigenvalue": float(lam.max()), "eigenvalues": lam.tolist()}
+
+
+def joint_check_markdown(t: dict | None) -> list[str]:
+    """Markdown lines of :func:`joint_check_test` (none without check points or statistics)."""
+    if not t:
+        return []
+    lo, hi = t["interval"]
+    plo, phi = t["per_point_interval"]
+    m, s = np.asarray(t["mean_error_m"]), np.asarray(t["mean_sigma_m"])
+    verdict = "passes" if lo <= t["nees_per_dof"] <= hi else "**fails**"
+    return ["## Check points against their joint covariance", "",
+            f"The adjustment correlates the check points through the poses they share, so their errors are tested "
+            f"together: χ² = {t['chi2']:.1f} with {t['dof']} degrees of freedom, {t['nees_per_dof']:.2f} per dof "
+            f"against the {100 * (1 - t['alpha']):.0f} % interval [{lo:.2f}, {hi:.2f}]: the test {verdict} "
+            f"(p = {t['p_value']:.3g}).", "",
+            f"Mean error (E, N, H): {m[0]:+.4f} ± {s[0]:.4f}, {m[1]:+.4f} ± {s[1]:.4f}, {m[2]:+.4f} ± {s[2]:.4f} m "
+            f"(NEES/3 {t['mean_nees_3']:.2f}). The mean per-point NEES/3 ({t['per_point_nees_3']:.2f}) has the "
+            f"interval [{plo:.2f}, {phi:.2f}] here, not the independent points' one.", ""]
+
+
 def predicted_calibration_sigma(calibration, distances_m: Sequence[float]) -> dict:
     """Predicted 3D sigma (m) that the calibration's lever-arm/boresight uncertainty alone gives a
     point on a camera's optical axis at each object distance (m), per camera and their RMS.
