@@ -809,7 +809,8 @@ def block_adjust(project: Project, calibration: SystemCalibration, cameras: dict
              "cameras": {c: CameraModel(c, cameras[c].model, cameras[c].width, cameras[c].height,
                                         np.array(rec.camera(k).params)) for c, k in cnum.items()},
              "camera_blocks": camera_blocks, "camera_cov": camera_cov, "prior_blocks": prior_blocks, "problem": problem,
-             "control_blocks": control_block, "residual_px": residual_px, "point_block": point_block, "reconstruction": rec,
+             "control_blocks": control_block, "residual_px": residual_px, "point_block": point_block,
+             "reconstruction": rec,
              "calibration": _refined_calibration(calibration, refined_cams, sensor_block, stats)}
     return BlockResult(times, wfb, live_pts, xyz, pcov, [role_of.get(p, "tie") for p in live_pts], s0, dof, rnd,
                        flagged, counts, secs, None if photo else kc.knot_times, state)
