@@ -11,12 +11,18 @@ propagates and the block BA holds or, with ``--refine-calibration``, refines wit
 - ``open sky``: the same seed's survey without the outage (no ties), DG with its smoothed trajectory;
 - ``without``: DG with the pure-INS-smoothed trajectory (``mmsba feedback``'s nav-without → DG);
 - ``with``: loose control-point feedback (resection → nav with pose updates → DG), ``mmsba feedback``;
+- ``tight`` (``--tight``): tight feedback (every control-point measurement a 2-D image update of the
+  navigation, ``mmsba feedback --mode tight``), which needs no image seeing >= 3 control points;
 - ``block``: :func:`mmsba.block.run.run_block_ba` (check points free in the adjustment); its corrected
   trajectory.csv is checked against the truth between exposures inside the outage.
 
 NEES: eᵀ C⁻¹ e / 3 with the stated covariance (the truth has no survey error); intervals as in
 benchmarks/feedback_outage.py (bootstrap over seeds), and the χ² interval of the pooled NEES as if the check
-points were independent (points of one block share errors: the bootstrap is the fairer interval).
+points were independent (points of one block share errors: the bootstrap is the fairer interval). The
+block's check points are also tested against their **joint** covariance
+(:meth:`mmsba.block.adjust.BlockResult.joint_point_covariance`): the joint NEES eᵀ C⁻¹ e (χ² with 3n dof
+when the stated covariance is right) and the pooled per-point NEES against its exact distribution under
+the same hypothesis (a weighted sum of χ²(1)).
 
     PYTHONPATH=. python benchmarks/block_outage.py --seeds 10 --grade tactical --results block.jsonl
     PYTHONPATH=. python benchmarks/block_outage.py --seeds 10 --control-layout indoor-corners --results corners.jsonl
@@ -36,8 +42,9 @@ from scipy.stats import chi2
 
 from benchmarks.feedback_outage import _boot, _rms3, errors_vs_truth, run_seeds
 from mmsba.io.csvtable import read_csv
+from mmsba.report.accuracy import joint_check_test
 
-ROWS = ("open sky", "without", "with", "block")
+ROWS = ("open sky", "without", "with", "tight", "block")
 
 
 def trajectory_inside_2sigma(block_dir: Path, proj: Path, truth: Path) -> dict:
@@ -95,6 +102,11 @@ def run_seed(seed: int, args, work: Path) -> dict:
         run_dg(proj, cal, work / "dg-nav", cams, dgo)  # the project's trajectory: the pure-INS smoothing
         runs = {"without": work / "dg-nav"}
     out["time_s"]["feedback"] = time.perf_counter() - t1
+    if args.tight:  # tight feedback: every control-point measurement an image update (no resection needed)
+        t3 = time.perf_counter()
+        run_feedback(proj, cal, cams, work / "fb-tight", FeedbackOptions(dg=dgo, baselines=("without",), mode="tight"))
+        runs["tight"] = work / "fb-tight" / "with"
+        out["time_s"]["tight"] = time.perf_counter() - t3
     for name, d in runs.items():
         e, nees, pid = errors_vs_truth(d, true_xyz)
         out["rows"][name] = {"e": e.tolist(), "nees": nees.tolist(), "ids": pid}
@@ -104,7 +116,10 @@ def run_seed(seed: int, args, work: Path) -> dict:
     ck = [i for i, r in enumerate(res.point_role) if r == "check"]
     e = np.array([res.point_xyz[i] - true_xyz[res.point_ids[i]] for i in ck]).reshape(-1, 3)
     nees = [float(v @ np.linalg.solve(res.point_cov[i], v) / 3) for v, i in zip(e, ck, strict=True)]
-    out["rows"]["block"] = {"e": e.tolist(), "nees": nees, "ids": [res.point_ids[i] for i in ck]}
+    out["rows"]["block"] = {"e": e.tolist(), "nees": nees, "ids": [res.point_ids[i] for i in ck],
+                            "sigma": np.sqrt(np.einsum("nii->ni", res.point_cov[ck])).tolist()}
+    C = res.joint_point_covariance([res.point_ids[i] for i in ck])
+    out["block_joint"] = joint_check_test(e, C) | {"z2_by_decile": _z2_by_decile(e, C)}
     bl = read_csv(truth / "blunders.csv", ["image_id", "point_id"])
     tie_bl = {(a, b) for a, b in zip(bl.rows["image_id"], bl.rows["point_id"], strict=True) if b.startswith("T")}
     fl = {(f["image_id"], f["point_id"]) for f in res.flagged if f["reason"] == "w-test"}
@@ -115,6 +130,14 @@ def run_seed(seed: int, args, work: Path) -> dict:
     if res.state.get("calibration") is not None:
         out["block"]["calibration_nees"] = calibration_nees(res.state["calibration"], truth / "calibration.json")
     return out
+
+
+def _z2_by_decile(e: np.ndarray, C: np.ndarray) -> list[float]:
+    """Mean squared whitened error along C's eigenvectors, in ten groups from the smallest variance up: which
+    directions of the joint covariance are too small."""
+    mu, V = np.linalg.eigh(C)
+    z2 = (V.T @ e.ravel()) ** 2 / mu
+    return [float(b.mean()) for b in np.array_split(z2, 10)]
 
 
 def calibration_nees(refined, truth_path: Path) -> dict:
@@ -147,6 +170,38 @@ def _truth_xyz(truth: Path) -> dict[str, np.ndarray]:
     return dict(zip(pts.rows["point_id"], np.column_stack([pts.number(c) for c in ("E", "N", "U")]), strict=True))
 
 
+def joint_lines(results: list[dict]) -> list[str]:
+    """The block's check points against their joint covariance: the joint NEES with its χ² interval, and the
+    pooled per-point NEES/3 with its exact interval (a weighted sum of χ²(1), weights the eigenvalues of
+    :func:`mmsba.report.accuracy.joint_check_test`; Monte Carlo), which the independent-points χ² interval is not."""
+    js = [r["block_joint"] for r in results if "block_joint" in r]
+    if not js:
+        return []
+    for j in js:  # results written before joint_check_test had its key names
+        j.setdefault("chi2", j.get("joint_nees"))
+        j.setdefault("mean_nees_3", j.get("mean_nees", float("nan")) / 3)
+    dof = sum(j["dof"] for j in js)
+    J = sum(j["chi2"] for j in js) / dof
+    c0, c1 = chi2.ppf([0.025, 0.975], dof) / dof
+    lam = np.concatenate([j["eigenvalues"] for j in js])
+    rng = np.random.default_rng(2)
+    sims = rng.chisquare(1, (4000, len(lam))) @ lam / len(lam)
+    used = [r for r in results if "block_joint" in r]
+    per = np.mean(np.concatenate([r["rows"]["block"]["nees"] for r in used]))
+    m = np.mean([j["mean_nees_3"] for j in js])
+    m0, m1 = chi2.ppf([0.025, 0.975], 3 * len(js)) / (3 * len(js))
+    return [f"- block BA check points against their **joint** covariance (the block correlates them through the "
+            f"poses and knots; {len(js)} seeds): joint NEES per dof **{J:.3f}** [95 % χ² interval {c0:.3f}, "
+            f"{c1:.3f}] (per seed {min(j['chi2'] / j['dof'] for j in js):.2f}-"
+            f"{max(j['chi2'] / j['dof'] for j in js):.2f}); the pooled per-point NEES/3 {per:.2f} against "
+            f"its exact 95 % interval [{np.quantile(sims, 0.025):.2f}, {np.quantile(sims, 0.975):.2f}] (the "
+            f"independent-points interval above is too narrow: the largest eigenvalue is "
+            f"{max(max(j['eigenvalues']) for j in js):.0f}, i.e. a shared error); the mean error of a seed's check "
+            f"points (σ {1e3 * np.mean([j.get('mean_sigma_m', j.get('mean_sigma')) for j in js]):.1f} mm per "
+            f"axis): NEES/3 {m:.2f} "
+            f"[{m0:.2f}, {m1:.2f}]"]
+
+
 def summarize(results: list[dict], args) -> str:
     rng = np.random.default_rng(1)
     layout = ("4 single control points at the indoor loop's corners" if args.control_layout == "indoor-corners"
@@ -159,8 +214,10 @@ def summarize(results: list[dict], args) -> str:
              f"({results[0]['seed']}-{results[-1]['seed']})", "",
              "| trajectory | check points | 3D RMS (m) [95 % seed bootstrap] | mean NEES/3 [bootstrap] "
              "[95 % χ² interval] | time per seed (s) |", "|---|---|---|---|---|"]
-    tkey = {"open sky": "simulate", "without": "feedback", "with": "feedback", "block": "block"}
+    tkey = {"open sky": "simulate", "without": "feedback", "with": "feedback", "tight": "tight", "block": "block"}
     for name in ROWS:
+        if name == "tight" and not any(name in r["rows"] for r in results):
+            continue
         if any(name not in r["rows"] for r in results):
             lines.append(f"| {name} | — (not run on {sum(name not in r['rows'] for r in results)} seeds: no image "
                          "sees >= 3 control points, so no resection) | | | |")
@@ -192,6 +249,7 @@ def summarize(results: list[dict], args) -> str:
               f"{100 * max(frac):.0f} %; target 85-97 %, honest 91 %); horizontal RMS "
               f"{np.sqrt(np.mean([x['rms_m'] ** 2 for x in tr])):.3f} m, NEES per axis "
               f"{np.mean([x['nees_per_axis'] for x in tr]):.2f}",
+              *joint_lines(results),
               f"- block BA: sigma0 {np.mean([x['sigma0'] for x in b]):.3f}, tie-point blunders found "
               f"{sum(x['tie_blunders_found'] for x in b)} / {sum(x['tie_blunders'] for x in b)}, flagged by the "
               f"w-test {sum(x['flagged_w'] for x in b)}, rays dropped behind the camera "
@@ -224,6 +282,8 @@ def main() -> None:
                          "whether those make the block's sigmas too small")
     ap.add_argument("--results", type=Path, default=None, help="JSON lines file: per-seed results (appended; "
                                                                "seeds already there are not re-run)")
+    ap.add_argument("--tight", action="store_true", help="also a tight-feedback row (mmsba feedback --mode tight: "
+                                                          "every control-point measurement an image update)")
     ap.add_argument("--only-done", action="store_true", help="summarize the seeds already in --results, run none")
     args = ap.parse_args()
     results = run_seeds(args, run_seed)
