@@ -42,14 +42,13 @@ def _prior_covariance(kc, n, K):
 def test_factors_reproduce_the_chain_joint_covariance(spacing):
     chain = synthetic_chain()
     n = chain.n
-    ex = chain.t[[3, 4, 6, 8, 9, 12, 15, 20, 21, 30, 35]]  # exposures at stored epochs
     rng = np.random.default_rng(1)
+    # exposures near stored epochs, up to 0.04 s off (the chain carries the offset by the velocity error)
+    ex = chain.t[[3, 4, 6, 8, 9, 12, 15, 20, 21, 30, 35]] + rng.uniform(-0.04, 0.04, 11)
     jit = np.array([_spd(rng, 6, 1e-4) for _ in ex])
     kc = knot_chain(chain, ex, spacing, jit)
     C = _prior_covariance(kc, n, len(ex))
-    full = joint_states(chain, kc.exposure_epochs)
-    sel = np.concatenate([i * n + np.array(POSE_INDEX) for i in range(len(ex))])
-    expect = full[np.ix_(sel, sel)]
+    expect = chain.pose_covariance(ex)
     for k in range(len(ex)):
         expect[6 * k:6 * k + 6, 6 * k:6 * k + 6] += jit[k]
     d = np.sqrt(np.diag(expect))

@@ -150,3 +150,54 @@ def test_round_trip_and_validation(tmp_path):
         read_trajectory_cov(tmp_path / "junk.npz")
     with pytest.raises(ValueError, match="outside"):
         back.pose_covariance([ch.t[-1] + 1.0])
+
+
+def test_times_near_an_epoch_carry_its_velocity_error():
+    """A time within SNAP_S of a stored epoch: δr(t) = δr_m + (t − t_m) δv_m. Reference: a linear prior
+    chain with exact constant-velocity error dynamics (x_{m+1} = Φ x_m + w_m, δr += Δt δv), whose joint
+    covariance is built directly; the chain object holds only its P_m and backward gains B_m."""
+    from mmsba.io.trajectory_cov import SNAP_S
+
+    rng = np.random.default_rng(7)
+    n, N, dt = N_STATES, 12, 1.0
+
+    def phi(h):
+        F = np.eye(n)
+        F[0:3, 3:6] = h * np.eye(3)
+        return F
+
+    A = rng.standard_normal((n, n))
+    P0 = A @ A.T / n + 0.5 * np.eye(n)
+    G = 0.2 * rng.standard_normal((n, n))
+    Q = G @ G.T + 1e-3 * np.eye(n)
+    Q[0:3, :] = Q[:, 0:3] = 0.0  # no noise on the position error itself: δr moves only through δv
+    Q[0:3, 0:3] = 1e-6 * np.eye(3)
+    T = np.zeros((N * n, N * n))  # x = T [x0, w_0 … w_{N−2}] (unit blocks on the noise)
+    for m in range(N):
+        for j in range(m + 1):
+            T[m * n:(m + 1) * n, j * n:(j + 1) * n] = np.linalg.matrix_power(phi(dt), m - j)
+    D = np.zeros((N * n, N * n))
+    D[:n, :n] = P0
+    for j in range(1, N):
+        D[j * n:(j + 1) * n, j * n:(j + 1) * n] = Q
+    joint = T @ D @ T.T
+    P = np.array([joint[m * n:(m + 1) * n, m * n:(m + 1) * n] for m in range(N)])
+    B = np.array([P[m] @ phi(dt).T @ np.linalg.inv(P[m + 1]) for m in range(N - 1)])
+    t = 500.0 + dt * np.arange(N)
+    tc = TrajectoryCovariance(t, P, B, np.zeros((N, 3)))
+    offs = [(2, 0.8 * SNAP_S), (5, -0.6 * SNAP_S), (9, 0.0)]
+    times = np.array([t[m] + d for m, d in offs])
+    W = np.zeros((6 * len(offs), N * n))
+    for i, (m, d) in enumerate(offs):
+        S = np.zeros((6, n))
+        S[0:3, 0:3] = np.eye(3)
+        S[3:6, 6:9] = np.eye(3)
+        W[6 * i:6 * i + 6, m * n:(m + 1) * n] = S @ phi(d)
+    ref = W @ joint @ W.T
+    got = tc.pose_covariance(times)
+    np.testing.assert_allclose(got, ref, rtol=1e-9, atol=1e-12 * np.abs(ref).max())
+    marg = tc.pose_marginals(times)
+    for i in range(len(offs)):
+        np.testing.assert_allclose(marg[i], ref[6 * i:6 * i + 6, 6 * i:6 * i + 6], rtol=1e-9, atol=1e-12)
+    # the offset matters here: the same epochs without the velocity term differ by far more than the tolerance
+    assert np.abs(got - tc.pose_covariance(t[[m for m, _ in offs]])).max() > 1e-3 * np.abs(ref).max()

@@ -25,7 +25,6 @@ from mmsba.block.adjust import BlockResult
 from mmsba.block.prior import joint_states
 from mmsba.georef.poses import _parameter_transform
 from mmsba.io.trajectory import TrajectoryTable
-from mmsba.io.trajectory_cov import POSE_INDEX
 
 
 def corrected_trajectory(result: BlockResult) -> tuple[TrajectoryTable, np.ndarray, np.ndarray]:
@@ -37,9 +36,9 @@ def corrected_trajectory(result: BlockResult) -> tuple[TrajectoryTable, np.ndarr
     kc, stats, traj = st["chain"], st["stats"], st["trajectory"]
     chain = st["chain_cov"]
     n = kc.n
-    pidx = np.array(POSE_INDEX)
     t = traj.time
-    slots, wts = chain._weights(t)
+    slots, G = chain.time_rows(t)
+    wts = np.abs(G).sum(axis=(2, 3))  # > 0 where a slot contributes
     knot_t = kc.knot_times
     interval_rows = np.clip(np.searchsorted(knot_t, t, side="right") - 1, 0, len(knot_t) - 2)
     e_hat = np.zeros((len(t), 6))  # pose part [dr, psi] ECEF
@@ -56,9 +55,15 @@ def corrected_trajectory(result: BlockResult) -> tuple[TrajectoryTable, np.ndarr
         ep = np.unique(np.concatenate([need, kc.exposure_epochs[inside], [a, b]]))
         C = joint_states(chain, ep)
         pos = {e: i for i, e in enumerate(ep)}
-        zi = np.concatenate([pos[a] * n + np.arange(n)] + [pos[kc.exposure_epochs[k]] * n + pidx for k in inside]
-                            + [pos[b] * n + np.arange(n)]).astype(int)
-        Czz = C[np.ix_(zi, zi)].copy()
+        # z = (x_a, the exposures' pose errors, x_b) as rows Gz over the full states at ep
+        dz = 2 * n + 6 * len(inside)
+        Gz = np.zeros((dz, n * len(ep)))
+        Gz[:n, pos[a] * n:pos[a] * n + n] = np.eye(n)
+        for i, k in enumerate(inside):
+            c0 = pos[kc.exposure_epochs[k]] * n
+            Gz[n + 6 * i:n + 6 * i + 6, c0:c0 + n] = kc.exposure_rows[k]
+        Gz[-n:, pos[b] * n:pos[b] * n + n] = np.eye(n)
+        Czz = Gz @ C @ Gz.T
         for i, k in enumerate(inside):
             if jit is not None:
                 s = n + 6 * i
@@ -68,7 +73,6 @@ def corrected_trajectory(result: BlockResult) -> tuple[TrajectoryTable, np.ndarr
         sl = [stats.kept[key] for key in kept]
         idx = np.concatenate([np.arange(s.start, s.stop) for s in sl])
         Q = stats.Qkk[np.ix_(idx, idx)]
-        dz = len(zi)
         Jz = np.zeros((dz, len(idx)))
         z = np.zeros(dz)
         Jz[:n, :n] = np.eye(n)
@@ -82,19 +86,19 @@ def corrected_trajectory(result: BlockResult) -> tuple[TrajectoryTable, np.ndarr
         Jz[-n:, -n:] = np.eye(n)
         z[-n:] = knot_blocks[j + 1]
         Sz = Jz @ Q @ Jz.T
-        # regression of the pose error at every needed stored epoch on z
+        # regression of the full state at every needed stored epoch on z
         ne = len(need)
-        ei = np.concatenate([pos[m] * n + pidx for m in need]).astype(int)
-        Cez = C[np.ix_(ei, zi)]
-        K = np.linalg.solve(Czz, Cez.T).T  # (6 ne, dz)
+        ei = np.concatenate([pos[m] * n + np.arange(n) for m in need]).astype(int)
+        Cez = C[ei] @ Gz.T
+        K = np.linalg.solve(Czz, Cez.T).T  # (n ne, dz)
         Ccond = C[np.ix_(ei, ei)] - K @ Cez.T
         at = {m: i for i, m in enumerate(need)}
         for r in rows:
-            Wm = np.zeros((6, 6 * ne))
+            Wm = np.zeros((6, n * ne))  # the pose error at t_r from its epochs' full states (time_rows)
             for s in range(2):
-                if wts[r, s] > 0:
+                if np.any(G[r, s]):
                     q = at[slots[r, s]]
-                    Wm[:, 6 * q:6 * q + 6] += wts[r, s] * np.eye(6)
+                    Wm[:, n * q:n * q + n] += G[r, s]
             Kt = Wm @ K
             e_hat[r] = Kt @ z
             e_cov[r] = Kt @ Sz @ Kt.T + Wm @ Ccond @ Wm.T

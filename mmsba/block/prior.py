@@ -32,7 +32,7 @@ import numpy as np
 import pyceres
 
 from mmsba.adjust.tangent import ambient_jacobian, body_pose_error, body_pose_error_jacobian
-from mmsba.io.trajectory_cov import POSE_INDEX, SNAP_S, TrajectoryCovariance
+from mmsba.io.trajectory_cov import SNAP_S, TrajectoryCovariance
 
 #: eigenvalues of a factor's (Jacobi-scaled) covariance below this are raised to it: directions the chain
 #: determines to ~1e-6 of their marginal sigma (a constant scale factor between neighbouring epochs)
@@ -51,7 +51,7 @@ class ChainFactor:
 
 @dataclass
 class KnotChain:
-    """Knots (chain epoch indices and times), the factors, and the per-exposure maps M_k."""
+    """Knots (chain epoch indices and times), the factors, the exposures' epochs, intervals and state rows."""
 
     knot_epochs: np.ndarray
     knot_times: np.ndarray
@@ -59,6 +59,8 @@ class KnotChain:
     factors: list[ChainFactor]
     n: int
     interval_of_exposure: np.ndarray
+    #: (K, 6, n) per exposure: its epoch's full state → its pose error [dr, psi] ECEF (exposure_rows)
+    exposure_rows: np.ndarray
 
 
 def whiten(cov: np.ndarray, what: str) -> np.ndarray:
@@ -92,17 +94,18 @@ def joint_states(chain: TrajectoryCovariance, epochs: np.ndarray) -> np.ndarray:
     return C
 
 
-def snap_epochs(chain: TrajectoryCovariance, times: np.ndarray, what: str) -> np.ndarray:
-    """The stored epoch of every time (within SNAP_S), or ValueError naming the first time without one."""
-    t = chain.t
-    k = np.clip(np.searchsorted(t, times), 1, len(t) - 1)
-    near = np.where(np.abs(t[k - 1] - times) <= np.abs(t[k] - times), k - 1, k)
-    bad = np.flatnonzero(np.abs(t[near] - times) > SNAP_S)
+def exposure_rows(chain: TrajectoryCovariance, times: np.ndarray, what: str) -> tuple[np.ndarray, np.ndarray]:
+    """The stored epoch of every time (within SNAP_S) and the map (K, 6, n) of its full error state to the
+    pose error [dr, psi] (ECEF) at the time (:meth:`TrajectoryCovariance.time_rows`: the position error
+    carried over the offset by the velocity error), or ValueError naming the first time without an epoch."""
+    times = np.asarray(times, float)
+    slots, G = chain.time_rows(times)
+    bad = np.flatnonzero(np.abs(chain.t[slots[:, 0]] - times) > SNAP_S)
     if bad.size:
         raise ValueError(f"{what}: exposure time {times[bad[0]]:.3f} s has no epoch of the trajectory's error chain "
                          f"within {SNAP_S} s ({bad.size} exposure(s) so): the chain must be written at the "
                          "exposures (mmsba nav with the project's images; the simulator does)")
-    return near
+    return slots[:, 0], G[:, 0]
 
 
 def choose_knots(chain: TrajectoryCovariance, exposure_times: np.ndarray, spacing_s: float) -> np.ndarray:
@@ -134,10 +137,9 @@ def knot_chain(chain: TrajectoryCovariance, exposure_times: np.ndarray, knot_spa
     ex_t = np.asarray(exposure_times, float)
     if np.any(np.diff(ex_t) <= 0):
         raise ValueError("block BA: exposure times must be strictly increasing")
-    ex_ep = snap_epochs(chain, ex_t, "block BA")
+    ex_ep, ex_rows = exposure_rows(chain, ex_t, "block BA")
     knots = choose_knots(chain, ex_t, knot_spacing_s)
     n = chain.n
-    pidx = np.array(POSE_INDEX)
     interval = np.searchsorted(chain.t[knots], ex_t) - 1
     factors: list[ChainFactor] = []
     # p(x_K)
@@ -152,7 +154,9 @@ def knot_chain(chain: TrajectoryCovariance, exposure_times: np.ndarray, knot_spa
         C = joint_states(chain, ep)
         m = len(inside)
         zi = np.r_[np.arange(n), (m + 1) * n + np.arange(n)]  # x_a, x_b
-        pi = np.concatenate([(1 + i) * n + pidx for i in range(m)] + [np.zeros(0, int)]).astype(int)
+        Gp = np.zeros((6 * m, (m + 2) * n))  # the exposures' pose errors from their epochs' full states
+        for i, k in enumerate(inside):
+            Gp[6 * i:6 * i + 6, (1 + i) * n:(2 + i) * n] = ex_rows[k]
         Czz = C[np.ix_(zi, zi)]
         # p(x_a | x_b): x_a − G x_b, G = C_ab C_bb⁻¹
         Caa, Cab, Cbb = C[:n, :n], C[:n, zi[n:]], C[np.ix_(zi[n:], zi[n:])]
@@ -163,16 +167,16 @@ def knot_chain(chain: TrajectoryCovariance, exposure_times: np.ndarray, knot_spa
         if m == 0:
             continue
         # p(poses | x_a, x_b): p − H z, H = C_pz C_zz⁻¹
-        Cpz = C[np.ix_(pi, zi)]
+        Cpz = Gp @ C[:, zi]
         H = np.linalg.solve(Czz, Cpz.T).T
-        Cc = C[np.ix_(pi, pi)] - H @ Cpz.T
+        Cc = Gp @ C @ Gp.T - H @ Cpz.T
         if jitter_cov is not None:
             for i, k in enumerate(inside):
                 Cc[6 * i:6 * i + 6, 6 * i:6 * i + 6] += jitter_cov[k]
         W = whiten(Cc, f"exposures between knots {j} and {j + 1}")
         factors.append(ChainFactor([("knot", j)] + [("pose", int(k)) for k in inside] + [("knot", j + 1)],
                                    np.hstack([-W @ H[:, :n], W, -W @ H[:, n:]])))
-    return KnotChain(knots, chain.t[knots], ex_ep, factors, n, interval)
+    return KnotChain(knots, chain.t[knots], ex_ep, factors, n, interval, ex_rows)
 
 
 class ChainFactorCost(pyceres.CostFunction):

@@ -13,7 +13,12 @@ returns the joint covariance of the 6-DOF pose errors ``[δp (3), ε (3)]`` at a
 *mapping frame's* axes: δp = R_world_from_ecef δr (m), ε = R_world_from_ecef ψ (rad, world-side rotation
 vector, R_world_from_body_est = exp([ε×]) R_world_from_body_true); between stored epochs the error is
 interpolated linearly in time (e(t) = (1 − w) e_m + w e_{m+1}), so cross-covariances stay consistent;
-a time within ``SNAP_S`` of a stored epoch takes that epoch's error.
+a time within ``SNAP_S`` of a stored epoch t_m takes that epoch's error carried over the offset by its
+velocity error, δr(t) = δr_m + (t − t_m) δv_m, ψ(t) = ψ_m (:meth:`TrajectoryCovariance.time_rows`). The
+offset matters: an exposure sits up to half an IMU interval from the epoch that stores it, and without the
+δv term the pose errors of 406 exposures of a 10-minute outage had a joint NEES of 2.09 against the chain
+(0.91 with it; the position error moves by δv · δt ≈ 0.5 mm there, beyond what the chain allows between
+neighbouring exposures). ψ's own rate (gyro bias, ~1e-8 rad over 5 ms for a tactical IMU) is left out.
 
 Errors shared by the pose updates of control-point feedback (:mod:`mmsba.nav.shared_errors`), optional:
 the pose error at epoch m is the chain's plus ``S_m θ`` (``shared_S`` (M, 6, q), rows δr, ψ in ECEF),
@@ -110,23 +115,59 @@ class TrajectoryCovariance:
         S[3:6, 6:9] = R
         return S
 
+    def time_rows(self, times, world_from_ecef: np.ndarray | None = None) -> tuple[np.ndarray, np.ndarray]:
+        """Per time (K,) GPS s its two stored epochs (K, 2) and the maps G (K, 2, 6, n) of their full error
+        states to the pose error ``[δp, ε]`` at the time (axes as in :meth:`pose_covariance`):
+        ``e(t) = G[:, 0] e_{slot 0} + G[:, 1] e_{slot 1}``. Between epochs the linear weights; within
+        ``SNAP_S`` of an epoch that epoch alone with its position error carried by its velocity error over
+        the offset (``δp += (t − t_m) δv``)."""
+        times = np.atleast_1d(np.asarray(times, float))
+        slots, wts = self._weights(times)
+        S = self._rotation(world_from_ecef)
+        G = wts[:, :, None, None] * S
+        if tuple(self.state_names[3:6]) != STATE_NAMES[3:6]:
+            raise ValueError("trajectory covariance chain: states 3-5 are not the velocity error")
+        snap = wts[:, 1] == 0.0
+        dt = np.where(snap, times - self.t[slots[:, 0]], 0.0)
+        G[:, 0, 0:3, 3:6] += dt[:, None, None] * S[None, 0:3, 0:3]
+        return slots, G
+
+    def _sweep_rows(self, ep: np.ndarray, G: np.ndarray) -> np.ndarray:
+        """Joint covariance (6N, 6N) of ``G[i] e_{ep[i]}`` for epochs ``ep`` sorted (repeats allowed)."""
+        N, n = len(ep), self.n
+        C = np.empty((6 * N, 6 * N))
+        L = np.zeros((6 * N, n))  # row block a: G_a B_{ep_a} … B_{ep_b − 1}, for the current b
+        for b in range(N):
+            if b > 0 and ep[b] != ep[b - 1]:
+                Pi = self.B[ep[b - 1]]
+                for k in range(ep[b - 1] + 1, ep[b]):
+                    Pi = Pi @ self.B[k]
+                L[:6 * b] = L[:6 * b] @ Pi
+            L[6 * b:6 * b + 6] = G[b]
+            col = L[:6 * (b + 1)] @ (self.P[ep[b]] @ G[b].T)  # Cov(row a, row b), a <= b
+            C[:6 * (b + 1), 6 * b:6 * b + 6] = col
+            C[6 * b:6 * b + 6, :6 * (b + 1)] = col.T
+        return C
+
     def pose_covariance(self, times, world_from_ecef: np.ndarray | None = None) -> np.ndarray:
         """Joint covariance (6K, 6K) of the pose errors ``[δp, ε]`` at ``times`` (K,) GPS s, in the axes
         ``world_from_ecef`` rotates into (a MappingFrame's ``ecef_from_world.T``; ECEF when None).
         Block (i, j) is Cov(pose error at times[i], pose error at times[j])."""
+        import scipy.sparse as sp
+        from threadpoolctl import threadpool_limits
+
         times = np.atleast_1d(np.asarray(times, float))
         K = len(times)
-        S = self._rotation(world_from_ecef)
-        slots, wts = self._weights(times)
-        used = np.unique(slots[wts > 0.0])
-        U = len(used)
-        C = self.epoch_pose_covariance(used, S).reshape(U, 6, U, 6)
-        pos = np.searchsorted(used, slots)  # (K, 2) into used (a zero weight may point anywhere valid)
-        pos = np.minimum(pos, U - 1)
-        act = [s for s in range(2) if np.any(wts[:, s] > 0)]
-        rows = sum(wts[:, s, None, None, None] * C[pos[:, s]] for s in act)  # (K, 6, U, 6)
-        out = sum(wts[None, None, :, s, None] * rows[:, :, pos[:, s], :] for s in act)  # (K, 6, K, 6)
-        out = out.reshape(6 * K, 6 * K)
+        slots, G = self.time_rows(times, world_from_ecef)
+        owner, slot = np.nonzero(np.abs(G).sum(axis=(2, 3)) > 0.0)
+        ep = slots[owner, slot]
+        order = np.lexsort((owner, ep))
+        owner, ep, Gs = owner[order], ep[order], G[owner[order], slot[order]]
+        with threadpool_limits(limits=1, user_api="blas"):  # many small products: threads only cost here
+            Cg = self._sweep_rows(ep, Gs)
+        rows = (6 * owner[:, None] + np.arange(6)[None, :]).ravel()
+        A = sp.csr_matrix((np.ones(len(rows)), (rows, np.arange(len(rows)))), shape=(6 * K, len(rows)))
+        out = np.asarray((A @ (A @ Cg).T).T)
         if self.shared is not None:
             F = self.shared_factor(times, world_from_ecef)
             out = out + F @ self.shared.cov @ F.T
@@ -154,33 +195,18 @@ class TrajectoryCovariance:
             return self._sweep(np.asarray(epochs, int), self._rotation(None) if S is None else S)
 
     def _sweep(self, used: np.ndarray, S: np.ndarray) -> np.ndarray:
-        U, n = len(used), self.n
-        C = np.empty((6 * U, 6 * U))
-        L = np.zeros((6 * U, n))  # row block a: S B_{u_a} … B_{u_b − 1}, for the current epoch b
-        for b in range(U):
-            if b > 0:
-                Pi = self.B[used[b - 1]]
-                for k in range(used[b - 1] + 1, used[b]):
-                    Pi = Pi @ self.B[k]
-                L[:6 * b] = L[:6 * b] @ Pi
-            L[6 * b:6 * b + 6] = S
-            col = L[:6 * (b + 1)] @ (self.P[used[b]] @ S.T)  # Cov(e_a, e_b), a <= b
-            C[:6 * (b + 1), 6 * b:6 * b + 6] = col
-            C[6 * b:6 * b + 6, :6 * (b + 1)] = col.T
-        return C
+        return self._sweep_rows(used, np.broadcast_to(S, (len(used),) + S.shape))
 
     def pose_marginals(self, times, world_from_ecef: np.ndarray | None = None) -> np.ndarray:
         """Per-time 6×6 covariances (K, 6, 6) of ``[δp, ε]`` (the diagonal blocks of :meth:`pose_covariance`)."""
         times = np.atleast_1d(np.asarray(times, float))
-        S = self._rotation(world_from_ecef)
-        slots, w = self._weights(times)
+        slots, G = self.time_rows(times, world_from_ecef)
         m = slots[:, 0]
-        m2 = np.minimum(m + 1, len(self.t) - 1)  # a snapped last epoch has no second slot (weight 0)
-        Pm = S @ self.P[m] @ S.T
-        Pn = S @ self.P[m2] @ S.T
-        C = S @ self.B[np.minimum(m, len(self.t) - 2)] @ self.P[m2] @ S.T
-        a, b = w[:, 0, None, None], w[:, 1, None, None]
-        out = a * a * Pm + b * b * Pn + a * b * (C + np.swapaxes(C, 1, 2))
+        m2 = np.minimum(m + 1, len(self.t) - 1)  # a snapped last epoch has no second slot (G 0)
+        G0, G1 = G[:, 0], G[:, 1]
+        tr = np.swapaxes
+        C = G0 @ self.B[np.minimum(m, len(self.t) - 2)] @ self.P[m2] @ tr(G1, 1, 2)
+        out = G0 @ self.P[m] @ tr(G0, 1, 2) + G1 @ self.P[m2] @ tr(G1, 1, 2) + C + tr(C, 1, 2)
         if self.shared is not None:
             F = self.shared_factor(times, world_from_ecef).reshape(len(times), 6, -1)
             out = out + F @ self.shared.cov @ np.swapaxes(F, 1, 2)
