@@ -16,6 +16,8 @@ And the chain against the real filter's pose errors at every exposure: the joint
 (:meth:`mmsba.io.trajectory_cov.TrajectoryCovariance.pose_covariance`).
 
     PYTHONPATH=. python benchmarks/block_nees_causes.py --seed 2
+    PYTHONPATH=. python benchmarks/block_nees_causes.py --seed 2 --trigger-jitter 0 --as-simulated-only
+    PYTHONPATH=. python benchmarks/block_nees_causes.py --seed 2 --grade navigation --as-simulated-only
 """
 
 from __future__ import annotations
@@ -94,11 +96,17 @@ def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
     ap.add_argument("--seed", type=int, default=2)
     ap.add_argument("--indoor-minutes", type=float, default=10.0)
+    ap.add_argument("--grade", default="tactical", choices=("navigation", "tactical", "mems"))
+    ap.add_argument("--trigger-jitter", type=float, default=None, help="the simulated trigger jitter (s; stated "
+                                                                        "as the exposure-time sigma)")
+    ap.add_argument("--as-simulated-only", action="store_true", help="only the first row")
     args = ap.parse_args()
+    extra = {} if args.trigger_jitter is None else {"trigger_jitter_s": args.trigger_jitter}
     with tempfile.TemporaryDirectory() as tmp:
         work = Path(tmp)
         _, proj, truth = simulate("survey", args.seed, work / "sim", indoor_minutes=args.indoor_minutes,
-                                  sensors={"imu_grade": "tactical"}, control_spacing_m=50.0, tie_points=True)
+                                  sensors={"imu_grade": args.grade}, control_spacing_m=50.0, tie_points=True,
+                                  **extra)
         tr = read_control_points(truth / "control_points.csv")
         truth_xyz = dict(zip(tr.ids, tr.xyz, strict=True))
         cal, cams = truth / "calibration.json", truth / "cameras.json"
@@ -109,7 +117,7 @@ def main() -> None:
         rows = []
         for name, ctl, trj, k in (("as simulated", False, False, 1.0), ("true control", True, False, 1.0),
                                   ("true control + trajectory", True, True, 1.0),
-                                  ("true control, chain x2", True, False, 2.0)):
+                                  ("true control, chain x2", True, False, 2.0))[:1 if args.as_simulated_only else 4]:
             p = proj if name == "as simulated" else _variant(proj, truth, work / name.replace(" ", "_"), ctl, trj, k)
             res, _ = run_block_ba(p, cal, cams, work / f"out_{len(rows)}", BlockOptions())
             j, z2, ids = _check_stats(res, truth_xyz)
@@ -128,6 +136,7 @@ def main() -> None:
                 s = np.sqrt(np.einsum("nii->ni", res.point_cov[ck]))
                 print(f"re-solved to 1e-15: cost {summ.initial_cost:.8g} -> {summ.final_cost:.8g}; check points "
                       f"moved by at most {np.abs(moved / s).max():.4f} sigma", flush=True)
+    print(f"\n{args.grade} grade" + (f", trigger jitter {args.trigger_jitter:g} s" if extra else ""))
     print(f"\n| seed {args.seed} | check-point joint NEES/dof | mean (e/σ)² E, N, U | σ0 |\n|---|---|---|---|")
     for name, j, z2, s0 in rows:
         print(f"| {name} | {j:.3f} | {z2[0]:.2f}, {z2[1]:.2f}, {z2[2]:.2f} | {s0:.3f} |")
