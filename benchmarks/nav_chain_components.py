@@ -7,7 +7,7 @@ covariance (which the many small-variance directions dominate: a component can b
 
 Errors within a seed are correlated in time, so the intervals are seed bootstraps (95 %).
 
-    PYTHONPATH=. python benchmarks/nav_chain_components.py --seeds 10 --grade tactical
+    PYTHONPATH=. python benchmarks/nav_chain_components.py --seeds 10 --grade tactical [--modelled-imu-only]
 """
 
 from __future__ import annotations
@@ -28,12 +28,13 @@ from mmsba.trajectory import Trajectory
 COMPONENTS = ("E", "N", "U", "roll (x)", "pitch (y)", "about vertical (z)")
 
 
-def seed_errors(seed: int, grade: str) -> dict:
+def seed_errors(seed: int, grade: str, unmodelled: bool = True) -> dict:
     m = survey_mission(seed=seed)
     (o0, o1), = m.outages
     t = np.unique(m.exposure_times)
     with tempfile.TemporaryDirectory() as tmp:
-        r = simulate_raw_sensors(m, ORIGIN, tmp, RawSensorOptions(imu_grade=grade), seed=seed, exposure_times=t)
+        so = RawSensorOptions(imu_grade=grade, unmodelled_imu=unmodelled)
+        r = simulate_raw_sensors(m, ORIGIN, tmp, so, seed=seed, exposure_times=t)
         traj = Trajectory(read_trajectory(r.files["trajectory"]), ORIGIN)
         chain = read_trajectory_cov(r.files["trajectory_cov"])
     est = traj.interpolate(t)
@@ -52,14 +53,16 @@ def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
     ap.add_argument("--seeds", type=int, default=10)
     ap.add_argument("--grade", default="tactical", choices=("navigation", "tactical", "mems"))
+    ap.add_argument("--modelled-imu-only", action="store_true", help="no IMU errors the filter does not model")
     args = ap.parse_args()
     res = []
     for s in range(args.seeds):
-        res.append(seed_errors(s, args.grade))
+        res.append(seed_errors(s, args.grade, not args.modelled_imu_only))
         print(f"seed {s}: joint NEES/dof {res[-1]['joint']:.2f}", flush=True)
     rng = np.random.default_rng(0)
     idx = rng.integers(args.seeds, size=(2000, args.seeds))
-    print(f"\n| {args.grade}, {args.seeds} seeds, mean (e/σ)² at the exposures [seed bootstrap] | "
+    what = args.grade + (", modelled IMU errors only" if args.modelled_imu_only else "")
+    print(f"\n| {what}, {args.seeds} seeds, mean (e/σ)² at the exposures [seed bootstrap] | "
           + " | ".join(COMPONENTS) + " |")
     print("|---" * (len(COMPONENTS) + 1) + "|")
     for region in ("outage", "open sky"):
