@@ -19,10 +19,14 @@ from mmsba.nav.imu import ImuData, ImuGrade
 
 @dataclass
 class Alignment:
-    """Initial attitude: roll, pitch, heading (rad, FRD vs local NED) with 1-sigma (3,) rad."""
+    """Initial attitude: roll, pitch, heading (rad, FRD vs local NED) with 1-sigma (3,) rad, and
+    ``rpy_from_accel`` (3, 3): how the levelling's roll, pitch (and heading: row 0) move with an error in
+    the measured specific force (body, m/s²): an accelerometer bias b gives the attitude error
+    ``rpy_from_accel @ b``, so the initial tilt and accelerometer-bias errors are correlated (None: not)."""
 
     rpy: np.ndarray
     sigma_rpy: np.ndarray
+    rpy_from_accel: np.ndarray | None = None
 
     @property
     def ned_from_body(self) -> np.ndarray:
@@ -40,8 +44,12 @@ def static_alignment(imu: ImuData, t_end: float, lat_rad: float, h_m: float, gra
         raise ValueError("no IMU samples in the static alignment window")
     f = imu.dvel[sel].sum(0) / T
     w = imu.dtheta[sel].sum(0) / T
-    roll = np.arctan2(-f[1], -f[2])
-    pitch = np.arctan2(f[0], np.hypot(f[1], f[2]))
+    roll, pitch = _level(f)
+    J = np.zeros((3, 3))  # d(roll, pitch)/d(specific force), central differences
+    for k in range(3):
+        d = np.zeros(3)
+        d[k] = 1e-4
+        J[:2, k] = (np.array(_level(f + d)) - np.array(_level(f - d))) / 2e-4
     g = normal_gravity(lat_rad, h_m)
     acc_sig = np.hypot(grade.accel_bias, grade.accel_bias_gm) + grade.vrw / np.sqrt(T)
     sig_level = acc_sig / g
@@ -52,7 +60,12 @@ def static_alignment(imu: ImuData, t_end: float, lat_rad: float, h_m: float, gra
         sig_h = np.hypot(gyro_sig / (OMEGA_IE * np.cos(lat_rad)), sig_level * np.tan(lat_rad))
     else:
         heading, sig_h = 0.0, np.inf
-    return Alignment(np.array([roll, pitch, heading]), np.array([sig_level, sig_level, sig_h]))
+    return Alignment(np.array([roll, pitch, heading]), np.array([sig_level, sig_level, sig_h]), J)
+
+
+def _level(f: np.ndarray) -> tuple[float, float]:
+    """Roll and pitch (rad) of an FRD body at rest from its mean specific force ``f`` (m/s²)."""
+    return float(np.arctan2(-f[1], -f[2])), float(np.arctan2(f[0], np.hypot(f[1], f[2])))
 
 
 def heading_from_track(t_gnss, enu_gnss, imu: ImuData, t_start: float, rpy0, min_speed: float = 2.0,

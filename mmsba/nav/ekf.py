@@ -282,6 +282,18 @@ class ForwardFilter:
         P[IA, IA] = R_en @ Pn @ R_en.T
         P[IBG, IBG] = np.eye(3) * (g.gyro_bias**2 + g.gyro_bias_gm**2)
         P[IBA, IBA] = np.eye(3) * (g.accel_bias**2 + g.accel_bias_gm**2)
+        if al.rpy_from_accel is not None:
+            # the levelling read the accelerometer bias b as tilt: δrpy = J b and δb_a = 0 − b, so
+            # Cov(ψ, δb_a) = −R_en E J Σ_b (without it the filter took tilt and bias as independent and,
+            # once motion separated them, stated the tilt ~√2 too precise: open-sky (e/σ)² ~2)
+            Pc = -(R_en @ E @ np.asarray(al.rpy_from_accel, float)) @ P[IBA, IBA]
+            P[IA, IBA] = Pc
+            P[IBA, IA] = Pc.T
+            sub = np.ix_(np.r_[IA, IBA], np.r_[IA, IBA])
+            lam = np.linalg.eigvalsh(P[sub])
+            if lam.min() < 0:  # the levelling's noise added linearly keeps this PSD; guard all the same
+                raise ValueError("initial covariance: the alignment's tilt-bias correlation is not positive "
+                                 f"semidefinite (eigenvalue {lam.min():.3g})")
         if n == 21:
             P[ISG, ISG] = np.eye(3) * max(g.gyro_sf, 1e-7) ** 2
             P[ISA, ISA] = np.eye(3) * max(g.accel_sf, 1e-7) ** 2
