@@ -104,3 +104,26 @@ def test_static_alignment_warns_when_gyrocompassing_is_meaningless():
     with warnings.catch_warnings():
         warnings.simplefilter("error")
         run_navigation(imu0, gnss, NavConfig(imu_grade="navigation", **kw), smooth=False)
+
+
+def test_levelling_error_follows_the_accelerometer_bias():
+    """Static levelling reads an accelerometer bias b as tilt: the roll/pitch error is
+    Alignment.rpy_from_accel @ b (what the filter's initial tilt-bias correlation is built from)."""
+    from mmsba.nav.alignment import static_alignment
+    from mmsba.nav.imu import IMU_GRADES, ImuData
+
+    m = nav_mission(outage_minutes=1.0, open_seconds=60.0)
+    imu0 = simulate_ideal_imu(m.traj, m.frame, 100.0, t_end=m.traj.t_start + 12.0)
+    lat = np.radians(m.frame.lat0_deg)
+    t_end = m.traj.t_start + 10.0
+    al0 = static_alignment(imu0, t_end, lat, m.frame.h0_m, IMU_GRADES["tactical"], gyrocompass=False)
+    J = al0.rpy_from_accel
+    assert J.shape == (3, 3) and np.all(J[2] == 0.0)
+    rng = np.random.default_rng(3)
+    for _ in range(5):
+        b = rng.normal(0.0, 0.01, 3)  # 1 mg
+        imu_b = ImuData(imu0.t, imu0.dtheta, imu0.dvel + b[None, :] * imu0.dt[:, None])
+        alb = static_alignment(imu_b, t_end, lat, m.frame.h0_m, IMU_GRADES["tactical"], gyrocompass=False)
+        d = alb.rpy[:2] - al0.rpy[:2]
+        assert np.abs(d).max() > 1e-4  # ~b / g
+        np.testing.assert_allclose(d, (J @ b)[:2], rtol=5e-3, atol=1e-9)  # to first order in b
