@@ -177,9 +177,6 @@ def joint_lines(results: list[dict]) -> list[str]:
     js = [r["block_joint"] for r in results if "block_joint" in r]
     if not js:
         return []
-    for j in js:  # results written before joint_check_test had its key names
-        j.setdefault("chi2", j.get("joint_nees"))
-        j.setdefault("mean_nees_3", j.get("mean_nees", float("nan")) / 3)
     dof = sum(j["dof"] for j in js)
     J = sum(j["chi2"] for j in js) / dof
     c0, c1 = chi2.ppf([0.025, 0.975], dof) / dof
@@ -197,7 +194,7 @@ def joint_lines(results: list[dict]) -> list[str]:
             f"its exact 95 % interval [{np.quantile(sims, 0.025):.2f}, {np.quantile(sims, 0.975):.2f}] (the "
             f"independent-points interval above is too narrow: the largest eigenvalue is "
             f"{max(max(j['eigenvalues']) for j in js):.0f}, i.e. a shared error); the mean error of a seed's check "
-            f"points (σ {1e3 * np.mean([j.get('mean_sigma_m', j.get('mean_sigma')) for j in js]):.1f} mm per "
+            f"points (σ {1e3 * np.mean([j['mean_sigma_m'] for j in js]):.1f} mm per "
             f"axis): NEES/3 {m:.2f} "
             f"[{m0:.2f}, {m1:.2f}]"]
 

@@ -270,8 +270,7 @@ def run_block_ba(project_dir: str | Path, calibration_path: str | Path | None, c
                                              "dU": err.d[:, 2], "nees_3": err.nees})
         joint = None
         if len(err) and "stats" in res.state:  # the check points against their joint covariance (+ survey)
-            sv = {p: project.control_points.sigma[j] for j, p in enumerate(project.control_points.ids)}
-            joint = joint_check_test(err.d, res.joint_point_covariance(err.ids), np.array([sv[p] for p in err.ids]))
+            joint = joint_check_test(err.d, res.joint_point_covariance(err.ids), err.sigma_survey)
             joint.pop("eigenvalues")
         rpx = res.state["residual_px"]
         used = np.isfinite(rpx[:, 0])
