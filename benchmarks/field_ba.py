@@ -22,6 +22,7 @@ import importlib
 import pstats
 import statistics
 import tempfile
+import threading
 import time
 from pathlib import Path
 
@@ -42,14 +43,18 @@ STAGES = {
 
 
 #: the same stages timed on the wall clock without a profiler: label → the (module, name) bindings through which
-#: the field BA calls the function (its own module first); none of them runs inside another
+#: the field BA calls the function (its own module first); none of them runs inside another on the same thread.
+#: Some run on a second thread beside a Ceres solve (mmsba.ba.snooping): those are counted apart.
 WALL_STAGES = {
     "read project": [("mmsba.io.project", "load_project"), ("mmsba.ba.job", "load_project")],
     "resection (start poses)": [("mmsba.ba.resection", "resect_images"), ("mmsba.ba.pipeline", "resect_images")],
     "build Ceres problem": [("mmsba.ba.adjust", "build_problem"), ("mmsba.ba.snooping", "build_problem")],
     "Ceres solve": [("mmsba.adjust.solve", "solve"), ("mmsba.ba.adjust", "core_solve")],
-    "statistics (hat diagonal, Schur inverse)": [("mmsba.ba.adjust", "block_stats")],
-    "statistics downdate (snooping rounds)": [("mmsba.ba.adjust", "downdated_hat")],
+    "statistics (hat diagonal, Schur inverse)": [("mmsba.adjust.stats", "block_stats"),
+                                                 ("mmsba.ba.adjust", "core_block_stats")],
+    "statistics downdate (snooping rounds)": [("mmsba.adjust.stats", "downdated_hat"),
+                                              ("mmsba.ba.adjust", "downdated_hat"),
+                                              ("mmsba.ba.snooping", "downdated_hat")],
     "covariances (EOP, points, cameras)": [("mmsba.ba.adjust", "add_covariances"),
                                            ("mmsba.ba.snooping", "add_covariances")],
     "check points": [("mmsba.ba.checkpoints", "evaluate_check_points"),
@@ -60,8 +65,9 @@ WALL_STAGES = {
 
 @contextlib.contextmanager
 def wall_clock_stages():
-    """Time WALL_STAGES (time.perf_counter) while inside; yields label → [calls, seconds]."""
-    times = {label: [0, 0.0] for label in WALL_STAGES}
+    """Time WALL_STAGES (time.perf_counter) while inside; yields label → [calls, seconds on the calling (main)
+    thread, seconds on other threads (beside a solve)]."""
+    times = {label: [0, 0.0, 0.0] for label in WALL_STAGES}
     undo = []
 
     def timed(label, f):
@@ -72,7 +78,8 @@ def wall_clock_stages():
                 return f(*a, **k)
             finally:
                 times[label][0] += 1
-                times[label][1] += time.perf_counter() - t0
+                times[label][1 if threading.current_thread() is threading.main_thread() else 2] += (
+                    time.perf_counter() - t0)
         return g
 
     for label, bindings in WALL_STAGES.items():
@@ -132,13 +139,18 @@ def field_benchmark(seed: int, blunders: float, repeats: int) -> None:
     print(f"field_ba_job: CPU {statistics.median(cpu):.2f} s, wall {statistics.median(wall):.2f} s "
           f"(medians of {repeats}; wall depends on the machine's load)\n")
     rows = stage_table(prof)
-    print("| stage | calls | wall s (one run, no profiler) | CPU s (one run under cProfile) |")
-    print("|---|---:|---:|---:|")
+    print("| stage | calls | wall s (one run, no profiler; main thread) | wall s beside a Ceres solve (2nd thread) "
+          "| CPU s (one run under cProfile) |")
+    print("|---|---:|---:|---:|---:|")
     wall_of = {k: v[1] for k, v in wall_stages.items()}
+    beside = {k: v[2] for k, v in wall_stages.items()}
+    calls_of = {k: v[0] for k, v in wall_stages.items()}
     wall_of["other"] = wall_total - sum(wall_of.values())
     wall_of["total"] = wall_total
     for label, calls, ct in rows:
-        print(f"| {label} | {calls or ''} | {wall_of[label]:.2f} | {ct:.2f} |")
+        b = beside.get(label, 0.0)
+        print(f"| {label} | {calls_of.get(label, calls) or ''} | {wall_of[label]:.2f} | {f'{b:.2f}' if b else ''} "
+              f"| {ct:.2f} |")
     solve = next(ct for label, _, ct in rows if label == "Ceres solve")
     wsolve = wall_stages["Ceres solve"][1]
     print(f"\ntotal / Ceres solve: wall {wall_total / wsolve:.1f}×, CPU under cProfile {rows[-1][2] / solve:.1f}× "

@@ -235,3 +235,54 @@ def test_joint_covariance_of_eliminated_blocks_equals_dense_inverse(small_proble
     off = np.abs(ref - np.kron(np.eye(len(picked)), np.ones((sizes[picked[0]],) * 2)) * ref).max()
     assert off > 1e-3 * np.abs(ref).max()  # the cross blocks are not negligible here
     np.testing.assert_allclose(got, ref, rtol=1e-7, atol=1e-9 * np.abs(ref).max())
+
+
+def test_robust_start_hands_over_the_problem_a_rebuild_would_give():
+    """The least-squares problem built beside the robust solve, given the robust values and without the gross
+    measurements, is the problem built afresh from that solution (same rows, same residuals)."""
+    from mmsba.ba.adjust import build_problem
+    from mmsba.ba.snooping import SnoopingReport, robust_start
+
+    sc = make_scene(seed=4, n_stations=4, n_points=150, n_control=25, n_check=5, blunder_fraction=0.03)
+    rep = resect_images(sc.data)
+    pts, _ = start_points(sc.data, rep.cam_from_world)
+    mask = np.ones(len(sc.data.observations), dtype=bool)
+    report = SnoopingReport(0.001, 3.29, 0, obs_mask=mask)
+    ls, cur, cfw, cpts = robust_start(sc.data, rep.cam_from_world, pts, AdjustOptions(), 0.001, mask, report)
+    assert (~mask).sum() >= 3  # gross measurements were removed
+    ref = build_problem(cur, cfw, cpts, AdjustOptions(), obs_mask=mask)
+    np.testing.assert_array_equal(ls.obs_index, ref.obs_index)
+    assert ls.control_ids == ref.control_ids
+    e, e_ref = ls.whitened_residuals(), ref.whitened_residuals()
+    assert np.abs(e - e_ref).max() < 1e-9 * max(1.0, np.abs(e_ref).max())
+
+
+def test_resection_on_threads_equals_one_thread():
+    sc = make_scene(seed=6, n_stations=4, n_points=100, n_control=25, n_check=0, blunder_fraction=0.02)
+    one, two = resect_images(sc.data, threads=1), resect_images(sc.data, threads=2)
+    assert one.failed == two.failed and one.inliers == two.inliers
+    assert set(one.cam_from_world) == set(two.cam_from_world)
+    for iid, T in one.cam_from_world.items():
+        np.testing.assert_array_equal(T.R, two.cam_from_world[iid].R)
+        np.testing.assert_array_equal(T.t, two.cam_from_world[iid].t)
+
+
+def test_statistics_from_a_jacobian_taken_before_the_values_moved(small_problem):
+    """deferred_block_stats evaluates the Jacobian at once: moving the values afterwards (as Ceres does while the
+    rest is computed) does not change the statistics it returns."""
+    from mmsba.ba.adjust import deferred_block_stats
+
+    ba = small_problem
+    ref = block_stats(ba)
+    later = deferred_block_stats(ba)
+    saved = {pid: np.array(ba.point_block(pid)) for pid in ba.point_ids}
+    for pid in ba.point_ids:
+        ba.point_block(pid)[:] += 0.5
+    try:
+        moved = later()
+        assert np.abs(block_stats(ba).h - ref.h).max() > 1e-6  # the values did move the statistics
+    finally:
+        for pid, x in saved.items():
+            ba.point_block(pid)[:] = x
+    np.testing.assert_allclose(moved.h, ref.h, rtol=0, atol=1e-12)
+    np.testing.assert_allclose(moved.Qkk, ref.Qkk, rtol=1e-12, atol=1e-15)

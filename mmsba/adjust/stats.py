@@ -86,10 +86,37 @@ def w_tests(e: np.ndarray, h: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
     return e / np.sqrt(r), r
 
 
+@dataclass
+class WhitenedJacobian:
+    """The whitened Jacobian of a problem at its current values (tangent columns, CRS triplets), with the
+    tangent size of each variable block: the statistics' only input from Ceres, so that the rest of
+    :func:`block_stats` can run on another thread while Ceres moves the values."""
+
+    rows: np.ndarray
+    cols: np.ndarray
+    vals: np.ndarray
+    n_rows: int
+    sizes: list[int]
+
+
+def whitened_jacobian(problem: pyceres.Problem, blocks: list[Block], residual_blocks: list,
+                      threads: int = 1) -> WhitenedJacobian:
+    """Evaluate the whitened Jacobian of ``residual_blocks`` over ``blocks`` (``threads``: see :func:`block_stats`)."""
+    sizes = [problem.parameter_block_tangent_size(b) for _, _, b in blocks]
+    eo = pyceres.EvaluateOptions()
+    eo.num_threads = threads
+    eo.apply_loss_function = False
+    eo.set_parameter_blocks([b for _, _, b in blocks])
+    eo.set_residual_blocks(residual_blocks)
+    crs = problem.evaluate_jacobian(eo)
+    rows, cols, vals = (np.asarray(x) for x in crs.to_tuple())
+    return WhitenedJacobian(rows, cols, vals, crs.num_rows, sizes)
+
+
 def block_stats(problem: pyceres.Problem, blocks: list[Block], residual_blocks: list, eliminate: str = "auto",
                 chunk: int = 4096, label: Callable[[str, int], str] | None = None,
                 component: Callable[[str, int, int], str] | None = None, what: str = "adjustment",
-                threads: int = 1) -> BlockStats:
+                threads: int = 1, jacobian: WhitenedJacobian | None = None) -> BlockStats:
     """Statistics of the variable ``blocks`` over ``residual_blocks``, eliminating the points or the poses
     ("auto": the cheaper of those allowed: a kind is allowed when no residual row touches two of its blocks).
 
@@ -98,27 +125,23 @@ def block_stats(problem: pyceres.Problem, blocks: list[Block], residual_blocks: 
     the columns by ``component(kind, id, offset)``; ``what`` names the adjustment. BLAS runs on one thread
     (mid-sized products: on a shared 2-core machine a second thread spins more CPU than it saves). ``threads``:
     Ceres threads evaluating the Jacobian, only for problems without Python cost functions (a Python cost
-    evaluated on a Ceres thread waits for the GIL that the calling thread holds: a deadlock)."""
+    evaluated on a Ceres thread waits for the GIL that the calling thread holds: a deadlock). ``jacobian``:
+    the Jacobian already evaluated (:func:`whitened_jacobian`, same blocks; ``problem`` is then not touched)."""
     from threadpoolctl import threadpool_limits
 
+    if jacobian is None:
+        jacobian = whitened_jacobian(problem, blocks, residual_blocks, threads)
     with threadpool_limits(limits=1, user_api="blas"):
-        return _block_stats(problem, blocks, residual_blocks, eliminate, chunk, label, component, what, threads)
+        return _block_stats(jacobian, blocks, eliminate, chunk, label, component, what)
 
 
-def _block_stats(problem, blocks, residual_blocks, eliminate, chunk, label, component, what, threads) -> BlockStats:
+def _block_stats(jac: WhitenedJacobian, blocks, eliminate, chunk, label, component, what) -> BlockStats:
     label = label or (lambda kind, key: f"{kind} {key}")
     component = component or (lambda kind, key, off: f"{label(kind, key)} ({off})")
-    sizes = [problem.parameter_block_tangent_size(b) for _, _, b in blocks]
+    sizes = jac.sizes
     starts = np.concatenate([[0], np.cumsum(sizes)]).astype(np.int64)
     n_cols = int(starts[-1])
-    eo = pyceres.EvaluateOptions()
-    eo.num_threads = threads
-    eo.apply_loss_function = False
-    eo.set_parameter_blocks([b for _, _, b in blocks])
-    eo.set_residual_blocks(residual_blocks)
-    crs = problem.evaluate_jacobian(eo)
-    rows, cols, vals = (np.asarray(x) for x in crs.to_tuple())
-    n_rows = crs.num_rows
+    rows, cols, vals, n_rows = jac.rows, jac.cols, jac.vals, jac.n_rows
     col_block = np.repeat(np.arange(len(blocks)), sizes)
     code = {"point": 0, "pose": 1}
     kcode = np.array([code.get(k, 2) for k, _, _ in blocks], dtype=np.int8)
@@ -231,7 +254,8 @@ def _block_stats(problem, blocks, residual_blocks, eliminate, chunk, label, comp
     e_of = np.maximum(row_e, 0)
     h = np.einsum("ri,rij,rj->r", JE, Ainv[e_of] + P[e_of], JE) if nE else np.zeros(n_rows)
     if nE:
-        t2 = np.einsum("ni,ni->n", JEk, Zd[er, :, pos])
+        Zt = np.ascontiguousarray(np.swapaxes(Zd, 1, 2))  # (nE, Lmax, kmax): each non-zero gathers one row
+        t2 = np.einsum("ni,ni->n", JEk, Zt[er, pos])
         h -= 2.0 * np.bincount(kr[me], weights=wv * t2, minlength=n_rows)
     JK.sort_indices()
     h += _row_quadratic_forms(JK, Qkk, chunk)

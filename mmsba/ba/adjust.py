@@ -31,7 +31,7 @@ from mmsba.adjust.blocks import (
 from mmsba.adjust.datum import minimal_datum, to_inner_constraints
 from mmsba.adjust.solve import CERES_TOLERANCES, WARM_TRUST_REGION_RADIUS, SolveOptions, solver_options
 from mmsba.adjust.solve import solve as core_solve
-from mmsba.adjust.stats import BlockStats, downdated_hat, w_tests
+from mmsba.adjust.stats import BlockStats, downdated_hat, w_tests, whitened_jacobian
 from mmsba.adjust.stats import block_stats as core_block_stats
 from mmsba.adjust.stats import sigma0 as sigma0_of
 from mmsba.adjust.tangent import (  # noqa: F401 (re-exported)
@@ -339,10 +339,19 @@ def block_stats(ba: BAProblem, eliminate: str = "auto", chunk: int = 4096,
                 label: Callable[[str, int], str] | None = None) -> BlockStats:
     """The core's statistics (:func:`mmsba.adjust.stats.block_stats`) of a field adjustment: points, poses
     and free intrinsics, eliminating points or poses ("auto": the cheaper)."""
+    return deferred_block_stats(ba, eliminate, chunk, label)()
+
+
+def deferred_block_stats(ba: BAProblem, eliminate: str = "auto", chunk: int = 4096,
+                         label: Callable[[str, int], str] | None = None) -> Callable[[], BlockStats]:
+    """:func:`block_stats` in two steps: the Jacobian is evaluated now, at the current values; the returned
+    function computes the rest from it without touching the problem (on another thread while Ceres solves, say)."""
     label = label or (lambda kind, key: f"{kind} {key}")
-    return core_block_stats(ba.problem, ba.stat_blocks(), ba.residual_blocks(), eliminate, chunk, label,
-                            lambda kind, key, off: _component(ba, kind, key, off, label), "field adjustment",
-                            threads=os.cpu_count() or 1)  # C++ costs only: pycolmap's reprojection, NormalPrior
+    blocks, rblocks = ba.stat_blocks(), ba.residual_blocks()
+    jac = whitened_jacobian(ba.problem, blocks, rblocks, threads=os.cpu_count() or 1)  # C++ costs only
+    return lambda: core_block_stats(ba.problem, blocks, rblocks, eliminate, chunk, label,
+                                    lambda kind, key, off: _component(ba, kind, key, off, label),
+                                    "field adjustment", jacobian=jac)
 
 
 # ---------------------------------------------------------------------------------------------
@@ -429,7 +438,7 @@ def _component(ba: BAProblem, kind: str, key: int, off: int, label: Callable[[st
     return f"{label(kind, key)} ({'ENU'[off] if off < 3 else off})"
 
 
-def _labeller(data: FieldData) -> Callable[[str, int], str]:
+def labeller(data: FieldData) -> Callable[[str, int], str]:
     """Names of parameter blocks for messages: the project's image, camera and point ids when known."""
     names = data.meta.get("names", {})
     imap = data.image_map()
@@ -452,7 +461,8 @@ def collect_result(
     datum: str,
     start_xyz: dict[int, np.ndarray] | None = None,
     covariances: bool = True,
-    hat_from: tuple[BlockStats, np.ndarray] | None = None,
+    hat_from: tuple[BlockStats, np.ndarray] | tuple[BlockStats, np.ndarray, np.ndarray] | None = None,
+    stats: BlockStats | None = None,
 ) -> AdjustmentResult:
     """σ0, covariances (scaled by σ0²), residuals and w-tests of a solved problem.
 
@@ -463,24 +473,28 @@ def collect_result(
     flags); :func:`add_covariances` fills them later from the statistics kept on ``ba``.
     ``hat_from=(stats, keep)``: the redundancy numbers come from the statistics of this problem before some rows
     were removed (``keep``: bool over that problem's rows) by :func:`mmsba.adjust.stats.downdated_hat`, at that
-    linearisation, instead of a new statistics step (a snooping round that flags; no covariances then).
+    linearisation, instead of a new statistics step (a snooping round that flags; no covariances then);
+    ``(stats, keep, h)``: that downdate already computed (e.g. on a second thread while Ceres solved).
+    ``stats``: this problem's statistics computed at other values (its start values: a snooping round whose
+    statistics were computed while Ceres solved); kept on ``ba`` like a statistics step's. No covariances then.
     """
     from threadpoolctl import threadpool_limits
 
-    if hat_from is not None and (covariances or datum == "inner"):
-        raise ValueError("collect_result: covariances need a statistics step, not a downdate")
+    if (hat_from is not None or stats is not None) and (covariances or datum == "inner"):
+        raise ValueError("collect_result: covariances need a statistics step at the solution")
     with threadpool_limits(limits=1, user_api="blas"):  # mid-sized products: threads cost more than they give
         return _collect_result(ba, summary, data, time_s, datum, start_xyz, covariances or datum == "inner",
-                               hat_from)
+                               hat_from, stats)
 
 
-def _collect_result(ba, summary, data, time_s, datum, start_xyz, covariances, hat_from) -> AdjustmentResult:
+def _collect_result(ba, summary, data, time_s, datum, start_xyz, covariances, hat_from, stats) -> AdjustmentResult:
     if hat_from is None:
-        stats = block_stats(ba, label=_labeller(data))
+        stats = stats if stats is not None else block_stats(ba, label=labeller(data))
         ba.stats = stats
         h, n_unknowns = stats.h, stats.n_unknowns
     else:
-        h, n_unknowns = downdated_hat(*hat_from), hat_from[0].n_unknowns
+        h = hat_from[2] if len(hat_from) > 2 else downdated_hat(*hat_from[:2])
+        n_unknowns = hat_from[0].n_unknowns
         ba.stats = None
     e = ba.whitened_residuals()
     n_rows = len(e)
@@ -496,7 +510,7 @@ def _collect_result(ba, summary, data, time_s, datum, start_xyz, covariances, ha
     points = {pid: np.array(ba.point_block(pid)) for pid in ba.point_ids}
     pose_tcov = point_tcov = None
     if datum == "inner":
-        pstats = stats if stats.eliminated == "points" else block_stats(ba, "points", label=_labeller(data))
+        pstats = stats if stats.eliminated == "points" else block_stats(ba, "points", label=labeller(data))
         pose_params, points, pose_tcov, point_tcov = to_inner_constraints(
             pstats, ba.point_ids, ba.datum_point, pose_params, points, start_xyz or {}
         )

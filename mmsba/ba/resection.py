@@ -5,6 +5,7 @@ Frames: points in the mapping frame (m), poses ``cam_from_world``, pixels with C
 
 from __future__ import annotations
 
+import os
 from dataclasses import dataclass, field
 
 import numpy as np
@@ -97,29 +98,42 @@ def spread_ratio(xyz: np.ndarray) -> float:
 
 
 def resect_images(data: FieldData, max_error_px: float = 12.0, min_points: int = 4, seed: int = 0,
-                  min_spread_ratio: float = 0.1, min_inlier_ratio: float = 0.5, refine: bool = True) -> ResectionReport:
+                  min_spread_ratio: float = 0.1, min_inlier_ratio: float = 0.5, refine: bool = True,
+                  threads: int | None = None) -> ResectionReport:
     """RANSAC resection (P3P + LO + refinement, pycolmap) of every image on its control points.
 
     A pose is refused (and the image reported) when its inlier control points are nearly collinear in
     space (second over first singular value of their centred coordinates below ``min_spread_ratio``:
     a row of targets along one facade leaves the pose ambiguous) or when fewer than
     ``min_inlier_ratio`` of the image's control points agree with it. ``refine``: see
-    :func:`ransac_cam_from_world`."""
+    :func:`ransac_cam_from_world`. The images are resected on ``threads`` threads (None: every core; pycolmap
+    releases the GIL, and each image's RANSAC has its own seed, so the result does not depend on it)."""
+    from concurrent.futures import ThreadPoolExecutor
+
     pmap = data.point_map()
     obs = data.observations
     cams = data.cameras
     out = ResectionReport()
+    control_ids = np.array([p.point_id for p in data.points if p.role == ROLE_CONTROL], dtype=np.int64)
+    is_ctrl = np.flatnonzero(np.isin(obs.point_id, control_ids))
+    order = is_ctrl[np.argsort(obs.image_id[is_ctrl], kind="stable")]  # control measurements by image, in order
+    img_sorted = obs.image_id[order]
+    jobs = []
     for im in data.images:
-        sel = [
-            k
-            for k in np.flatnonzero(obs.image_id == im.image_id)
-            if int(obs.point_id[k]) in pmap and pmap[int(obs.point_id[k])].role == ROLE_CONTROL
-        ]
+        sel = order[np.searchsorted(img_sorted, im.image_id, "left"):np.searchsorted(img_sorted, im.image_id, "right")]
         if len(sel) < min_points:
             out.failed[im.image_id] = f"{len(sel)} control points (< {min_points})"
             continue
-        xyz = np.array([pmap[int(obs.point_id[k])].xyz for k in sel])
-        ans = ransac_cam_from_world(obs.xy[sel], xyz, cams[im.camera_id], max_error_px, seed, refine)
+        xyz = np.array([pmap[int(p)].xyz for p in obs.point_id[sel]])
+        jobs.append((im, sel, xyz))
+
+    def one(job):
+        im, sel, xyz = job
+        return ransac_cam_from_world(obs.xy[sel], xyz, cams[im.camera_id], max_error_px, seed, refine)
+
+    with ThreadPoolExecutor(max_workers=threads or os.cpu_count() or 1) as pool:
+        answers = list(pool.map(one, jobs))
+    for (im, sel, xyz), ans in zip(jobs, answers, strict=True):
         if ans is None:
             out.failed[im.image_id] = "RANSAC found no pose"
             continue
@@ -138,6 +152,7 @@ def resect_images(data: FieldData, max_error_px: float = 12.0, min_points: int =
             continue
         out.cam_from_world[im.image_id] = cam_from_world
         out.inliers[im.image_id] = n_in
+    out.failed = {im.image_id: out.failed[im.image_id] for im in data.images if im.image_id in out.failed}
     return out
 
 

@@ -23,16 +23,24 @@ solution; its redundancy numbers come from the last full statistics step by a Wo
 (:func:`mmsba.adjust.stats.downdated_hat`: exact at that step's linearisation, a few products with the
 removed rows instead of a new Schur inverse). A round that flags nothing there is tested again on a full
 statistics step, which also gives the covariances, before the snooping ends.
+
+Ceres solves on one core and releases the GIL, so the work a round needs that does not depend on its solution
+runs beside the solve on a second thread: the least-squares problem is built while the robust one solves; the
+first least-squares round's statistics are computed at its start values (the robust solution) while it
+solves, and each later round's downdate while it solves. The covariances always come from a statistics step
+at the final solution.
 """
 
 from __future__ import annotations
 
 import time
+from concurrent.futures import ThreadPoolExecutor
 from dataclasses import dataclass, field, replace
 
 import numpy as np
 import pyceres
 
+from mmsba.adjust.stats import BlockStats, downdated_hat
 from mmsba.ba.adjust import (
     AdjustmentResult,
     AdjustOptions,
@@ -41,6 +49,8 @@ from mmsba.ba.adjust import (
     adjust,
     build_problem,
     collect_result,
+    deferred_block_stats,
+    labeller,
     remove_measurements,
     solve,
 )
@@ -106,7 +116,12 @@ def robust_start(
     the loss to the same problem made every later Ceres solve ~1.7× slower."""
     ba = build_problem(data, cam_from_world, point_xyz, options, obs_mask=mask,
                        loss=pyceres.CauchyLoss(ROBUST_SCALE))
-    summary = solve(ba, replace(options, tolerance=ROBUST_TOLERANCES))
+    # The least-squares problem is built on a second thread while Ceres solves the robust one (it releases the
+    # GIL); it gets the robust solution's values and loses the gross measurements below.
+    with ThreadPoolExecutor(max_workers=1) as pool:
+        later = pool.submit(build_problem, data, cam_from_world, point_xyz, options, obs_mask=mask.copy())
+        summary = solve(ba, replace(options, tolerance=ROBUST_TOLERANCES))
+        ls = later.result()
     M = len(ba.obs_blocks)
     e = ba.whitened_residuals()[: 2 * M].reshape(M, 2)
     s = 1.4826 * float(np.median(np.abs(e))) if M else 1.0
@@ -127,7 +142,20 @@ def robust_start(
                                       tuple(map(float, z[j])), (float("nan"), float("nan")),
                                       tuple(map(float, e[j] * sig[j]))))
     cur, cfw, pts = current_values(ba, data, point_xyz)
-    return build_problem(cur, cfw, pts, options, obs_mask=mask), cur, cfw, pts
+    copy_values(ba, ls)
+    if not remove_measurements(ls, cur, ba.obs_index[gross], [], options.datum):
+        ls = build_problem(cur, cfw, pts, options, obs_mask=mask)  # where removal would differ from a rebuild
+    return ls, cur, cfw, pts
+
+
+def copy_values(src: BAProblem, dst: BAProblem) -> None:
+    """Set the poses, points and intrinsics of ``dst`` (the same blocks by id) to those of ``src``, in place."""
+    for iid in dst.image_ids:
+        dst.pose_block(iid)[:] = src.pose_block(iid)
+    for pid in dst.point_ids:
+        dst.point_block(pid)[:] = src.point_block(pid)
+    for cid in dst.camera_ids:
+        dst.camera_block(cid)[:] = src.camera_block(cid)
 
 
 def readmit(data: FieldData, res: AdjustmentResult, report: SnoopingReport, k: float) -> list[int]:
@@ -168,6 +196,32 @@ def current_values(ba: BAProblem, data: FieldData, point_xyz: dict[int, np.ndarr
     cfw = {iid: ba.cam_from_world(iid) for iid in ba.image_ids}
     pts = {**point_xyz, **{pid: np.array(ba.point_block(pid)) for pid in ba.point_ids}}
     return replace(data, cameras={**data.cameras, **cams}), cfw, pts
+
+
+def solve_beside_downdate(ba: BAProblem, options: AdjustOptions, hat_from: tuple | None
+                          ) -> tuple[pyceres.SolverSummary, tuple | None]:
+    """Warm-started solve of ``ba``; the Woodbury downdate of ``hat_from=(stats, keep)`` (which reads only the
+    earlier statistics, not the problem) runs on a second thread meanwhile (Ceres releases the GIL and solves
+    on one core). Returns the summary and ``(stats, keep, h)`` for :func:`mmsba.ba.adjust.collect_result`."""
+    if hat_from is None:
+        return solve(ba, options, warm=True), None
+    with ThreadPoolExecutor(max_workers=1) as pool:
+        h = pool.submit(downdated_hat, *hat_from)
+        summary = solve(ba, options, warm=True)
+        return summary, (*hat_from, h.result())
+
+
+def solve_beside_statistics(ba: BAProblem, options: AdjustOptions, data: FieldData
+                            ) -> tuple[pyceres.SolverSummary, BlockStats]:
+    """Warm-started solve of ``ba``; its statistics at the start values (the Jacobian evaluated first) are
+    computed on a second thread meanwhile. The start is a solution of nearly the same problem (the robust
+    start's, or the last round's with a few measurements fewer), so its redundancy numbers are those at the new
+    solution to far better than the w-test needs: the same approximation as the Woodbury downdate's."""
+    later = deferred_block_stats(ba, label=labeller(data))
+    with ThreadPoolExecutor(max_workers=1) as pool:
+        stats = pool.submit(later)
+        summary = solve(ba, options, warm=True)
+        return summary, stats.result()
 
 
 def select_blunders(wmax: np.ndarray, point_of: np.ndarray, image_of: np.ndarray, k: float) -> list[int]:
@@ -246,23 +300,27 @@ def data_snooping(
     for rnd in range(1, max_rounds + 1):
         # Covariances are added once, at the end. A later round removes the flagged measurements from the
         # problem and goes on from the current solution where that equals a rebuild, else rebuilds; its
-        # redundancy numbers then come from the last full statistics step by a downdate, and a round that
-        # flags nothing there is tested again on a full statistics step before the snooping ends.
-        downdated = False
+        # redundancy numbers then come from the last full statistics step by a downdate (or, for the first
+        # round after the robust start, from statistics at its start values), and a round that flags nothing
+        # there is tested again on a full statistics step at its solution before the snooping ends.
+        approx = False  # the round's redundancy numbers are not from a statistics step at its solution
         if ba is not None and remove_measurements(ba, cur, removed, demoted, options.datum):
             t0 = time.perf_counter()
-            hat_from = None
             if base is not None:
                 ctrl = set(ba.control_ids)
                 keep = np.r_[np.repeat(np.isin(base[1], ba.obs_index), 2),
                              np.repeat([pid in ctrl for pid in base[2]], 3)].astype(bool)
-                hat_from, downdated = (base[0], keep), True
-            summary = solve(ba, options, warm=True)
-            res = collect_result(ba, summary, cur, time.perf_counter() - t0, options.datum, pts, covariances=False,
-                                 hat_from=hat_from)
+                summary, hat_from = solve_beside_downdate(ba, options, (base[0], keep))
+                res = collect_result(ba, summary, cur, time.perf_counter() - t0, options.datum, pts,
+                                     covariances=False, hat_from=hat_from)
+            else:
+                summary, stats = solve_beside_statistics(ba, options, cur)
+                res = collect_result(ba, summary, cur, time.perf_counter() - t0, options.datum, pts,
+                                     covariances=False, stats=stats)
+                base = (ba.stats, ba.obs_index.copy(), list(ba.control_ids))
+            approx = True
         else:
             res, ba = adjust(cur, cfw, pts, options, obs_mask=mask, covariances=False)
-        if not downdated:
             base = (ba.stats, ba.obs_index.copy(), list(ba.control_ids))
         removed, demoted = [], []
         report.rounds = rnd
@@ -271,8 +329,9 @@ def data_snooping(
                 f"snooping round {rnd}: sigma0 {res.sigma0:.3f}, max |w| {np.abs(res.w).max() if res.w.size else 0:.2f}"
             )
         new_flags = test_round(res, rnd)
-        if new_flags == 0 and downdated:
+        if new_flags == 0 and approx:
             res = collect_result(ba, summary, cur, res.time_s, options.datum, pts, covariances=False)
+            approx = False
             base = (ba.stats, ba.obs_index.copy(), list(ba.control_ids))
             new_flags = test_round(res, rnd)
         if new_flags == 0 and not readmit_checked:
@@ -289,6 +348,6 @@ def data_snooping(
         cfw = dict(res.cam_from_world)
         pts = {**pts, **res.points}
         cur = replace(cur, cameras={**cur.cameras, **res.cameras})
-    if ba.stats is None:  # max_rounds reached on a downdated round: the covariances need a statistics step
+    if approx:  # max_rounds reached on an approximate round: the covariances need a statistics step
         res = collect_result(ba, summary, cur, res.time_s, options.datum, pts, covariances=False)
     return add_covariances(res, ba), ba, report
