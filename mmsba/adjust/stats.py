@@ -251,11 +251,19 @@ def _block_stats(jac: WhitenedJacobian, blocks, eliminate, chunk, label, compone
         Zd = np.take_along_axis(Zfull, np.broadcast_to(subidx[:, None, :], Yd.shape), axis=2)
         P = np.einsum("eil,ejl->eij", Zd, Yd)
     P = 0.5 * (P + np.swapaxes(P, 1, 2))
-    e_of = np.maximum(row_e, 0)
-    h = np.einsum("ri,rij,rj->r", JE, Ainv[e_of] + P[e_of], JE) if nE else np.zeros(n_rows)
+    # The per-row gathers in chunks: large fresh temporaries cost more in page faults than their arithmetic.
+    h = np.zeros(n_rows)
     if nE:
+        e_of = np.maximum(row_e, 0)
+        M = Ainv + P
+        for s0 in range(0, n_rows, chunk):
+            sl = slice(s0, s0 + chunk)
+            h[sl] = np.einsum("ri,rij,rj->r", JE[sl], M[e_of[sl]], JE[sl])
         Zt = np.ascontiguousarray(np.swapaxes(Zd, 1, 2))  # (nE, Lmax, kmax): each non-zero gathers one row
-        t2 = np.einsum("ni,ni->n", JEk, Zt[er, pos])
+        t2 = np.empty(len(er))
+        for s0 in range(0, len(er), 8 * chunk):
+            sl = slice(s0, s0 + 8 * chunk)
+            t2[sl] = np.einsum("ni,ni->n", JEk[sl], Zt[er[sl], pos[sl]])
         h -= 2.0 * np.bincount(kr[me], weights=wv * t2, minlength=n_rows)
     JK.sort_indices()
     h += _row_quadratic_forms(JK, Qkk, chunk)
