@@ -237,7 +237,7 @@ def test_joint_covariance_of_eliminated_blocks_equals_dense_inverse(small_proble
     np.testing.assert_allclose(got, ref, rtol=1e-7, atol=1e-9 * np.abs(ref).max())
 
 
-def test_robust_start_hands_over_the_problem_a_rebuild_would_give():
+def test_robust_start_hands_over_the_problem_a_rebuild_would_give(monkeypatch):
     """The least-squares problem built beside the robust solve, given the robust values and without the gross
     measurements, is the problem built afresh from that solution (same rows, same residuals)."""
     from mmsba.ba.adjust import build_problem
@@ -248,13 +248,29 @@ def test_robust_start_hands_over_the_problem_a_rebuild_would_give():
     pts, _ = start_points(sc.data, rep.cam_from_world)
     mask = np.ones(len(sc.data.observations), dtype=bool)
     report = SnoopingReport(0.001, 3.29, 0, obs_mask=mask)
+    removed = []
+    real_remove = snooping_module.remove_measurements
+
+    def recording_remove(*a, **k):
+        removed.append(real_remove(*a, **k))
+        return removed[-1]
+
+    monkeypatch.setattr(snooping_module, "remove_measurements", recording_remove)
     ls, cur, cfw, cpts = robust_start(sc.data, rep.cam_from_world, pts, AdjustOptions(), 0.001, mask, report)
+    assert removed == [True]  # handed over by removal, not rebuilt
     assert (~mask).sum() >= 3  # gross measurements were removed
     ref = build_problem(cur, cfw, cpts, AdjustOptions(), obs_mask=mask)
     np.testing.assert_array_equal(ls.obs_index, ref.obs_index)
     assert ls.control_ids == ref.control_ids
+    for count in ("num_residual_blocks", "num_residuals", "num_parameter_blocks", "num_parameters"):
+        assert getattr(ls.problem, count)() == getattr(ref.problem, count)(), count
     e, e_ref = ls.whitened_residuals(), ref.whitened_residuals()
     assert np.abs(e - e_ref).max() < 1e-9 * max(1.0, np.abs(e_ref).max())
+    # the same problem: one solve from there reaches the same cost
+    from mmsba.ba.adjust import solve
+
+    c, c_ref = solve(ls, AdjustOptions()).final_cost, solve(ref, AdjustOptions()).final_cost
+    assert abs(c - c_ref) <= 1e-9 * c_ref
 
 
 def test_resection_on_threads_equals_one_thread():
@@ -286,3 +302,22 @@ def test_statistics_from_a_jacobian_taken_before_the_values_moved(small_problem)
             ba.point_block(pid)[:] = x
     np.testing.assert_allclose(moved.h, ref.h, rtol=0, atol=1e-12)
     np.testing.assert_allclose(moved.Qkk, ref.Qkk, rtol=1e-12, atol=1e-15)
+
+
+@pytest.mark.parametrize("max_rounds", [1, 2])
+def test_snooping_that_runs_out_of_rounds_still_ends_with_covariances_at_its_solution(max_rounds):
+    """Out of rounds (possibly on a round whose statistics were approximate, or that took measurements back):
+    the covariances come from a statistics step at the final solution."""
+    from mmsba.ba.adjust import add_covariances, collect_result, solve
+
+    sc = make_scene(seed=2, n_stations=5, n_points=200, n_control=30, n_check=5, blunder_fraction=0.01)
+    rep = resect_images(sc.data)
+    pts, _ = start_points(sc.data, rep.cam_from_world)
+    res, ba, sn = data_snooping(sc.data, rep.cam_from_world, pts, TIGHT, max_rounds=max_rounds)
+    assert sn.rounds == max_rounds and res.eop_cov
+    summary = solve(ba, TIGHT, warm=True)  # already converged: the same solution
+    ref = add_covariances(collect_result(ba, summary, sc.data, 0.0, "control", pts, covariances=False), ba)
+    for iid in ref.eop_cov:
+        np.testing.assert_allclose(res.eop_cov[iid], ref.eop_cov[iid], rtol=1e-6, atol=1e-12)
+    with pytest.raises(ValueError, match="at least one round"):
+        data_snooping(sc.data, rep.cam_from_world, pts, TIGHT, max_rounds=0)

@@ -252,6 +252,8 @@ def data_snooping(
     """A robust start (``robust``; :func:`robust_start`), then adjust, flag by the w-test, remove, repeat until
     nothing is flagged (or ``max_rounds``)."""
     options = options or AdjustOptions()
+    if max_rounds < 1:
+        raise ValueError(f"data snooping needs at least one round, got max_rounds={max_rounds}")
     k = critical_value(alpha)
     mask = np.ones(len(data.observations), dtype=bool)
     report = SnoopingReport(alpha, k, 0, obs_mask=mask)
@@ -348,6 +350,9 @@ def data_snooping(
         cfw = dict(res.cam_from_world)
         pts = {**pts, **res.points}
         cur = replace(cur, cameras={**cur.cameras, **res.cameras})
-    if approx:  # max_rounds reached on an approximate round: the covariances need a statistics step
+    # max_rounds reached: the covariances need a statistics step at the last solution
+    if ba is None:  # measurements taken back in the last round: adjusted once more with them
+        res, ba = adjust(cur, cfw, pts, options, obs_mask=mask, covariances=False)
+    elif approx:
         res = collect_result(ba, summary, cur, res.time_s, options.datum, pts, covariances=False)
     return add_covariances(res, ba), ba, report
