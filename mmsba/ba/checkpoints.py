@@ -14,7 +14,6 @@ import pycolmap
 
 from mmsba.ba.adjust import AdjustmentResult
 from mmsba.ba.problem import ROLE_CHECK, FieldData
-from mmsba.ba.resection import intersect_point
 from mmsba.ba.snooping import critical_value
 from mmsba.geometry.rotations import CAM_FROM_PHOTO, opk_to_matrix
 
@@ -60,69 +59,149 @@ def _cam(result: AdjustmentResult, data: FieldData, cid: int) -> pycolmap.Camera
     return result.cameras.get(cid, data.cameras[cid])
 
 
-def _perturbed(eop: np.ndarray, h: float = 1e-7) -> tuple[np.ndarray, np.ndarray]:
-    """cam_from_world (R (12, 3, 3), t (12, 3)) of eop ± h along each of the 6 EOP components (for numerical
-    Jacobians; order +h, −h per component)."""
+def _perturbed(eops: np.ndarray, h: float = 1e-7) -> tuple[np.ndarray, np.ndarray]:
+    """cam_from_world (R (n, 12, 3, 3), t (n, 12, 3)) of EOPs (n, 6) ± h along each of the 6 components (for
+    numerical Jacobians; order +h, −h per component)."""
     d = np.repeat(np.eye(6), 2, axis=0) * np.tile([h, -h], 6)[:, None]
-    e = np.asarray(eop, dtype=float) + d
+    e = (np.asarray(eops, dtype=float)[:, None, :] + d).reshape(-1, 6)
     R = np.swapaxes(opk_to_matrix(e[:, 3], e[:, 4], e[:, 5]) @ CAM_FROM_PHOTO, 1, 2)  # cam_from_world
-    return R, -np.einsum("kij,kj->ki", R, e[:, :3])
+    t = -np.einsum("kij,kj->ki", R, e[:, :3])
+    return R.reshape(-1, 12, 3, 3), t.reshape(-1, 12, 3)
 
 
-def _ray_covariances(cams: list[pycolmap.Camera], perturbed: list[tuple[np.ndarray, np.ndarray]],
-                     eop_covs: list[np.ndarray], X: np.ndarray, sigma_px: np.ndarray, h: float = 1e-7) -> np.ndarray:
-    """(n, 2, 2) covariances (px²) of the rays' residuals: measurement noise plus the adjusted EOPs' covariance
-    (central differences over the 12 perturbed poses of each ray's image, one projection call per camera)."""
-    n = len(cams)
-    out = np.empty((n, 2, 2))
-    groups: dict[int, list[int]] = {}
-    for k, c in enumerate(cams):
-        groups.setdefault(id(c), []).append(k)
-    for ks in groups.values():
-        Rs = np.stack([perturbed[k][0] for k in ks])  # (g, 12, 3, 3)
-        ts = np.stack([perturbed[k][1] for k in ks])
-        uv = np.asarray(cams[ks[0]].img_from_cam((Rs @ X + ts).reshape(-1, 3))).reshape(len(ks), 12, 2)
-        J = np.swapaxes((uv[:, 0::2] - uv[:, 1::2]) / (2 * h), 1, 2)  # (g, 2, 6)
-        C = np.stack([eop_covs[k] for k in ks])
-        s2 = np.asarray(sigma_px, dtype=float)[ks] ** 2
-        out[ks] = s2[:, None, None] * np.eye(2) + J @ C @ np.swapaxes(J, 1, 2)
-    return out
+def _project(cams: list[pycolmap.Camera], groups: list[np.ndarray], Xc: np.ndarray) -> np.ndarray:
+    """Pixels (n, m, 2) of camera-frame points Xc (n, m, 3), ray k through ``cams[k]``; one call per camera
+    object (``groups``: the rays of each)."""
+    n, m = Xc.shape[:2]
+    uv = np.empty((n, m, 2))
+    for ks in groups:
+        uv[ks] = np.asarray(cams[ks[0]].img_from_cam(Xc[ks].reshape(-1, 3))).reshape(len(ks), m, 2)
+    return uv
 
 
-def _intersect(cams, Ts, covs, xy, X0, max_iterations: int = 30):
-    """Weighted (full 2×2 per ray) intersection by Gauss–Newton from ``X0`` (the linear intersection); the
-    Jacobian by central differences (±1e-6 of the range, the 7 points of all rays projected in one call per
-    camera). Returns X, its covariance, whitened residuals and the Jacobian at X."""
-    Linv = np.linalg.inv(np.linalg.cholesky(np.asarray(covs)))
-    R = np.array([T.R for T in Ts])
-    t = np.array([T.t for T in Ts])
-    xy = np.asarray(xy, dtype=float)
-    groups: dict[int, list[int]] = {}  # rays per camera object: one projection call each
-    for k, c in enumerate(cams):
-        groups.setdefault(id(c), []).append(k)
-    by_cam = [(cams[ks[0]], np.array(ks)) for ks in groups.values()]
-    n = len(cams)
+class _Rays:
+    """The rays of a batch of check points, flattened: per ray its point (index into the batch), camera,
+    pose and measurement."""
 
-    def f_and_jac(X):
-        h = 1e-6 * max(1.0, float(np.median(np.linalg.norm(R @ X + t, axis=1))))
-        P = X + np.vstack([np.zeros(3), h * np.eye(3), -h * np.eye(3)])  # (7, 3)
-        Xc = np.einsum("nij,pj->npi", R, P) + t[:, None, :]  # (n, 7, 3)
-        uv = np.empty((n, 7, 2))
-        for c, ks in by_cam:
-            uv[ks] = np.asarray(c.img_from_cam(Xc[ks].reshape(-1, 3))).reshape(len(ks), 7, 2)
-        r = np.einsum("nij,npj->npi", Linv, uv - xy[:, None, :])  # (n, 7, 2) whitened
-        J = np.transpose((r[:, 1:4] - r[:, 4:7]) / (2 * h), (0, 2, 1)).reshape(2 * n, 3)
-        return r[:, 0].ravel(), J
+    def __init__(self, sel: list[list[int]], data: FieldData, result: AdjustmentResult, per_image: dict):
+        obs = data.observations
+        self.obs = np.concatenate([np.asarray(s, dtype=np.int64) for s in sel])
+        self.point = np.repeat(np.arange(len(sel)), [len(s) for s in sel])
+        img = np.searchsorted(per_image["index"], obs.image_id[self.obs])  # each ray's image in the per-image arrays
+        cams = per_image["camera"]
+        self.cams = [cams[c] for c in per_image["camera_of"][img].tolist()]
+        cam_of = per_image["camera_of"][img]
+        self.groups = [np.flatnonzero(cam_of == c) for c in np.unique(cam_of)]
+        self.camera_index = np.empty(len(self.obs), dtype=np.int64)  # ray → its group in ``groups``
+        for g, ks in enumerate(self.groups):
+            self.camera_index[ks] = g
+        self.R, self.t = per_image["R"][img], per_image["t"][img]
+        self.xy = obs.xy[self.obs].reshape(-1, 2)
+        self.sigma = obs.sigma[self.obs].astype(float)
+        self.Rp, self.tp = per_image["Rp"][img], per_image["tp"][img]  # (n, 12, 3, 3), (n, 12, 3)
+        self.C = per_image["C"][img]
+        self.n_points = len(sel)
 
-    X = np.asarray(X0, dtype=float).copy()
+    def sum_per_point(self, v: np.ndarray) -> np.ndarray:
+        """Sum of per-ray arrays (n, ...) over each point's rays: (points, ...)."""
+        out = np.zeros((self.n_points,) + v.shape[1:])
+        np.add.at(out, self.point, v)
+        return out
+
+
+def _per_image(data: FieldData, result: AdjustmentResult, images: list[int]) -> dict:
+    """Per adjusted image that a check point's ray comes from: pose, EOP covariance, its 12 perturbed poses and
+    its camera, stacked in the order of ``images`` (sorted ids; ``index``: those ids)."""
+    imap = data.image_map()
+    index = np.asarray(images, dtype=np.int64)  # sorted: positions by searchsorted
+    cids = sorted({imap[i].camera_id for i in images})
+    Rp, tp = _perturbed(np.array([result.eop[i] for i in images]).reshape(-1, 6))
+    return {"index": index, "Rp": Rp, "tp": tp,
+            "R": np.array([result.cam_from_world[i].R for i in images]).reshape(-1, 3, 3),
+            "t": np.array([result.cam_from_world[i].t for i in images]).reshape(-1, 3),
+            "C": np.array([result.eop_cov[i] for i in images]).reshape(-1, 6, 6),
+            "camera": [_cam(result, data, c) for c in cids],
+            "camera_of": np.array([cids.index(imap[i].camera_id) for i in images], dtype=np.int64)}
+
+
+def _linear_intersections(rays: _Rays) -> np.ndarray:
+    """DLT intersection (points, 3) of each point's rays (the null vector of its stacked 2×4 rows)."""
+    ray = np.empty((len(rays.obs), 2))
+    for ks in rays.groups:
+        ray[ks] = np.asarray(rays.cams[ks[0]].cam_from_img(rays.xy[ks]), dtype=float).reshape(-1, 2)
+    P = np.concatenate([rays.R, rays.t[:, :, None]], axis=2)  # (n, 3, 4)
+    rows = np.stack([ray[:, 0:1] * P[:, 2] - P[:, 0], ray[:, 1:2] * P[:, 2] - P[:, 1]], axis=1)  # (n, 2, 4)
+    X = np.empty((rays.n_points, 3))
+    for p in range(rays.n_points):  # an SVD per point (the rows' scale spans orders of magnitude)
+        _, _, vt = np.linalg.svd(rows[rays.point == p].reshape(-1, 4))
+        X[p] = vt[-1, :3] / vt[-1, 3]
+    return X
+
+
+def _ray_covariances(rays: _Rays, X: np.ndarray, h: float = 1e-7) -> np.ndarray:
+    """(n, 2, 2) covariances (px²) of the rays' residuals at their points ``X`` (points, 3): measurement noise
+    plus the adjusted EOPs' covariance (central differences over the 12 perturbed poses of each ray's image)."""
+    Xr = X[rays.point]
+    uv = _project(rays.cams, rays.groups, np.einsum("nkij,nj->nki", rays.Rp, Xr) + rays.tp)  # (n, 12, 2)
+    J = np.swapaxes((uv[:, 0::2] - uv[:, 1::2]) / (2 * h), 1, 2)  # (n, 2, 6)
+    return rays.sigma[:, None, None] ** 2 * np.eye(2) + J @ rays.C @ np.swapaxes(J, 1, 2)
+
+
+def _intersect(rays: _Rays, covs: np.ndarray, X0: np.ndarray, max_iterations: int = 30):
+    """Weighted (full 2×2 per ray) intersections by Gauss–Newton from ``X0`` (points, 3), all points at once;
+    the Jacobian by central differences (±1e-6 of the point's median range; 7 points per ray, one projection call
+    per camera). Returns X, the covariances (points, 3, 3), whitened residuals (n, 2) and Jacobians (n, 2, 3) at
+    X, and per point whether its normal equations were invertible."""
+    Linv = np.linalg.inv(np.linalg.cholesky(covs))
+    X = np.array(X0, dtype=float)
+    steps = np.vstack([np.zeros(3), np.eye(3), -np.eye(3)])  # (7, 3)
+    start = np.r_[0, np.cumsum(np.bincount(rays.point, minlength=rays.n_points))]  # rays of point p: start[p]:…
+
+    def f_and_jac(X, pts):
+        """Whitened residuals (m, 2) and Jacobians (m, 2, 3) of the rays of points ``pts``, in their order."""
+        idx = np.concatenate([np.arange(start[p], start[p + 1]) for p in pts])
+        R, t, pt = rays.R[idx], rays.t[idx], rays.point[idx]
+        rng = np.linalg.norm(np.einsum("nij,nj->ni", R, X[pt]) + t, axis=1)
+        h = np.zeros(rays.n_points)
+        o = np.r_[0, np.cumsum(start[pts + 1] - start[pts])]
+        h[pts] = [1e-6 * max(1.0, float(np.median(rng[o[k]:o[k + 1]]))) for k in range(len(pts))]
+        P = X[:, None, :] + h[:, None, None] * steps  # (points, 7, 3)
+        Xc = np.einsum("nij,npj->npi", R, P[pt]) + t[:, None, :]  # (m, 7, 3)
+        uv = np.empty(Xc.shape[:2] + (2,))
+        cam = rays.camera_index[idx]
+        for c in np.unique(cam):
+            ks = np.flatnonzero(cam == c)
+            uv[ks] = np.asarray(rays.cams[rays.groups[c][0]].img_from_cam(Xc[ks].reshape(-1, 3))).reshape(len(ks), 7, 2)
+        r = np.einsum("nij,npj->npi", Linv[idx], uv - rays.xy[idx][:, None, :])
+        J = np.swapaxes((r[:, 1:4] - r[:, 4:7]) / (2 * h[pt, None, None]), 1, 2)  # (m, 2, 3)
+        return r[:, 0], J, pt
+
+    def normal(J, e, pt):
+        N = np.zeros((rays.n_points, 3, 3))
+        g = np.zeros((rays.n_points, 3))
+        np.add.at(N, pt, np.einsum("nki,nkj->nij", J, J))
+        np.add.at(g, pt, np.einsum("nki,nk->ni", J, e))
+        return N, g
+
+    active = np.arange(rays.n_points)
+    ok = np.ones(rays.n_points, dtype=bool)
     for _ in range(max_iterations):
-        e, J = f_and_jac(X)
-        dx = np.linalg.lstsq(J, -e, rcond=None)[0]
-        X = X + dx
-        if np.linalg.norm(dx) <= 1e-12 * max(1.0, np.linalg.norm(X)):
+        e, J, pt = f_and_jac(X, active)
+        N, g = normal(J, e, pt)
+        ok[active] &= np.abs(np.linalg.det(N[active])) > 0
+        live = active[ok[active]]
+        dx = -np.linalg.solve(N[live], g[live][:, :, None])[:, :, 0]
+        X[live] += dx
+        active = live[np.linalg.norm(dx, axis=1) > 1e-12 * np.maximum(1.0, np.linalg.norm(X[live], axis=1))]
+        if not len(active):
             break
-    e, J = f_and_jac(X)
-    return X, np.linalg.inv(J.T @ J), e, J
+    every = np.arange(rays.n_points)
+    e, J, pt = f_and_jac(X, every)
+    N, _ = normal(J, e, pt)
+    ok &= np.abs(np.linalg.det(N)) > 0
+    cov = np.full_like(N, np.nan)
+    cov[ok] = np.linalg.inv(N[ok])
+    return X, cov, e, J, ok
 
 
 def evaluate_check_points(
@@ -132,50 +211,71 @@ def evaluate_check_points(
 
     Each ray is weighted by its measurement sigma plus the propagated covariance of its image's
     adjusted EOP (intrinsics' covariance is not propagated). With ≥3 rays the worst ray is removed
-    while its w-statistic exceeds the critical value of ``alpha``.
+    while its w-statistic exceeds the critical value of ``alpha``. All points are intersected together (a
+    point whose ray is removed goes on in the next batch).
     """
     obs = data.observations
-    imap = data.image_map()
     k = critical_value(alpha)
-    rep = CheckPointReport()
     ids = point_ids if point_ids is not None else [p.point_id for p in data.points if p.role == ROLE_CHECK]
     pmap = data.point_map()
-    perturbed: dict[int, tuple[np.ndarray, np.ndarray]] = {}
-    for pid in ids:
-        sel = [int(j) for j in np.flatnonzero(obs.point_id == pid) if int(obs.image_id[j]) in result.cam_from_world]
-        while True:
-            if len(sel) < 2:
-                rep.not_intersected[pid] = f"{len(sel)} rays in adjusted images (< 2)"
-                break
-            iids = [int(obs.image_id[j]) for j in sel]
-            cams = [_cam(result, data, imap[i].camera_id) for i in iids]
-            Ts = [result.cam_from_world[i] for i in iids]
-            X0, _ = intersect_point(cams, Ts, obs.xy[sel], obs.sigma[sel], refine=False)
-            depth = np.array([T.R[2] for T in Ts]) @ X0 + np.array([T.t[2] for T in Ts])
-            if not np.isfinite(X0).all() or np.any(depth <= 0):
-                rep.not_intersected[pid] = "degenerate intersection (rays parallel or from one position)"
-                break
-            for i in iids:
-                if i not in perturbed:
-                    perturbed[i] = _perturbed(result.eop[i])
-            covs = _ray_covariances(cams, [perturbed[i] for i in iids], [result.eop_cov[i] for i in iids], X0,
-                                    obs.sigma[sel])
-            try:
-                X, cov, e, J = _intersect(cams, Ts, covs, obs.xy[sel], X0)
-            except np.linalg.LinAlgError:
-                rep.not_intersected[pid] = "degenerate intersection"
-                break
-            if not np.all(np.diag(cov) > 0):
-                rep.not_intersected[pid] = "degenerate intersection (no positive variance)"
-                break
-            if len(sel) >= 3:
-                r = np.clip(1.0 - np.einsum("ij,jk,ik->i", J, cov, J), 1e-12, None)
-                w = np.abs(e / np.sqrt(r)).reshape(-1, 2).max(axis=1)
+    oriented = np.isin(obs.image_id, np.array(list(result.cam_from_world), dtype=np.int64))
+    sel: dict[int, list[int]] = {pid: [] for pid in ids}
+    for j in np.flatnonzero(oriented & np.isin(obs.point_id, ids)).tolist():
+        sel[int(obs.point_id[j])].append(j)
+    per_image = _per_image(data, result, sorted({int(i) for s in sel.values() for i in obs.image_id[s]}))
+    flagged: dict[int, list[tuple[int, float]]] = {pid: [] for pid in ids}
+    reason: dict[int, str] = {}
+    done: dict[int, CheckPointResult] = {}
+    todo = list(ids)
+    while todo:
+        for pid in [p for p in todo if len(sel[p]) < 2]:
+            reason[pid] = f"{len(sel[pid])} rays in adjusted images (< 2)"
+        todo = [p for p in todo if len(sel[p]) >= 2]
+        if not todo:
+            break
+        rays = _Rays([sel[p] for p in todo], data, result, per_image)
+        X0 = _linear_intersections(rays)
+        depth = np.einsum("ni,ni->n", rays.R[:, 2], X0[rays.point]) + rays.t[:, 2]
+        bad = ~np.isfinite(X0).all(axis=1) | (rays.sum_per_point((depth <= 0).astype(float)) > 0)
+        for b in np.flatnonzero(bad):
+            reason[todo[b]] = "degenerate intersection (rays parallel or from one position)"
+        if bad.any():
+            todo = [p for b, p in zip(bad, todo, strict=True) if not b]
+            continue  # the batch again without them
+        covs = _ray_covariances(rays, X0)
+        if not np.all(np.linalg.eigvalsh(covs)[:, 0] > 0):
+            bad = rays.sum_per_point((np.linalg.eigvalsh(covs)[:, 0] <= 0).astype(float)) > 0
+            for b in np.flatnonzero(bad):
+                reason[todo[b]] = "degenerate intersection"
+            todo = [p for b, p in zip(bad, todo, strict=True) if not b]
+            continue
+        X, cov, e, J, ok = _intersect(rays, covs, X0)
+        again = []
+        for b, pid in enumerate(todo):
+            if not ok[b]:
+                reason[pid] = "degenerate intersection"
+                continue
+            if not np.all(np.diag(cov[b]) > 0):
+                reason[pid] = "degenerate intersection (no positive variance)"
+                continue
+            mine = np.flatnonzero(rays.point == b)
+            if len(mine) >= 3:
+                Jb, eb = J[mine].reshape(-1, 3), e[mine].ravel()
+                r = np.clip(1.0 - np.einsum("ij,jk,ik->i", Jb, cov[b], Jb), 1e-12, None)
+                w = np.abs(eb / np.sqrt(r)).reshape(-1, 2).max(axis=1)
                 worst = int(np.argmax(w))
                 if w[worst] > k:
-                    rep.flagged_obs.append((sel[worst], float(w[worst])))
-                    sel.pop(worst)
+                    flagged[pid].append((sel[pid][worst], float(w[worst])))
+                    sel[pid].pop(worst)
+                    again.append(pid)
                     continue
-            rep.points.append(CheckPointResult(pid, X, cov, X - pmap[pid].xyz, len(sel)))
-            break
+            done[pid] = CheckPointResult(pid, X[b], cov[b], X[b] - pmap[pid].xyz, len(mine))
+        todo = again
+    rep = CheckPointReport()
+    for pid in ids:
+        rep.flagged_obs.extend(flagged[pid])
+        if pid in done:
+            rep.points.append(done[pid])
+        else:
+            rep.not_intersected[pid] = reason[pid]
     return rep
