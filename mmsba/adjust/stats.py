@@ -116,7 +116,7 @@ def whitened_jacobian(problem: pyceres.Problem, blocks: list[Block], residual_bl
 def block_stats(problem: pyceres.Problem, blocks: list[Block], residual_blocks: list, eliminate: str = "auto",
                 chunk: int = 4096, label: Callable[[str, int], str] | None = None,
                 component: Callable[[str, int, int], str] | None = None, what: str = "adjustment",
-                threads: int = 1, jacobian: WhitenedJacobian | None = None) -> BlockStats:
+                threads: int = 1, jacobian: WhitenedJacobian | None = None, blas_threads: int = 1) -> BlockStats:
     """Statistics of the variable ``blocks`` over ``residual_blocks``, eliminating the points or the poses
     ("auto": the cheaper of those allowed: a kind is allowed when no residual row touches two of its blocks).
 
@@ -126,16 +126,21 @@ def block_stats(problem: pyceres.Problem, blocks: list[Block], residual_blocks: 
     (mid-sized products: on a shared 2-core machine a second thread spins more CPU than it saves). ``threads``:
     Ceres threads evaluating the Jacobian, only for problems without Python cost functions (a Python cost
     evaluated on a Ceres thread waits for the GIL that the calling thread holds: a deadlock). ``jacobian``:
-    the Jacobian already evaluated (:func:`whitened_jacobian`, same blocks; ``problem`` is then not touched)."""
+    the Jacobian already evaluated (:func:`whitened_jacobian`, same blocks; ``problem`` is then not touched).
+    ``blas_threads``: BLAS threads for the two large dense products (the reduced normal equations and their
+    inverse), for a caller that runs nothing else meanwhile."""
     from threadpoolctl import threadpool_limits
 
     if jacobian is None:
         jacobian = whitened_jacobian(problem, blocks, residual_blocks, threads)
     with threadpool_limits(limits=1, user_api="blas"):
-        return _block_stats(jacobian, blocks, eliminate, chunk, label, component, what)
+        return _block_stats(jacobian, blocks, eliminate, chunk, label, component, what, blas_threads)
 
 
-def _block_stats(jac: WhitenedJacobian, blocks, eliminate, chunk, label, component, what) -> BlockStats:
+def _block_stats(jac: WhitenedJacobian, blocks, eliminate, chunk, label, component, what,
+                 blas_threads: int = 1) -> BlockStats:
+    from threadpoolctl import threadpool_limits
+
     label = label or (lambda kind, key: f"{kind} {key}")
     component = component or (lambda kind, key, off: f"{label(kind, key)} ({off})")
     sizes = jac.sizes
@@ -227,10 +232,12 @@ def _block_stats(jac: WhitenedJacobian, blocks, eliminate, chunk, label, compone
             Wf = np.zeros((e1 - e0, nK + 1, kmax))
             Wf[np.arange(e1 - e0)[:, None], subidx[e0:e1]] = np.swapaxes(W[e0:e1], 1, 2)
             Wf = np.ascontiguousarray(np.swapaxes(Wf[:, :nK], 1, 2).reshape(-1, nK))
-            S -= Wf.T @ Wf
+            with threadpool_limits(limits=blas_threads, user_api="blas"):
+                S -= Wf.T @ Wf
     S = 0.5 * (S + S.T)
-    Qkk = conditioned_inverse(S, lambda: [component(blocks[col_block[j]][0], blocks[col_block[j]][1],
-                                                     int(col_off[j])) for j in kept_cols], what)
+    with threadpool_limits(limits=blas_threads, user_api="blas"):
+        Qkk = conditioned_inverse(S, lambda: [component(blocks[col_block[j]][0], blocks[col_block[j]][1],
+                                                         int(col_off[j])) for j in kept_cols], what)
     # Hat diagonal per row r (eliminated block e): J_E A⁻¹ J_Eᵀ + g Qkk gᵀ with g = J_E Y_e − J_K, expanded as
     # J_E P_e J_Eᵀ − 2 J_E Z_e J_Kᵀ + J_K Qkk J_Kᵀ (Z_e = Y_e Qkk, needed on sub_e only, P_e = Z_e Y_eᵀ); per row
     # only the few non-zeros of J_E (≤ 6) and J_K (its point or pose and its camera).

@@ -338,20 +338,23 @@ def ba_solver_options(ba: BAProblem, options: AdjustOptions) -> pyceres.SolverOp
 def block_stats(ba: BAProblem, eliminate: str = "auto", chunk: int = 4096,
                 label: Callable[[str, int], str] | None = None) -> BlockStats:
     """The core's statistics (:func:`mmsba.adjust.stats.block_stats`) of a field adjustment: points, poses
-    and free intrinsics, eliminating points or poses ("auto": the cheaper)."""
-    return deferred_block_stats(ba, eliminate, chunk, label)()
+    and free intrinsics, eliminating points or poses ("auto": the cheaper); the large dense products on every
+    core (nothing else runs meanwhile)."""
+    return deferred_block_stats(ba, eliminate, chunk, label, blas_threads=os.cpu_count() or 1)()
 
 
 def deferred_block_stats(ba: BAProblem, eliminate: str = "auto", chunk: int = 4096,
-                         label: Callable[[str, int], str] | None = None) -> Callable[[], BlockStats]:
+                         label: Callable[[str, int], str] | None = None,
+                         blas_threads: int = 1) -> Callable[[], BlockStats]:
     """:func:`block_stats` in two steps: the Jacobian is evaluated now, at the current values; the returned
-    function computes the rest from it without touching the problem (on another thread while Ceres solves, say)."""
+    function computes the rest from it without touching the problem (on another thread while Ceres solves, say:
+    then on one BLAS thread, the default)."""
     label = label or (lambda kind, key: f"{kind} {key}")
     blocks, rblocks = ba.stat_blocks(), ba.residual_blocks()
     jac = whitened_jacobian(ba.problem, blocks, rblocks, threads=os.cpu_count() or 1)  # C++ costs only
     return lambda: core_block_stats(ba.problem, blocks, rblocks, eliminate, chunk, label,
                                     lambda kind, key, off: _component(ba, kind, key, off, label),
-                                    "field adjustment", jacobian=jac)
+                                    "field adjustment", jacobian=jac, blas_threads=blas_threads)
 
 
 # ---------------------------------------------------------------------------------------------
