@@ -226,9 +226,6 @@ def test_project_cross_references(tmp_path):
     p = load_project(folder)
     assert len(p.images) == len(sim.project.images) and len(p.observations) == len(sim.project.observations)
     assert p.tie_point_ids() == []
-    assert p.trajectory is not None and p.trajectory_cov is not None
-    q = load_project(folder, trajectory=False)  # a job that does not use the trajectory can leave it unread
-    assert q.trajectory is None and q.trajectory_cov is None and len(q.observations) == len(p.observations)
     np.testing.assert_allclose(p.sigma_px(), 0.5)
     # an image of an unknown camera, and a measurement of an unknown image
     lines = (folder / "images.csv").read_text().splitlines()

@@ -40,7 +40,7 @@ def _field_ba(project_dir, out: Path, fixed_groups, datum, snooping, alpha, aust
     if bad:
         raise ValueError(f"unknown intrinsic group(s): {', '.join(sorted(bad))}")
     groups = IntrinsicsGroups(**{g: g not in fixed for g in GROUPS})
-    proj = load_project(project_dir, trajectory=False)  # the field BA does not use the trajectory
+    proj = load_project(project_dir)
     data, ids, start = field_data_from_project(proj)
     if australis is not None:
         from mmsba.ba.australis import camera_from_australis, read_australis

@@ -129,10 +129,9 @@ def _check_pixels(path: Path, obs: Observations, images: Images, cameras: dict[s
                          f"{bad.size} measurement(s) so", obs.lines[k] if obs.lines else None, col)
 
 
-def load_project(folder: str | Path, trajectory: bool = True) -> Project:
+def load_project(folder: str | Path) -> Project:
     """Load and cross-check a project folder (see the module docstring); every problem is an InputError
-    naming the file, line and field. ``trajectory=False``: trajectory.csv and its error chain are not read
-    (Project.trajectory and trajectory_cov stay None), for jobs that do not use them (the field BA)."""
+    naming the file, line and field."""
     from mmsba.io.errors import read_text, toml_key_line
     from mmsba.io.plausibility import check_point_distances
 
@@ -180,9 +179,7 @@ def load_project(folder: str | Path, trajectory: bool = True) -> Project:
         raise InputError(toml_path, f"exposure_time_sigma_s must be a number >= 0, got {jitter!r}",
                          column="project.exposure_time_sigma_s")
     traj_cov = None
-    if not trajectory:
-        pass
-    elif "trajectory_cov" in paths:
+    if "trajectory_cov" in paths:
         traj_cov = read_trajectory_cov(paths["trajectory_cov"])
     elif "trajectory" in paths and sidecar_path(paths["trajectory"]).is_file():
         traj_cov = read_trajectory_cov(sidecar_path(paths["trajectory"]))
@@ -197,7 +194,7 @@ def load_project(folder: str | Path, trajectory: bool = True) -> Project:
         field=read_field(paths["field"]),
         control_points=read_control_points(paths["control_points"]),
         cameras=cameras, images=images, observations=obs,
-        trajectory=read_trajectory(paths["trajectory"]) if trajectory and "trajectory" in paths else None,
+        trajectory=read_trajectory(paths["trajectory"]) if "trajectory" in paths else None,
         eop=eop, observation_sigma_px=float(sigma_px), folder=folder, meta=meta,
         trajectory_cov=traj_cov, exposure_time_sigma_s=float(jitter), position_priors=priors,
     )
