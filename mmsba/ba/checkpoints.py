@@ -69,32 +69,29 @@ def _perturbed(eops: np.ndarray, h: float = 1e-7) -> tuple[np.ndarray, np.ndarra
     return R.reshape(-1, 12, 3, 3), t.reshape(-1, 12, 3)
 
 
-def _project(cams: list[pycolmap.Camera], groups: list[np.ndarray], Xc: np.ndarray) -> np.ndarray:
-    """Pixels (n, m, 2) of camera-frame points Xc (n, m, 3), ray k through ``cams[k]``; one call per camera
-    object (``groups``: the rays of each)."""
+def _project(cams: list[pycolmap.Camera], camera: np.ndarray, Xc: np.ndarray) -> np.ndarray:
+    """Pixels (n, m, 2) of camera-frame points Xc (n, m, 3; m), ray k through ``cams[camera[k]]``; one
+    projection call per camera."""
     n, m = Xc.shape[:2]
     uv = np.empty((n, m, 2))
-    for ks in groups:
-        uv[ks] = np.asarray(cams[ks[0]].img_from_cam(Xc[ks].reshape(-1, 3))).reshape(len(ks), m, 2)
+    for c in np.unique(camera):
+        ks = np.flatnonzero(camera == c)
+        uv[ks] = np.asarray(cams[c].img_from_cam(Xc[ks].reshape(-1, 3))).reshape(len(ks), m, 2)
     return uv
 
 
 class _Rays:
-    """The rays of a batch of check points, flattened: per ray its point (index into the batch), camera,
-    pose and measurement."""
+    """The rays of a batch of check points, flattened: per ray its point (index into the batch), camera
+    (``camera``: index into ``cams``), pose (cam_from_world R, t; mapping frame, m), its 12 perturbed poses, its
+    image's EOP covariance and the measurement (px) with its σ."""
 
     def __init__(self, sel: list[list[int]], data: FieldData, result: AdjustmentResult, per_image: dict):
         obs = data.observations
         self.obs = np.concatenate([np.asarray(s, dtype=np.int64) for s in sel])
         self.point = np.repeat(np.arange(len(sel)), [len(s) for s in sel])
         img = np.searchsorted(per_image["index"], obs.image_id[self.obs])  # each ray's image in the per-image arrays
-        cams = per_image["camera"]
-        self.cams = [cams[c] for c in per_image["camera_of"][img].tolist()]
-        cam_of = per_image["camera_of"][img]
-        self.groups = [np.flatnonzero(cam_of == c) for c in np.unique(cam_of)]
-        self.camera_index = np.empty(len(self.obs), dtype=np.int64)  # ray → its group in ``groups``
-        for g, ks in enumerate(self.groups):
-            self.camera_index[ks] = g
+        self.cams = per_image["camera"]
+        self.camera = per_image["camera_of"][img]
         self.R, self.t = per_image["R"][img], per_image["t"][img]
         self.xy = obs.xy[self.obs].reshape(-1, 2)
         self.sigma = obs.sigma[self.obs].astype(float)
@@ -127,8 +124,9 @@ def _per_image(data: FieldData, result: AdjustmentResult, images: list[int]) -> 
 def _linear_intersections(rays: _Rays) -> np.ndarray:
     """DLT intersection (points, 3) of each point's rays (the null vector of its stacked 2×4 rows)."""
     ray = np.empty((len(rays.obs), 2))
-    for ks in rays.groups:
-        ray[ks] = np.asarray(rays.cams[ks[0]].cam_from_img(rays.xy[ks]), dtype=float).reshape(-1, 2)
+    for c in np.unique(rays.camera):
+        ks = np.flatnonzero(rays.camera == c)
+        ray[ks] = np.asarray(rays.cams[c].cam_from_img(rays.xy[ks]), dtype=float).reshape(-1, 2)
     P = np.concatenate([rays.R, rays.t[:, :, None]], axis=2)  # (n, 3, 4)
     rows = np.stack([ray[:, 0:1] * P[:, 2] - P[:, 0], ray[:, 1:2] * P[:, 2] - P[:, 1]], axis=1)  # (n, 2, 4)
     X = np.empty((rays.n_points, 3))
@@ -142,7 +140,7 @@ def _ray_covariances(rays: _Rays, X: np.ndarray, h: float = 1e-7) -> np.ndarray:
     """(n, 2, 2) covariances (px²) of the rays' residuals at their points ``X`` (points, 3): measurement noise
     plus the adjusted EOPs' covariance (central differences over the 12 perturbed poses of each ray's image)."""
     Xr = X[rays.point]
-    uv = _project(rays.cams, rays.groups, np.einsum("nkij,nj->nki", rays.Rp, Xr) + rays.tp)  # (n, 12, 2)
+    uv = _project(rays.cams, rays.camera, np.einsum("nkij,nj->nki", rays.Rp, Xr) + rays.tp)  # (n, 12, 2)
     J = np.swapaxes((uv[:, 0::2] - uv[:, 1::2]) / (2 * h), 1, 2)  # (n, 2, 6)
     return rays.sigma[:, None, None] ** 2 * np.eye(2) + J @ rays.C @ np.swapaxes(J, 1, 2)
 
@@ -167,11 +165,7 @@ def _intersect(rays: _Rays, covs: np.ndarray, X0: np.ndarray, max_iterations: in
         h[pts] = [1e-6 * max(1.0, float(np.median(rng[o[k]:o[k + 1]]))) for k in range(len(pts))]
         P = X[:, None, :] + h[:, None, None] * steps  # (points, 7, 3)
         Xc = np.einsum("nij,npj->npi", R, P[pt]) + t[:, None, :]  # (m, 7, 3)
-        uv = np.empty(Xc.shape[:2] + (2,))
-        cam = rays.camera_index[idx]
-        for c in np.unique(cam):
-            ks = np.flatnonzero(cam == c)
-            uv[ks] = np.asarray(rays.cams[rays.groups[c][0]].img_from_cam(Xc[ks].reshape(-1, 3))).reshape(len(ks), 7, 2)
+        uv = _project(rays.cams, rays.camera[idx], Xc)
         r = np.einsum("nij,npj->npi", Linv[idx], uv - rays.xy[idx][:, None, :])
         J = np.swapaxes((r[:, 1:4] - r[:, 4:7]) / (2 * h[pt, None, None]), 1, 2)  # (m, 2, 3)
         return r[:, 0], J, pt
@@ -243,8 +237,9 @@ def evaluate_check_points(
             todo = [p for b, p in zip(bad, todo, strict=True) if not b]
             continue  # the batch again without them
         covs = _ray_covariances(rays, X0)
-        if not np.all(np.linalg.eigvalsh(covs)[:, 0] > 0):
-            bad = rays.sum_per_point((np.linalg.eigvalsh(covs)[:, 0] <= 0).astype(float)) > 0
+        lowest = np.linalg.eigvalsh(covs)[:, 0]
+        if not np.all(lowest > 0):
+            bad = rays.sum_per_point((lowest <= 0).astype(float)) > 0
             for b in np.flatnonzero(bad):
                 reason[todo[b]] = "degenerate intersection"
             todo = [p for b, p in zip(bad, todo, strict=True) if not b]

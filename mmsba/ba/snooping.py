@@ -116,12 +116,14 @@ def robust_start(
     the loss to the same problem made every later Ceres solve ~1.7× slower."""
     ba = build_problem(data, cam_from_world, point_xyz, options, obs_mask=mask,
                        loss=pyceres.CauchyLoss(ROBUST_SCALE))
-    # The least-squares problem is built on a second thread while Ceres solves the robust one (it releases the
-    # GIL); it gets the robust solution's values and loses the gross measurements below.
+    # With the control datum (the only one where removal can equal a rebuild) the least-squares problem is built
+    # on a second thread while Ceres solves the robust one (it releases the GIL); it gets the robust solution's
+    # values and loses the gross measurements below.
     with ThreadPoolExecutor(max_workers=1) as pool:
-        later = pool.submit(build_problem, data, cam_from_world, point_xyz, options, obs_mask=mask.copy())
+        later = (pool.submit(build_problem, data, cam_from_world, point_xyz, options, obs_mask=mask.copy())
+                 if options.datum == "control" else None)
         summary = solve(ba, replace(options, tolerance=ROBUST_TOLERANCES))
-        ls = later.result()
+        ls = later.result() if later is not None else None
     M = len(ba.obs_blocks)
     e = ba.whitened_residuals()[: 2 * M].reshape(M, 2)
     s = 1.4826 * float(np.median(np.abs(e))) if M else 1.0
@@ -142,8 +144,9 @@ def robust_start(
                                       tuple(map(float, z[j])), (float("nan"), float("nan")),
                                       tuple(map(float, e[j] * sig[j]))))
     cur, cfw, pts = current_values(ba, data, point_xyz)
-    copy_values(ba, ls)
-    if not remove_measurements(ls, cur, ba.obs_index[gross], [], options.datum):
+    if ls is not None:
+        copy_values(ba, ls)
+    if ls is None or not remove_measurements(ls, cur, ba.obs_index[gross], [], options.datum):
         ls = build_problem(cur, cfw, pts, options, obs_mask=mask)  # where removal would differ from a rebuild
     return ls, cur, cfw, pts
 
@@ -198,13 +201,11 @@ def current_values(ba: BAProblem, data: FieldData, point_xyz: dict[int, np.ndarr
     return replace(data, cameras={**data.cameras, **cams}), cfw, pts
 
 
-def solve_beside_downdate(ba: BAProblem, options: AdjustOptions, hat_from: tuple | None
-                          ) -> tuple[pyceres.SolverSummary, tuple | None]:
+def solve_beside_downdate(ba: BAProblem, options: AdjustOptions, hat_from: tuple[BlockStats, np.ndarray]
+                          ) -> tuple[pyceres.SolverSummary, tuple[BlockStats, np.ndarray, np.ndarray]]:
     """Warm-started solve of ``ba``; the Woodbury downdate of ``hat_from=(stats, keep)`` (which reads only the
     earlier statistics, not the problem) runs on a second thread meanwhile (Ceres releases the GIL and solves
     on one core). Returns the summary and ``(stats, keep, h)`` for :func:`mmsba.ba.adjust.collect_result`."""
-    if hat_from is None:
-        return solve(ba, options, warm=True), None
     with ThreadPoolExecutor(max_workers=1) as pool:
         h = pool.submit(downdated_hat, *hat_from)
         summary = solve(ba, options, warm=True)
